@@ -1,0 +1,24 @@
+# Source this file to get the stack's environment in a shell: the venv, the colcon install
+# space, and DDS kept on this machine.  `source scripts/env.sh`
+# It is the one place the ROS domain id and discovery range are set; override either by
+# exporting it before sourcing (see README "Several machines").
+_cdp_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+export CDP_ROOT="$_cdp_root"
+export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-42}"
+export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
+export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
+# More, faster initial discovery announcements and a larger shared-memory segment.
+export FASTRTPS_DEFAULT_PROFILES_FILE="${FASTRTPS_DEFAULT_PROFILES_FILE:-$_cdp_root/config/fastdds.xml}"
+export PATH="$_cdp_root/.venv/bin:$PATH"
+if [[ -f "$_cdp_root/install/setup.bash" ]]; then
+  # shellcheck disable=SC1091
+  source "$_cdp_root/install/setup.bash"
+fi
+# The venv holds the ROS wheels' share/ (std_msgs, ...): ament_index must see it.
+case ":${AMENT_PREFIX_PATH:-}:" in
+  *":$_cdp_root/.venv:"*) ;;
+  *) export AMENT_PREFIX_PATH="${AMENT_PREFIX_PATH:+$AMENT_PREFIX_PATH:}$_cdp_root/.venv" ;;
+esac
+# Core (ROS-free) modules importable from the source tree as well as from install/.
+export PYTHONUNBUFFERED=1
+unset _cdp_root

@@ -1,0 +1,62 @@
+#!/usr/bin/env bash
+# Bootstrap everything the stack needs, idempotently: a .venv from the pinned requirement
+# files, the fix for the ROS wheels' CMake paths, a colcon build of src/, and a `ros2` command.
+# Fast when already done (a stamp per step). Usage: scripts/setup.sh [--force]
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+VENV="$ROOT/.venv"
+PYTHON_BIN="${CDP_PYTHON:-python3}"
+FORCE=0
+[[ "${1:-}" == "--force" ]] && FORCE=1
+
+log() { printf '[setup] %s\n' "$*" >&2; }
+
+# 1. Python environment from the pinned requirements.
+req_hash="$(cat requirements/*.txt | sha256sum | cut -c1-16)"
+if [[ $FORCE == 1 || ! -x "$VENV/bin/python" || "$(cat "$VENV/.cdp-requirements" 2>/dev/null)" != "$req_hash" ]]; then
+  if ! "$PYTHON_BIN" -c 'import sys; assert sys.version_info[:2] == (3, 11)' 2>/dev/null; then
+    log "need Python 3.11 (the ros-jazzy-* wheels are built for cp311); set CDP_PYTHON to one"
+    exit 1
+  fi
+  log "creating $VENV from requirements/*.txt (first run: a few minutes)"
+  [[ -x "$VENV/bin/python" ]] || "$PYTHON_BIN" -m venv "$VENV"
+  "$VENV/bin/python" -m pip install --quiet --upgrade pip
+  "$VENV/bin/python" -m pip install --quiet -r requirements/ros.txt -r requirements/ml.txt
+  echo "$req_hash" > "$VENV/.cdp-requirements"
+  rm -f "$VENV/.cdp-cmake-fixed"
+fi
+
+# 2. The wheels' exported CMake files name the wheel builder's include dirs; point them at ours.
+if [[ ! -f "$VENV/.cdp-cmake-fixed" ]]; then
+  "$VENV/bin/python" "$ROOT/scripts/fix_ros_wheel_cmake.py" "$VENV"
+  touch "$VENV/.cdp-cmake-fixed"
+fi
+
+# 3. colcon build of src/ (skipped when no file under src/ changed since the last build).
+src_hash="$( (find src -type f -not -path '*/__pycache__/*' -print0 | sort -z | xargs -0 sha256sum) | sha256sum | cut -c1-16)"
+if [[ $FORCE == 1 || ! -f install/setup.bash || "$(cat install/.cdp-src 2>/dev/null)" != "$src_hash" ]]; then
+  log "colcon build of src/"
+  mkdir -p build
+  (
+    export PATH="$VENV/bin:$PATH"
+    export AMENT_PREFIX_PATH="$VENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
+    export CMAKE_PREFIX_PATH="$VENV${CMAKE_PREFIX_PATH:+:$CMAKE_PREFIX_PATH}"
+    "$VENV/bin/colcon" --log-base build/log build --base-paths src \
+      --cmake-args -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF \
+      > build/colcon.log 2>&1 \
+      || { mkdir -p build; tail -40 build/colcon.log >&2; log "colcon build failed; full log: build/colcon.log"; exit 1; }
+  )
+  echo "$src_hash" > install/.cdp-src
+fi
+
+# 4. A `ros2` command in the venv, unless a real ros2cli is installed.
+if ! command -v ros2 >/dev/null 2>&1 || [[ "$(command -v ros2)" == "$VENV/bin/ros2" ]]; then
+  cat > "$VENV/bin/ros2" <<WRAP
+#!/usr/bin/env bash
+# Minimal ros2 command of the CDP stack (see README); a real ros2cli takes precedence.
+exec "$VENV/bin/python" -m cdp_core.ros2cli "\$@"
+WRAP
+  chmod +x "$VENV/bin/ros2"
+fi
+log "ready"

@@ -1,0 +1,18 @@
+cmake_minimum_required(VERSION 3.8)
+project(cdp_msgs)
+
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+
+rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/Episode.msg"
+  "msg/PolicyParams.msg"
+  "msg/TestResult.msg"
+  "msg/EpochStats.msg"
+  "msg/ReplayStats.msg"
+  "srv/SampleBatch.srv"
+  "srv/RefitDensity.srv"
+)
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()

@@ -1,0 +1,24 @@
+# Per-epoch training figures, published by the learner at each epoch end (also in its CSV).
+
+# Epoch number, from 0.
+int64 epoch
+# Mean test success rate over all TestResults of this epoch; NaN when none arrived in time.
+float64 test_success_rate
+# Number of test episodes behind test_success_rate.
+uint32 test_episodes
+# Mean critic (TD) loss and actor loss over the epoch's updates.
+float64 critic_loss
+float64 actor_loss
+# Mean Q(s, pi(s)) on the training batches.
+float64 mean_q
+# Totals since the start of training (including resumed epochs).
+uint64 episodes
+uint64 env_steps
+uint64 updates
+# Wall-clock seconds of this epoch and since the run started.
+float64 epoch_time_s
+float64 wall_time_s
+# Episodes in the replay buffer after this epoch.
+uint64 buffer_episodes
+# Policy version at the end of this epoch.
+int64 policy_version

@@ -1,0 +1,25 @@
+# The actor network and everything an env node needs to act with it, without torch.
+# The actor is an MLP: input = concat(clip((o - obs_mean)/obs_std), clip((g - goal_mean)/goal_std)),
+# ReLU hidden layers, tanh output scaled by max_action.
+
+# Monotonic policy version: the number of training cycles the learner has completed (0 = initial weights).
+int64 version
+# Gymnasium id of the task the policy was trained on.
+string env_id
+# When >= 0, env nodes run their deterministic test rollouts with this policy and report a
+# TestResult tagged with this epoch; -1 for an ordinary update.
+int64 test_epoch
+# Layer widths from input to output, e.g. [obs_dim + goal_dim, 256, 256, 256, action_dim].
+uint32[] layer_sizes
+# All weights and biases, layer by layer: W_i (out x in, row-major) then b_i (out).
+float32[] weights
+# Observation normalizer: mean and standard deviation, obs_dim each.
+float32[] obs_mean
+float32[] obs_std
+# Goal normalizer: mean and standard deviation, goal_dim each.
+float32[] goal_mean
+float32[] goal_std
+# Normalized inputs are clipped to [-clip_obs, clip_obs].
+float32 clip_obs
+# Actions are max_action * tanh(.) and lie in [-max_action, max_action].
+float32 max_action
