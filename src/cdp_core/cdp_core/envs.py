@@ -1,0 +1,47 @@
+"""Creating the supported gymnasium-robotics tasks and reading their episode shapes."""
+from __future__ import annotations
+
+import re
+
+import gymnasium as gym
+import gymnasium_robotics  # noqa: F401  (registers the robotics envs)
+
+from .spec import EpisodeSpec
+
+gym.register_envs(gymnasium_robotics)
+
+# Fetch*-v4 and HandManipulate*-v1 run on the `mujoco` bindings; older ids need mujoco-py.
+SUPPORTED_ID = re.compile(r"^(Fetch(Reach|Push|Slide|PickAndPlace)-v4"
+                          r"|HandManipulate(Block|Egg|Pen)\w*-v1)$")
+
+
+def check_env_id(env_id: str) -> None:
+    """Raise ValueError unless env_id is a supported sparse-reward Fetch or Hand task."""
+    if not SUPPORTED_ID.match(env_id) or env_id not in gym.registry:
+        raise ValueError(
+            f"unsupported env id {env_id!r}: use a Fetch*-v4 (Reach, Push, Slide, PickAndPlace) "
+            "or HandManipulate{Block,Egg,Pen}*-v1 id (touch-sensor and dense variants excluded)")
+    if "Dense" in env_id or "Touch" in env_id:
+        raise ValueError(f"unsupported env id {env_id!r}: sparse, sensor-free tasks only")
+
+
+def make_env(env_id: str, seed: int | None = None, render_mode: str | None = None):
+    """Make a task env; the TimeLimit wrapper fixes the horizon T."""
+    check_env_id(env_id)
+    env = gym.make(env_id, render_mode=render_mode)
+    if seed is not None:
+        env.reset(seed=seed)
+        env.action_space.seed(seed)
+    return env
+
+
+def spec_of(env, env_id: str) -> EpisodeSpec:
+    """Episode shapes of an env made by make_env."""
+    space = env.observation_space
+    return EpisodeSpec(
+        env_id=env_id,
+        horizon=int(env.spec.max_episode_steps),
+        obs_dim=int(space["observation"].shape[0]),
+        goal_dim=int(space["desired_goal"].shape[0]),
+        action_dim=int(env.action_space.shape[0]),
+    )

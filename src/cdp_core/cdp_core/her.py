@@ -1,0 +1,53 @@
+"""Hindsight Experience Replay: transitions with goals relabelled by the 'future' strategy."""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+RewardFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+def future_probability(replay_k: int) -> float:
+    """Fraction of relabelled transitions: replay_k relabelled per original (0 = no HER)."""
+    if replay_k < 0:
+        raise ValueError("replay_k must be >= 0")
+    return 1.0 - 1.0 / (1.0 + replay_k)
+
+
+def sample_transitions(o: np.ndarray, ag: np.ndarray, g: np.ndarray, u: np.ndarray,
+                       slots: np.ndarray, t: np.ndarray, future_p: float,
+                       reward_fn: RewardFn, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Gather transitions (slot, t) and relabel a future_p fraction of their goals.
+
+    o, ag: (episodes, T+1, dim); g: (episodes, T, goal); u: (episodes, T, act).
+    A relabelled goal is the achieved goal at a step drawn uniformly from t+1..T of the same
+    trajectory. Rewards are recomputed for every transition as r(ag_{t+1}, g).
+    Returns o, g, u, o2, r, ag, ag2 and the relabelled mask `her`.
+    """
+    T = u.shape[1]
+    slots = np.asarray(slots)
+    t = np.asarray(t)
+    goals = g[slots, t].copy()
+    her = rng.random(slots.shape[0]) < future_p
+    if her.any():
+        offset = (rng.random(slots.shape[0]) * (T - t)).astype(np.int64)
+        future_t = t + 1 + offset
+        goals[her] = ag[slots[her], future_t[her]]
+    ag2 = ag[slots, t + 1]
+    return {
+        "o": o[slots, t],
+        "g": goals,
+        "u": u[slots, t],
+        "o2": o[slots, t + 1],
+        "r": reward_fn(ag2, goals).astype(np.float32),
+        "ag": ag[slots, t],
+        "ag2": ag2,
+        "her": her,
+    }
+
+
+def sample_uniform(size: int, horizon: int, batch_size: int,
+                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Slots uniform over the filled buffer and time steps uniform over 0..T-1."""
+    return rng.integers(0, size, batch_size), rng.integers(0, horizon, batch_size)
