@@ -54,8 +54,9 @@ fi
 if ! command -v ros2 >/dev/null 2>&1 || [[ "$(command -v ros2)" == "$VENV/bin/ros2" ]]; then
   cat > "$VENV/bin/ros2" <<WRAP
 #!/usr/bin/env bash
-# Minimal ros2 command of the CDP stack (see README); a real ros2cli takes precedence.
-exec "$VENV/bin/python" -m cdp_core.ros2cli "\$@"
+# The ros2 command of the CDP stack (see README); a real ros2cli takes precedence.
+source "$ROOT/scripts/env.sh"
+exec "$VENV/bin/python" -m cdp_tools.ros2cli "\$@"
 WRAP
   chmod +x "$VENV/bin/ros2"
 fi

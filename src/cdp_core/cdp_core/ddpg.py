@@ -1,0 +1,325 @@
+"""DDPG for goal-conditioned tasks, following openai baselines' HER implementation.
+
+Read top to bottom: config, networks, agent (normalize -> targets -> losses -> steps ->
+polyak), then export (snapshot for the env node) and checkpointing.
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from cdp_core.normalizer import RunningNormalizer
+from cdp_core.policy import PolicySnapshot
+from cdp_core.spec import EpisodeSpec
+
+
+@dataclass
+class DDPGConfig:
+    """DDPG hyperparameters; defaults are those of baselines' HER (and the CDP paper's code)."""
+
+    hidden_size: int = 256
+    """Units per hidden layer, actor and critic."""
+    hidden_layers: int = 3
+    """Number of hidden layers, actor and critic."""
+    actor_lr: float = 1e-3
+    """Adam learning rate of the actor."""
+    critic_lr: float = 1e-3
+    """Adam learning rate of the critic."""
+    polyak: float = 0.95
+    """Target averaging: target <- polyak * target + (1 - polyak) * main."""
+    gamma: float | None = None
+    """Discount; None means 1 - 1/T with T the spec's horizon (0.98 for Fetch's T=50)."""
+    action_l2: float = 1.0
+    """Weight of the mean squared (action / max_action) penalty in the actor loss."""
+    clip_obs: float = 5.0
+    """Normalized observations and goals are clipped to +-clip_obs."""
+    norm_eps: float = 0.01
+    """Lower bound on the normalizers' std."""
+    max_action: float = 1.0
+    """Actions lie in [-max_action, max_action]."""
+    clip_return: bool = True
+    """Clip critic targets to [-1/(1-gamma), 0], the range of returns for rewards in [-1, 0]."""
+    seed: int = 0
+    """Seed of the network initialisation."""
+
+
+@dataclass
+class UpdateInfo:
+    """Result of one gradient step."""
+
+    critic_loss: float
+    actor_loss: float
+    mean_q: float
+    """Mean Q(o, g, u) over the batch, before the step."""
+    td_errors: np.ndarray
+    """|y - Q(o, g, u)| per transition, float32 (n,), before the step (for PER / analysis)."""
+
+
+def _mlp(sizes: list[int]) -> nn.Sequential:
+    """Linear layers with ReLU between them (none after the last)."""
+    layers: list[nn.Module] = []
+    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+        linear = nn.Linear(n_in, n_out)
+        # Glorot-uniform weights and zero biases, the TF dense defaults baselines relies on.
+        nn.init.xavier_uniform_(linear.weight)
+        nn.init.zeros_(linear.bias)
+        layers.append(linear)
+        if i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class Actor(nn.Module):
+    """pi(x) = max_action * tanh(MLP(x)), x = [o_norm, g_norm]."""
+
+    def __init__(self, sizes: list[int], max_action: float) -> None:
+        super().__init__()
+        self.net = _mlp(sizes)
+        self.max_action = max_action
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.max_action * torch.tanh(self.net(x))
+
+    def linears(self) -> list[nn.Linear]:
+        """The Linear layers in input-to-output order (the PolicySnapshot layout)."""
+        return [m for m in self.net if isinstance(m, nn.Linear)]
+
+
+class Critic(nn.Module):
+    """Q(x, u) = MLP([x, u / max_action])."""
+
+    def __init__(self, sizes: list[int], max_action: float) -> None:
+        super().__init__()
+        self.net = _mlp(sizes)
+        self.max_action = max_action
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([x, u / self.max_action], dim=-1)).squeeze(-1)
+
+
+def _to_tensor(x: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+
+
+class DDPGAgent:
+    """Actor, critic, their targets and optimizers, and the obs/goal normalizers."""
+
+    def __init__(self, spec: EpisodeSpec, config: DDPGConfig | None = None) -> None:
+        self.spec = spec
+        self.config = config = config if config is not None else DDPGConfig()
+        self._gamma = config.gamma if config.gamma is not None else 1.0 - 1.0 / spec.horizon
+        if not 0.0 <= self._gamma < 1.0:
+            raise ValueError(f"gamma must be in [0, 1), got {self._gamma}")
+        self.clip_return_value = 1.0 / (1.0 - self._gamma)
+
+        in_dim = spec.obs_dim + spec.goal_dim
+        hidden = [config.hidden_size] * config.hidden_layers
+        self.actor_sizes = [in_dim, *hidden, spec.action_dim]
+        # Seeded locally so that building an agent leaves the global torch RNG alone.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(config.seed)
+            self.actor = Actor(self.actor_sizes, config.max_action)
+            self.critic = Critic([in_dim + spec.action_dim, *hidden, 1], config.max_action)
+        self.actor_target = copy.deepcopy(self.actor)
+        self.critic_target = copy.deepcopy(self.critic)
+        for p in (*self.actor_target.parameters(), *self.critic_target.parameters()):
+            p.requires_grad_(False)
+        # fused: one kernel per step instead of per-tensor ops (~0.4 ms/update saved on CPU).
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, fused=True)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr, fused=True)
+
+        self.obs_normalizer = RunningNormalizer(spec.obs_dim, config.norm_eps, config.clip_obs)
+        self.goal_normalizer = RunningNormalizer(spec.goal_dim, config.norm_eps, config.clip_obs)
+
+    @property
+    def gamma(self) -> float:
+        """Discount factor in use (config.gamma or 1 - 1/T)."""
+        return self._gamma
+
+    # ---- inputs -------------------------------------------------------------------------
+
+    def update_normalizers(self, o: np.ndarray, g: np.ndarray) -> None:
+        """Adds observations (..., obs_dim) and goals (..., goal_dim) to the statistics."""
+        self.obs_normalizer.update(o)
+        self.goal_normalizer.update(g)
+
+    def _inputs(self, o: np.ndarray, g: np.ndarray) -> torch.Tensor:
+        """Normalized [o, g] as a float32 tensor (n, obs_dim + goal_dim)."""
+        o = np.asarray(o)
+        g = np.asarray(g)
+        if o.ndim != 2 or g.ndim != 2 or o.shape[0] != g.shape[0]:
+            raise ValueError(f"o and g must be (n, dim) with the same n, got {o.shape}, {g.shape}")
+        x = np.concatenate([self.obs_normalizer.normalize(o), self.goal_normalizer.normalize(g)], 1)
+        return torch.from_numpy(x)
+
+    def _targets(self, x2: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
+        """y = r + gamma * Q_targ(x2, pi_targ(x2)), clipped to [-1/(1-gamma), 0]."""
+        with torch.no_grad():
+            y = r + self._gamma * self.critic_target(x2, self.actor_target(x2))
+            if self.config.clip_return:
+                y = y.clamp_(-self.clip_return_value, 0.0)
+        return y
+
+    # ---- learning -----------------------------------------------------------------------
+
+    def update(
+        self,
+        o: np.ndarray,
+        g: np.ndarray,
+        u: np.ndarray,
+        o2: np.ndarray,
+        r: np.ndarray,
+        weights: np.ndarray | None = None,
+    ) -> UpdateInfo:
+        """One Adam step on critic and actor from a batch of n transitions.
+
+        weights (n,) scale each transition's squared TD error (importance sampling for PER).
+        As in baselines, both gradients are taken at the same parameters before either step.
+        """
+        n = len(o)
+        x = self._inputs(o, g)
+        x2 = self._inputs(o2, g)
+        u_t = _to_tensor(u)
+        r_t = _to_tensor(r).reshape(-1)
+        if u_t.shape != (n, self.spec.action_dim) or r_t.shape != (n,):
+            raise ValueError(f"u must be ({n}, {self.spec.action_dim}) and r ({n},); "
+                             f"got {tuple(u_t.shape)}, {np.shape(r)}")
+
+        y = self._targets(x2, r_t)
+
+        q = self.critic(x, u_t)
+        td = y - q
+        if weights is None:
+            critic_loss = td.square().mean()
+        else:
+            w = _to_tensor(weights).reshape(-1)
+            if w.shape != (n,):
+                raise ValueError(f"weights must have {n} entries, got {np.shape(weights)}")
+            critic_loss = (w * td.square()).mean()
+
+        pi = self.actor(x)
+        # Critic params frozen for the actor loss: no wasted gradient and none leaks into
+        # the critic's own step.
+        self.critic.requires_grad_(False)
+        try:
+            action_penalty = (pi / self.config.max_action).square().mean()
+            actor_loss = -self.critic(x, pi).mean() + self.config.action_l2 * action_penalty
+        finally:
+            self.critic.requires_grad_(True)
+
+        self.critic_opt.zero_grad(set_to_none=True)
+        self.actor_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        actor_loss.backward()
+        self.critic_opt.step()
+        self.actor_opt.step()
+
+        return UpdateInfo(
+            critic_loss=float(critic_loss.detach()),
+            actor_loss=float(actor_loss.detach()),
+            mean_q=float(q.detach().mean()),
+            td_errors=td.detach().abs().numpy(),
+        )
+
+    def update_target(self) -> None:
+        """target <- polyak * target + (1 - polyak) * main, in place."""
+        p = self.config.polyak
+        with torch.no_grad():
+            for main, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
+                t_params = list(target.parameters())
+                torch._foreach_mul_(t_params, p)
+                torch._foreach_add_(t_params, list(main.parameters()), alpha=1.0 - p)
+
+    # ---- evaluation ---------------------------------------------------------------------
+
+    def act(self, o: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """Deterministic actions (n, action_dim) float32; 1-D o, g give a 1-D action."""
+        single = np.ndim(o) == 1
+        with torch.no_grad():
+            u = self.actor(self._inputs(np.atleast_2d(o), np.atleast_2d(g))).numpy()
+        return u[0] if single else u
+
+    def q_value(self, o: np.ndarray, g: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Q(o, g, u) of the main critic, float32 (n,)."""
+        with torch.no_grad():
+            return self.critic(self._inputs(o, g), _to_tensor(u)).numpy()
+
+    def compute_targets(self, o2: np.ndarray, g: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """The critic targets update() would use for these transitions, float32 (n,)."""
+        return self._targets(self._inputs(o2, g), _to_tensor(r).reshape(-1)).numpy()
+
+    # ---- export and checkpoints ---------------------------------------------------------
+
+    def snapshot(self, version: int) -> PolicySnapshot:
+        """The actor and normalizer stats in the layout NumpyActor reads."""
+        with torch.no_grad():
+            flat = torch.cat(
+                [p.reshape(-1) for lin in self.actor.linears() for p in (lin.weight, lin.bias)]
+            )
+        return PolicySnapshot(
+            version=int(version),
+            env_id=self.spec.env_id,
+            layer_sizes=list(self.actor_sizes),
+            weights=flat.numpy().astype(np.float32, copy=True),
+            obs_mean=self.obs_normalizer.mean,
+            obs_std=self.obs_normalizer.std,
+            goal_mean=self.goal_normalizer.mean,
+            goal_std=self.goal_normalizer.std,
+            clip_obs=float(self.config.clip_obs),
+            max_action=float(self.config.max_action),
+        )
+
+    @staticmethod
+    def _normalizer_state(norm: RunningNormalizer) -> dict[str, Any]:
+        # Tensors and floats only: torch.load(weights_only=True) rejects numpy arrays.
+        s = norm.state_dict()
+        return {
+            "sum": torch.from_numpy(s["sum"]),
+            "sumsq": torch.from_numpy(s["sumsq"]),
+            "count": float(s["count"]),
+            "eps": float(s["eps"]),
+            "clip_range": float(s["clip_range"]),
+        }
+
+    @staticmethod
+    def _load_normalizer(norm: RunningNormalizer, state: dict[str, Any]) -> None:
+        norm.load_state_dict({
+            **state,
+            "sum": torch.as_tensor(state["sum"]).numpy(),
+            "sumsq": torch.as_tensor(state["sumsq"]).numpy(),
+        })
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume; loadable with torch.load(..., weights_only=True)."""
+        return {
+            "spec": asdict(self.spec),
+            "config": asdict(self.config),
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "actor_target": self.actor_target.state_dict(),
+            "critic_target": self.critic_target.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "obs_normalizer": self._normalizer_state(self.obs_normalizer),
+            "goal_normalizer": self._normalizer_state(self.goal_normalizer),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restores a :meth:`state_dict`; the spec's dimensions must match this agent's."""
+        saved = state.get("spec", {})
+        for key in ("obs_dim", "goal_dim", "action_dim"):
+            if key in saved and saved[key] != getattr(self.spec, key):
+                raise ValueError(f"checkpoint {key}={saved[key]} != agent's {getattr(self.spec, key)}")
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.actor_target.load_state_dict(state["actor_target"])
+        self.critic_target.load_state_dict(state["critic_target"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self._load_normalizer(self.obs_normalizer, state["obs_normalizer"])
+        self._load_normalizer(self.goal_normalizer, state["goal_normalizer"])

@@ -1,0 +1,89 @@
+"""Collecting episodes from N copies of a task with the current policy (the env node's work)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .envs import make_env, spec_of
+from .episode import EpisodeArrays
+from .policy import NumpyActor, exploration_actions
+
+
+@dataclass
+class RolloutBatch:
+    """N episodes collected together: arrays with a leading env axis."""
+
+    observations: np.ndarray   # (N, T+1, obs)
+    achieved_goals: np.ndarray  # (N, T+1, goal)
+    desired_goals: np.ndarray  # (N, T, goal)
+    actions: np.ndarray        # (N, T, act)
+    is_success: np.ndarray     # (N, T)
+    returns: np.ndarray        # (N,) undiscounted sum of rewards
+
+    def episode(self, i: int) -> EpisodeArrays:
+        return EpisodeArrays(self.observations[i], self.achieved_goals[i], self.desired_goals[i],
+                             self.actions[i], self.is_success[i])
+
+    @property
+    def final_success(self) -> np.ndarray:
+        return self.is_success[:, -1]
+
+
+class RolloutWorker:
+    """Steps n_envs environments in lockstep for whole episodes of horizon T.
+
+    Each env gets its own seed (seed + i) at creation; resets continue each env's RNG stream.
+    """
+
+    def __init__(self, env_id: str, n_envs: int, seed: int, noise_eps: float = 0.2,
+                 random_eps: float = 0.3):
+        if n_envs < 1:
+            raise ValueError("n_envs must be >= 1")
+        self.envs = [make_env(env_id, seed=seed + i) for i in range(n_envs)]
+        self.spec = spec_of(self.envs[0], env_id)
+        self.noise_eps = noise_eps
+        self.random_eps = random_eps
+        self.max_action = 1.0  # the tasks' action spaces are [-1, 1]
+        self.rng = np.random.default_rng(seed)
+        self.steps_done = 0
+
+    @property
+    def n_envs(self) -> int:
+        return len(self.envs)
+
+    def collect(self, actor: NumpyActor | None, explore: bool = True) -> RolloutBatch:
+        """One episode per env. actor None: uniform random actions (before any policy arrives).
+        explore False: deterministic actions (test rollouts)."""
+        N, s = self.n_envs, self.spec
+        T = s.horizon
+        o = np.empty((N, T + 1, s.obs_dim), np.float32)
+        ag = np.empty((N, T + 1, s.goal_dim), np.float32)
+        g = np.empty((N, T, s.goal_dim), np.float32)
+        u = np.empty((N, T, s.action_dim), np.float32)
+        success = np.zeros((N, T), bool)
+        returns = np.zeros(N, np.float64)
+        for i, env in enumerate(self.envs):
+            obs, _ = env.reset()
+            o[i, 0], ag[i, 0] = obs["observation"], obs["achieved_goal"]
+            g[i, :] = obs["desired_goal"]
+        for t in range(T):
+            if actor is None:
+                actions = self.rng.uniform(-self.max_action, self.max_action, (N, s.action_dim))
+            else:
+                actions = actor.act(o[:, t], g[:, t])
+                if explore:
+                    actions = exploration_actions(actions, self.rng, self.noise_eps,
+                                                  self.random_eps, self.max_action)
+            u[:, t] = actions
+            for i, env in enumerate(self.envs):
+                obs, reward, _, _, info = env.step(u[i, t])
+                o[i, t + 1], ag[i, t + 1] = obs["observation"], obs["achieved_goal"]
+                success[i, t] = bool(info.get("is_success", 0.0))
+                returns[i] += reward
+        self.steps_done += N * T
+        return RolloutBatch(o, ag, g, u, success, returns)
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()

@@ -1,0 +1,77 @@
+"""Learner bookkeeping without ROS: the update-to-data rate limiter, epoch records, CSV, checkpoints."""
+from __future__ import annotations
+
+import csv
+import math
+import os
+from dataclasses import asdict, dataclass, fields
+
+
+class CycleGate:
+    """Fixed update-to-data ratio, whatever the machine's speed (cf. Reverb's SampleToInsertRatio).
+
+    Training cycle c (counted from 0 in this process) may start only once
+    (c + 1) * episodes_per_cycle episodes have arrived since the learner started.
+    """
+
+    def __init__(self, episodes_per_cycle: int):
+        if episodes_per_cycle < 1:
+            raise ValueError("episodes_per_cycle must be >= 1")
+        self.episodes_per_cycle = episodes_per_cycle
+
+    def episodes_due(self, cycles_done: int) -> int:
+        return (cycles_done + 1) * self.episodes_per_cycle
+
+    def ready(self, cycles_done: int, episodes_received: int) -> bool:
+        return episodes_received >= self.episodes_due(cycles_done)
+
+
+@dataclass
+class EpochRecord:
+    """One row of the learner's CSV and one EpochStats message."""
+
+    epoch: int
+    test_success_rate: float
+    test_episodes: int
+    critic_loss: float
+    actor_loss: float
+    mean_q: float
+    episodes: int
+    env_steps: int
+    updates: int
+    epoch_time_s: float
+    wall_time_s: float
+    buffer_episodes: int
+    policy_version: int
+
+    @classmethod
+    def columns(cls) -> list[str]:
+        return [f.name for f in fields(cls)]
+
+    def progress_line(self) -> str:
+        success = "n/a" if math.isnan(self.test_success_rate) else f"{self.test_success_rate:.3f}"
+        return (f"epoch {self.epoch:4d} | test success {success} ({self.test_episodes} eps) | "
+                f"critic {self.critic_loss:.4f} actor {self.actor_loss:.4f} Q {self.mean_q:.2f} | "
+                f"episodes {self.episodes} steps {self.env_steps} updates {self.updates} | "
+                f"{self.epoch_time_s:.1f} s/epoch, {self.wall_time_s:.0f} s total")
+
+
+class CsvLog:
+    """Appends EpochRecords to a CSV file, writing the header once (resumed runs append)."""
+
+    def __init__(self, path: str):
+        self.path = path
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        if not os.path.exists(path) or os.path.getsize(path) == 0:
+            with open(path, "w", newline="") as f:
+                csv.writer(f).writerow(EpochRecord.columns())
+
+    def append(self, record: EpochRecord) -> None:
+        with open(self.path, "a", newline="") as f:
+            row = asdict(record)
+            csv.writer(f).writerow([row[c] for c in EpochRecord.columns()])
+
+
+def read_csv(path: str) -> list[dict[str, float]]:
+    with open(path, newline="") as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]

@@ -1,0 +1,1 @@
+"""MuJoCo simulation node: runs N environments with the newest policy and publishes finished episodes."""

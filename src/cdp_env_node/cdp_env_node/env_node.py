@@ -1,0 +1,174 @@
+"""Env node: runs n_envs copies of a task, acts with the newest PolicyParams, publishes episodes.
+
+Acts uniformly at random until the first policy arrives. A policy tagged with test_epoch >= 0
+triggers test_rollouts deterministic episodes, reported on the test topic. With
+max_policy_lag >= 0 the node runs at most that many batches ahead of the learner's policy
+version (the learner's rate limiter does the rest), so that episodes are never collected with
+an arbitrarily stale policy.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from cdp_core.policy import NumpyActor
+from cdp_core.rollout import RolloutWorker
+from cdp_msgs.msg import Episode, PolicyParams, TestResult
+from cdp_tools.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, fill_episode_msg,
+                               snapshot_from_msg)
+from cdp_tools.nodeutil import BackgroundSpin, declare, shutdown_quietly
+
+
+class EnvNode(Node):
+    def __init__(self):
+        super().__init__("env_node")
+        self.env_id = declare(self, "env_id", "FetchReach-v4",
+                              "Gymnasium id of the task: a Fetch*-v4 or HandManipulate*-v1 id")
+        n_envs = declare(self, "n_envs", 2, "Environments stepped in lockstep; episodes per batch")
+        seed = declare(self, "seed", 0, "Seed of this node's envs (env i gets seed + i) and noise")
+        noise_eps = declare(self, "noise_eps", 0.2,
+                            "Std of Gaussian exploration noise, as a fraction of max action")
+        random_eps = declare(self, "random_eps", 0.3,
+                             "Probability of a uniformly random action per step")
+        self.test_rollouts = declare(self, "test_rollouts", 10,
+                                     "Deterministic test episodes run when a policy asks for a test")
+        self.max_policy_lag = declare(
+            self, "max_policy_lag", 1,
+            "Batches this node may run ahead of the newest policy version (-1: no limit)")
+        self.max_batches = declare(self, "max_batches", 0,
+                                   "Stop after this many batches of n_envs episodes (0: never)")
+        self.min_subscribers = declare(
+            self, "min_subscribers", 2,
+            "Episodes are published only once this many subscribers (replay node and learner) "
+            "have matched, so that none is lost to a late starter")
+        episodes_topic = declare(self, "episodes_topic", "episodes", "Topic for finished episodes")
+        policy_topic = declare(self, "policy_topic", "policy", "Topic of the learner's PolicyParams")
+        test_topic = declare(self, "test_topic", "test_results", "Topic for TestResult reports")
+
+        self.worker = RolloutWorker(self.env_id, n_envs, seed, noise_eps, random_eps)
+        self.test_worker = RolloutWorker(self.env_id, 1, seed + 1_000_003, 0.0, 0.0)
+        self.spec = self.worker.spec
+        self.episode_pub = self.create_publisher(Episode, episodes_topic, EPISODE_QOS)
+        self.test_pub = self.create_publisher(TestResult, test_topic, REPORT_QOS)
+        self.create_subscription(PolicyParams, policy_topic, self.on_policy, POLICY_QOS)
+
+        self.lock = threading.Lock()
+        self.policy_changed = threading.Condition(self.lock)
+        self.actor: NumpyActor | None = None
+        self.version = -1
+        self.pending_tests: list[tuple[int, NumpyActor, int]] = []
+        self.batches = 0          # batches collected since the newest learner (re)start
+        self.sequence = 0
+        self.rejected_policies = 0
+        self.get_logger().info(
+            f"{self.env_id}: {n_envs} envs, T={self.spec.horizon}, publishing on "
+            f"'{episodes_topic}', policy from '{policy_topic}'")
+
+    def on_policy(self, msg: PolicyParams) -> None:
+        try:
+            if msg.env_id != self.env_id:
+                raise ValueError(f"policy for {msg.env_id!r}, this node runs {self.env_id!r}")
+            snapshot = snapshot_from_msg(msg)
+            if snapshot.layer_sizes[0] != self.spec.obs_dim + self.spec.goal_dim or \
+                    snapshot.layer_sizes[-1] != self.spec.action_dim:
+                raise ValueError(f"layer sizes {snapshot.layer_sizes} do not fit the task")
+            actor = NumpyActor(snapshot)
+        except ValueError as err:
+            self.rejected_policies += 1
+            self.get_logger().error(f"rejected PolicyParams version {msg.version}: {err}")
+            return
+        with self.lock:
+            if msg.version < self.version:
+                self.get_logger().warn(
+                    f"policy version went back from {self.version} to {msg.version}: "
+                    "learner restarted; restarting the lag count")
+                self.batches = 0
+            self.actor, self.version = actor, msg.version
+            if msg.test_epoch >= 0:
+                self.pending_tests.append((msg.test_epoch, actor, msg.version))
+            self.policy_changed.notify_all()
+
+    def run(self) -> None:
+        while rclpy.ok():
+            self.run_pending_tests()
+            with self.lock:
+                # Batch b needs policy version >= b - max_policy_lag (version v = v cycles trained).
+                while (self.max_policy_lag >= 0 and self.batches > self.max_policy_lag
+                       and self.version < self.batches - self.max_policy_lag and rclpy.ok()
+                       and not self.pending_tests):
+                    self.policy_changed.wait(timeout=0.5)
+                if self.pending_tests:
+                    continue
+                actor, version = self.actor, self.version
+            batch = self.worker.collect(actor, explore=True)
+            self.wait_for_subscribers()
+            for i in range(self.worker.n_envs):
+                msg = fill_episode_msg(Episode(), self.spec, batch.episode(i), self.get_name(),
+                                       self.sequence, version if actor is not None else -1)
+                self.episode_pub.publish(msg)
+                self.sequence += 1
+            with self.lock:
+                self.batches += 1
+            if self.max_batches and self.sequence >= self.max_batches * self.worker.n_envs:
+                self.get_logger().info(f"published {self.sequence} episodes; max_batches reached")
+                return
+
+    def wait_for_subscribers(self) -> None:
+        logged = False
+        while rclpy.ok() and self.episode_pub.get_subscription_count() < self.min_subscribers:
+            if not logged:
+                self.get_logger().info(
+                    f"waiting for {self.min_subscribers} subscribers of the episodes topic "
+                    f"(have {self.episode_pub.get_subscription_count()})")
+                logged = True
+            time.sleep(0.05)
+
+    def run_pending_tests(self) -> None:
+        with self.lock:
+            tests, self.pending_tests = self.pending_tests, []
+        for epoch, actor, version in tests:
+            if self.test_rollouts <= 0:
+                continue
+            successes, returns = [], []
+            for _ in range(self.test_rollouts):
+                batch = self.test_worker.collect(actor, explore=False)
+                successes.append(batch.final_success[0])
+                returns.append(batch.returns[0])
+            result = TestResult(source=self.get_name(), epoch=epoch, policy_version=version,
+                                episodes=len(successes),
+                                success_rate=float(np.mean(successes)),
+                                mean_return=float(np.mean(returns)))
+            self.test_pub.publish(result)
+            self.get_logger().info(
+                f"epoch {epoch} test: success {result.success_rate:.3f} over {result.episodes}")
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    spin = None
+    try:
+        node = EnvNode()
+        spin = BackgroundSpin(node)
+        node.run()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok():  # a real failure; errors from a publish racing shutdown are not
+            raise
+    finally:
+        if spin is not None:
+            spin.stop()
+        if node is not None:
+            node.worker.close()
+            node.destroy_node()
+        shutdown_quietly()
+
+
+if __name__ == "__main__":
+    main()

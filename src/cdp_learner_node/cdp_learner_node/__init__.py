@@ -1,0 +1,1 @@
+"""Learner node: DDPG+HER training, policy publishing, epoch reports and checkpoints."""

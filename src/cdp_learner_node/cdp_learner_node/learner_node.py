@@ -1,0 +1,349 @@
+"""Learner node: DDPG+HER training with a fixed update-to-data ratio.
+
+Per cycle: wait until the cycle's episodes have arrived (CycleGate), update the normalizers
+from them, run n_batches DDPG updates on batches prefetched from the replay node (the next
+request is in flight while the current batch trains), update the targets, publish the policy.
+Per epoch: ask the env nodes for test rollouts, call RefitDensity, report (console, CSV,
+EpochStats), checkpoint.
+"""
+from __future__ import annotations
+
+import collections
+import math
+import os
+import threading
+import time
+
+import numpy as np
+import rclpy
+import torch
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from cdp_core.ddpg import DDPGAgent, DDPGConfig
+from cdp_core.envs import make_env, spec_of
+from cdp_core.episode import EpisodeRejected
+from cdp_core.her import future_probability, sample_transitions
+from cdp_core.rewards import GoalReward
+from cdp_core.training import CsvLog, CycleGate, EpochRecord
+from cdp_msgs.msg import Episode, EpochStats, PolicyParams, TestResult
+from cdp_msgs.srv import RefitDensity, SampleBatch
+from cdp_tools.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, episode_from_msg,
+                               fill_policy_msg, read_f32)
+from cdp_tools.nodeutil import BackgroundSpin, declare, shutdown_quietly, wait_future
+
+
+class Stopped(Exception):
+    """rclpy was shut down (Ctrl-C or SIGTERM) while the learner waited."""
+
+
+class LearnerNode(Node):
+    def __init__(self):
+        super().__init__("learner_node")
+        d = DDPGConfig()
+        self.env_id = declare(self, "env_id", "FetchReach-v4", "Gymnasium id of the task")
+        self.n_epochs = declare(self, "n_epochs", 50, "Epochs to train (a resumed run counts "
+                                "the epochs already done)")
+        self.n_cycles = declare(self, "n_cycles", 50, "Training cycles per epoch")
+        self.n_batches = declare(self, "n_batches", 40, "DDPG updates per cycle")
+        self.batch_size = declare(self, "batch_size", 256, "Transitions per update; scale it with "
+                                  "the number of workers (baselines: 256 per MPI worker)")
+        self.episodes_per_cycle = declare(
+            self, "episodes_per_cycle", 2,
+            "New episodes each cycle waits for: (env nodes) x (n_envs each)")
+        gamma = declare(self, "gamma", -1.0, "Discount; -1 means 1 - 1/T")
+        self.config = DDPGConfig(
+            hidden_size=declare(self, "hidden_size", d.hidden_size, "Units per hidden layer"),
+            hidden_layers=declare(self, "hidden_layers", d.hidden_layers, "Hidden layers"),
+            actor_lr=declare(self, "actor_lr", d.actor_lr, "Adam learning rate of the actor"),
+            critic_lr=declare(self, "critic_lr", d.critic_lr, "Adam learning rate of the critic"),
+            polyak=declare(self, "polyak", d.polyak, "Target network averaging coefficient"),
+            gamma=None if gamma < 0 else gamma,
+            action_l2=declare(self, "action_l2", d.action_l2, "Weight of the action L2 penalty"),
+            clip_obs=declare(self, "clip_obs", d.clip_obs, "Clip of normalized inputs"),
+            norm_eps=declare(self, "norm_eps", d.norm_eps, "Lower bound of normalizer std"),
+            clip_return=declare(self, "clip_return", d.clip_return,
+                                "Clip critic targets to [-1/(1-gamma), 0]"),
+            seed=declare(self, "seed", 0, "Seed of network initialisation and normalizer HER draws"),
+        )
+        replay_k = declare(self, "replay_k", 4, "HER ratio used when sampling the transitions "
+                           "that update the normalizers (match the replay node's)")
+        replay_strategy = declare(self, "replay_strategy", "future",
+                                  "future or none; as the replay node's")
+        torch.set_num_threads(declare(self, "torch_threads", 1, "Threads of torch's CPU ops"))
+        self.test_episodes = declare(self, "test_episodes", 10,
+                                     "Test episodes (summed over env nodes) behind each epoch's "
+                                     "test success")
+        self.test_timeout_s = declare(self, "test_timeout_s", 120.0,
+                                      "Longest wait for test results at an epoch end")
+        self.stop_success = declare(self, "stop_success", -1.0,
+                                    "Stop after an epoch whose test success reaches this (-1: off)")
+        self.run_dir = os.path.abspath(declare(self, "run_dir", "runs/latest",
+                                               "Folder for the CSV and checkpoints"))
+        resume = declare(self, "resume", False, "Continue from run_dir/checkpoints/latest.pt")
+        self.service_timeout_s = declare(self, "service_timeout_s", 60.0,
+                                         "Longest wait for a replay service answer")
+
+        env = make_env(self.env_id)
+        self.spec = spec_of(env, self.env_id)
+        self.reward_fn = GoalReward.from_env(env)
+        env.close()
+        self.future_p = future_probability(replay_k) if replay_strategy == "future" else 0.0
+        self.rng = np.random.default_rng(self.config.seed)
+        self.agent = DDPGAgent(self.spec, self.config)
+        self.gate = CycleGate(self.episodes_per_cycle)
+
+        self.lock = threading.Lock()
+        self.arrived = threading.Condition(self.lock)
+        self.new_episodes: collections.deque = collections.deque()
+        self.episodes_received = 0
+        self.rejected_episodes = 0
+        self.test_results: dict[int, list[TestResult]] = collections.defaultdict(list)
+
+        self.version = 0
+        self.start_epoch = 0
+        self.totals = {"episodes": 0, "env_steps": 0, "updates": 0, "wall_time_s": 0.0}
+        self.best_success = -1.0
+        self.checkpoint_dir = os.path.join(self.run_dir, "checkpoints")
+        if resume:
+            self.load_checkpoint(os.path.join(self.checkpoint_dir, "latest.pt"))
+        self.csv = CsvLog(os.path.join(self.run_dir, "progress.csv"))
+
+        self.policy_pub = self.create_publisher(PolicyParams, "policy", POLICY_QOS)
+        self.stats_pub = self.create_publisher(EpochStats, "epoch_stats", REPORT_QOS)
+        self.create_subscription(Episode, "episodes", self.on_episode, EPISODE_QOS)
+        self.create_subscription(TestResult, "test_results", self.on_test_result, REPORT_QOS)
+        self.sample_client = self.create_client(SampleBatch, "sample_batch")
+        self.refit_client = self.create_client(RefitDensity, "refit_density")
+        self.pending_batch = None
+        self.get_logger().info(
+            f"{self.env_id}: {self.n_epochs} epochs x {self.n_cycles} cycles x {self.n_batches} "
+            f"batches of {self.batch_size}, {self.episodes_per_cycle} episodes per cycle, "
+            f"gamma {self.agent.gamma:.4f}; results in {self.run_dir}")
+
+    # ---- callbacks (executor thread) -----------------------------------------------------
+
+    def on_episode(self, msg: Episode) -> None:
+        try:
+            episode = episode_from_msg(msg, self.spec)
+        except EpisodeRejected as err:
+            self.rejected_episodes += 1
+            self.get_logger().warn(f"ignored episode {msg.sequence} from {msg.source!r}: {err}")
+            return
+        with self.lock:
+            self.new_episodes.append(episode)
+            self.episodes_received += 1
+            self.arrived.notify_all()
+
+    def on_test_result(self, msg: TestResult) -> None:
+        with self.lock:
+            self.test_results[msg.epoch].append(msg)
+            self.arrived.notify_all()
+
+    # ---- training loop (main thread) -----------------------------------------------------
+
+    def check_running(self) -> None:
+        if not rclpy.ok():
+            raise Stopped()
+
+    def publish_policy(self, test_epoch: int = -1) -> None:
+        self.policy_pub.publish(fill_policy_msg(PolicyParams(), self.agent.snapshot(self.version),
+                                                test_epoch))
+
+    def wait_for_cycle(self, cycles_done: int) -> None:
+        due = self.gate.episodes_due(cycles_done)
+        waited_since = time.monotonic()
+        with self.lock:
+            while self.episodes_received < due:
+                self.check_running()
+                self.arrived.wait(timeout=0.5)
+                if time.monotonic() - waited_since > 30:
+                    self.get_logger().info(
+                        f"waiting for episodes: {self.episodes_received}/{due} arrived "
+                        "(are the env nodes running?)")
+                    waited_since = time.monotonic()
+            episodes = list(self.new_episodes)
+            self.new_episodes.clear()
+        if episodes:
+            self.update_normalizers(episodes)
+            self.totals["episodes"] += len(episodes)
+            self.totals["env_steps"] += len(episodes) * self.spec.horizon
+
+    def update_normalizers(self, episodes) -> None:
+        """As baselines: normalizer statistics from HER-relabelled transitions of new episodes."""
+        o = np.stack([e.observations for e in episodes])
+        ag = np.stack([e.achieved_goals for e in episodes])
+        g = np.stack([e.desired_goals for e in episodes])
+        u = np.stack([e.actions for e in episodes])
+        n = len(episodes) * self.spec.horizon
+        slots = self.rng.integers(0, len(episodes), n)
+        t = self.rng.integers(0, self.spec.horizon, n)
+        tr = sample_transitions(o, ag, g, u, slots, t, self.future_p, self.reward_fn, self.rng)
+        self.agent.update_normalizers(tr["o"], tr["g"])
+
+    def request_batch(self):
+        return self.sample_client.call_async(SampleBatch.Request(batch_size=self.batch_size))
+
+    def next_batch(self):
+        """The prefetched batch; the request for the following one goes out first."""
+        while True:
+            future = self.pending_batch or self.request_batch()
+            self.pending_batch = self.request_batch()
+            if not wait_future(future, self.service_timeout_s):
+                self.check_running()
+                raise RuntimeError(f"no SampleBatch answer within {self.service_timeout_s} s")
+            response = future.result()
+            if response.success:
+                return response
+            # The replay node may not have stored the episodes this learner has already seen.
+            self.get_logger().warn(f"SampleBatch refused: {response.message}; retrying",
+                                   throttle_duration_sec=5.0)
+            self.check_running()
+            time.sleep(0.05)
+
+    def train_cycle(self, sums: dict) -> None:
+        s = self.spec
+        for _ in range(self.n_batches):
+            resp = self.next_batch()
+            n = resp.batch_size
+            weights = read_f32(resp.weights) if len(resp.weights) else None
+            info = self.agent.update(
+                read_f32(resp.o).reshape(n, s.obs_dim), read_f32(resp.g).reshape(n, s.goal_dim),
+                read_f32(resp.u).reshape(n, s.action_dim), read_f32(resp.o2).reshape(n, s.obs_dim),
+                read_f32(resp.r), weights)
+            sums["critic"] += info.critic_loss
+            sums["actor"] += info.actor_loss
+            sums["q"] += info.mean_q
+            sums["n"] += 1
+        self.agent.update_target()
+        self.totals["updates"] += self.n_batches
+
+    def collect_test_results(self, epoch: int) -> tuple[float, int]:
+        deadline = time.monotonic() + self.test_timeout_s
+        with self.lock:
+            while sum(r.episodes for r in self.test_results[epoch]) < self.test_episodes:
+                self.check_running()
+                if time.monotonic() > deadline:
+                    self.get_logger().warn(f"epoch {epoch}: test results incomplete after "
+                                           f"{self.test_timeout_s} s")
+                    break
+                self.arrived.wait(timeout=0.5)
+            results = self.test_results.pop(epoch, [])
+        episodes = sum(r.episodes for r in results)
+        if episodes == 0:
+            return math.nan, 0
+        return sum(r.success_rate * r.episodes for r in results) / episodes, episodes
+
+    def refit(self, epoch: int) -> int:
+        if not self.refit_client.wait_for_service(timeout_sec=self.service_timeout_s):
+            raise RuntimeError("refit_density service not available")
+        future = self.refit_client.call_async(RefitDensity.Request(epoch=epoch))
+        if not wait_future(future, self.service_timeout_s * 10):
+            self.check_running()
+            raise RuntimeError("no RefitDensity answer")
+        response = future.result()
+        if not response.success:
+            self.get_logger().warn(f"RefitDensity failed: {response.message}")
+        return int(response.stored_episodes)
+
+    def run(self) -> None:
+        self.get_logger().info("waiting for the replay node's sample_batch service")
+        while not self.sample_client.wait_for_service(timeout_sec=1.0):
+            self.check_running()
+        self.publish_policy()
+        cycles_done = 0
+        run_start = time.monotonic() - self.totals["wall_time_s"]
+        for epoch in range(self.start_epoch, self.n_epochs):
+            epoch_start = time.monotonic()
+            sums = {"critic": 0.0, "actor": 0.0, "q": 0.0, "n": 0}
+            for _ in range(self.n_cycles):
+                self.wait_for_cycle(cycles_done)
+                self.train_cycle(sums)
+                cycles_done += 1
+                self.version += 1
+                self.publish_policy()
+            self.publish_policy(test_epoch=epoch)
+            success, test_eps = self.collect_test_results(epoch)
+            buffer_episodes = self.refit(epoch)
+            n = max(sums["n"], 1)
+            self.totals["wall_time_s"] = time.monotonic() - run_start
+            record = EpochRecord(
+                epoch=epoch, test_success_rate=success, test_episodes=test_eps,
+                critic_loss=sums["critic"] / n, actor_loss=sums["actor"] / n, mean_q=sums["q"] / n,
+                episodes=self.totals["episodes"], env_steps=self.totals["env_steps"],
+                updates=self.totals["updates"], epoch_time_s=time.monotonic() - epoch_start,
+                wall_time_s=self.totals["wall_time_s"], buffer_episodes=buffer_episodes,
+                policy_version=self.version)
+            self.report(record)
+            self.save_checkpoint(epoch, success)
+            if self.stop_success >= 0 and not math.isnan(success) and success >= self.stop_success:
+                self.get_logger().info(f"test success {success:.3f} >= stop_success; stopping")
+                break
+        self.get_logger().info(f"training finished; results in {self.run_dir}")
+
+    def report(self, record: EpochRecord) -> None:
+        self.get_logger().info(record.progress_line())
+        self.csv.append(record)
+        self.stats_pub.publish(EpochStats(**{c: getattr(record, c) for c in EpochRecord.columns()}))
+
+    # ---- checkpoints -----------------------------------------------------------------
+
+    def save_checkpoint(self, epoch: int, success: float) -> None:
+        os.makedirs(self.checkpoint_dir, exist_ok=True)
+        state = {"agent": self.agent.state_dict(), "epoch": epoch, "version": self.version,
+                 "env_id": self.env_id, "best_success": max(self.best_success, success
+                                                            if not math.isnan(success) else -1.0),
+                 **self.totals}
+        latest = os.path.join(self.checkpoint_dir, "latest.pt")
+        torch.save(state, latest + ".tmp")
+        os.replace(latest + ".tmp", latest)  # a crash mid-save never leaves a torn checkpoint
+        if not math.isnan(success) and success > self.best_success:
+            self.best_success = success
+            torch.save(state, os.path.join(self.checkpoint_dir, "best.pt.tmp"))
+            os.replace(os.path.join(self.checkpoint_dir, "best.pt.tmp"),
+                       os.path.join(self.checkpoint_dir, "best.pt"))
+
+    def load_checkpoint(self, path: str) -> None:
+        if not os.path.exists(path):
+            self.get_logger().info(f"resume: no checkpoint at {path}; starting fresh")
+            return
+        state = torch.load(path, weights_only=True)
+        if state["env_id"] != self.env_id:
+            raise ValueError(f"checkpoint {path} is for {state['env_id']}, not {self.env_id}")
+        self.agent.load_state_dict(state["agent"])
+        self.start_epoch = int(state["epoch"]) + 1
+        self.version = int(state["version"])
+        self.best_success = float(state["best_success"])
+        for key in self.totals:
+            self.totals[key] = type(self.totals[key])(state[key])
+        self.get_logger().info(f"resumed from {path}: epoch {self.start_epoch}, "
+                               f"policy version {self.version}")
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    spin = None
+    code = 0
+    try:
+        node = LearnerNode()
+        spin = BackgroundSpin(node)
+        node.run()
+    except (KeyboardInterrupt, ExternalShutdownException, Stopped):
+        pass
+    except Exception as err:  # reported, then a non-zero exit tells the run script
+        if node is not None:
+            node.get_logger().fatal(f"learner failed: {err!r}")
+        code = 1
+        raise
+    finally:
+        if spin is not None:
+            spin.stop()
+        if node is not None:
+            node.destroy_node()
+        shutdown_quietly()
+    return code
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Replay node: stores episodes and serves HER-relabelled (prioritized) batches."""

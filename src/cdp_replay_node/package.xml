@@ -1,0 +1,18 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>cdp_replay_node</name>
+  <version>0.1.0</version>
+  <description>Replay node: stores episodes and serves HER-relabelled (prioritized) batches.</description>
+  <maintainer email="cdp-team@example.com">CDP team</maintainer>
+  <license>MIT</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>cdp_msgs</exec_depend>
+  <exec_depend>cdp_core</exec_depend>
+  <exec_depend>cdp_tools</exec_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

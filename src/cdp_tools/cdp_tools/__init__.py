@@ -1,0 +1,5 @@
+"""Command-line tools of the CDP stack.
+
+``python -m cdp_tools.ros2cli ...`` is the project's own ``ros2`` command (ros2cli is not
+installable here); see :mod:`cdp_tools.ros2cli`.
+"""

@@ -1,0 +1,98 @@
+"""Conversions between cdp_msgs messages and the core's numpy types, plus the stack's QoS.
+
+Arrays go in and out through the buffer protocol (array.array from the numpy bytes, and
+np.frombuffer on the way back), never element by element.
+"""
+from __future__ import annotations
+
+import array
+
+import numpy as np
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from cdp_core.episode import EpisodeArrays, episode_from_flat
+from cdp_core.policy import PolicySnapshot
+from cdp_core.spec import EpisodeSpec
+
+# Episodes: reliable and deep, so a burst from many envs loses nothing.
+EPISODE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+# Policy: the newest one matters; late-joining env nodes get it at once.
+POLICY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Test results and statistics: small, reliable.
+REPORT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+
+
+def f32(values: np.ndarray) -> array.array:
+    """A float32[] field value from any numeric array (one bulk copy)."""
+    out = array.array("f")
+    out.frombytes(np.ascontiguousarray(values, dtype=np.float32).tobytes())
+    return out
+
+
+def u32(values: np.ndarray) -> array.array:
+    out = array.array("I")
+    out.frombytes(np.ascontiguousarray(values, dtype=np.uint32).tobytes())
+    return out
+
+
+def read_f32(field) -> np.ndarray:
+    """A read-only numpy view of a float32[] field."""
+    return np.frombuffer(field, dtype=np.float32) if len(field) else np.zeros(0, np.float32)
+
+
+def fill_episode_msg(msg, spec: EpisodeSpec, episode: EpisodeArrays, source: str,
+                     sequence: int, policy_version: int):
+    msg.source = source
+    msg.sequence = sequence
+    msg.policy_version = policy_version
+    msg.env_id = spec.env_id
+    msg.horizon = spec.horizon
+    msg.obs_dim, msg.goal_dim, msg.action_dim = spec.obs_dim, spec.goal_dim, spec.action_dim
+    msg.observations = f32(episode.observations)
+    msg.achieved_goals = f32(episode.achieved_goals)
+    msg.desired_goals = f32(episode.desired_goals)
+    msg.actions = f32(episode.actions)
+    msg.is_success = episode.is_success.astype(bool).tolist()
+    return msg
+
+
+def episode_from_msg(msg, spec: EpisodeSpec) -> EpisodeArrays:
+    """Validated EpisodeArrays, or EpisodeRejected with the reason."""
+    return episode_from_flat(
+        spec, env_id=msg.env_id, horizon=msg.horizon, obs_dim=msg.obs_dim,
+        goal_dim=msg.goal_dim, action_dim=msg.action_dim,
+        observations=read_f32(msg.observations), achieved_goals=read_f32(msg.achieved_goals),
+        desired_goals=read_f32(msg.desired_goals), actions=read_f32(msg.actions),
+        is_success=list(msg.is_success))
+
+
+def fill_policy_msg(msg, snapshot: PolicySnapshot, test_epoch: int = -1):
+    msg.version = int(snapshot.version)
+    msg.env_id = snapshot.env_id
+    msg.test_epoch = int(test_epoch)
+    msg.layer_sizes = u32(np.asarray(snapshot.layer_sizes))
+    msg.weights = f32(snapshot.weights)
+    msg.obs_mean, msg.obs_std = f32(snapshot.obs_mean), f32(snapshot.obs_std)
+    msg.goal_mean, msg.goal_std = f32(snapshot.goal_mean), f32(snapshot.goal_std)
+    msg.clip_obs = float(snapshot.clip_obs)
+    msg.max_action = float(snapshot.max_action)
+    return msg
+
+
+def snapshot_from_msg(msg) -> PolicySnapshot:
+    """A validated PolicySnapshot (ValueError with the reason otherwise)."""
+    snapshot = PolicySnapshot(
+        version=int(msg.version), env_id=msg.env_id,
+        layer_sizes=[int(x) for x in msg.layer_sizes],
+        weights=read_f32(msg.weights).copy(),
+        obs_mean=read_f32(msg.obs_mean).copy(), obs_std=read_f32(msg.obs_std).copy(),
+        goal_mean=read_f32(msg.goal_mean).copy(), goal_std=read_f32(msg.goal_std).copy(),
+        clip_obs=float(msg.clip_obs), max_action=float(msg.max_action))
+    snapshot.validate()
+    return snapshot

@@ -1,0 +1,52 @@
+"""Small helpers shared by the stack's nodes: described parameters, future waiting, clean spin."""
+from __future__ import annotations
+
+import threading
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+
+def declare(node, name: str, default, description: str, read_only: bool = True):
+    """Declare a parameter with a description and return its value."""
+    node.declare_parameter(name, default,
+                           ParameterDescriptor(description=description, read_only=read_only))
+    return node.get_parameter(name).value
+
+
+def wait_future(future, timeout_s: float | None) -> bool:
+    """Block the calling (non-executor) thread until an rclpy future is done."""
+    done = threading.Event()
+    future.add_done_callback(lambda _: done.set())
+    if future.done():
+        return True
+    return done.wait(timeout_s)
+
+
+class BackgroundSpin:
+    """Spins a node in a daemon thread so the main thread can run a blocking loop."""
+
+    def __init__(self, node):
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self):
+        try:
+            self.executor.spin()
+        except (ExternalShutdownException, KeyboardInterrupt):
+            pass
+
+    def stop(self):
+        self.executor.shutdown(timeout_sec=1.0)
+        self.thread.join(timeout=2.0)
+
+
+def shutdown_quietly():
+    try:
+        if rclpy.ok():
+            rclpy.shutdown()
+    except Exception:  # already shut down by a signal
+        pass

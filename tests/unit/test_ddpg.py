@@ -1,0 +1,218 @@
+"""DDPGAgent: snapshot packing, learning, target clipping, polyak, weights, checkpoints."""
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+import torch
+
+from cdp_core.ddpg import DDPGAgent, DDPGConfig, UpdateInfo
+from cdp_core.policy import NumpyActor, flat_weight_count
+from cdp_core.spec import EpisodeSpec
+
+torch.set_num_threads(1)
+
+SPEC = EpisodeSpec(env_id="FetchPush-v4", horizon=50, obs_dim=25, goal_dim=3, action_dim=4)
+
+
+def small_config(**kw) -> DDPGConfig:
+    base = dict(hidden_size=32, hidden_layers=2, seed=0)
+    base.update(kw)
+    return DDPGConfig(**base)
+
+
+def batch(rng: np.random.Generator, n: int, spec: EpisodeSpec = SPEC, max_action: float = 1.0):
+    o = (rng.normal(size=(n, spec.obs_dim)) * 2 + 1).astype(np.float32)
+    g = (rng.normal(size=(n, spec.goal_dim)) * 0.5 - 1).astype(np.float32)
+    u = rng.uniform(-max_action, max_action, (n, spec.action_dim)).astype(np.float32)
+    o2 = (o + 0.1 * rng.normal(size=o.shape)).astype(np.float32)
+    r = -(rng.random(n) < 0.7).astype(np.float32)
+    return o, g, u, o2, r
+
+
+def fitted_agent(config: DDPGConfig, steps: int = 3) -> tuple[DDPGAgent, np.random.Generator]:
+    """An agent with non-trivial normalizer stats and a few updates applied."""
+    rng = np.random.default_rng(0)
+    agent = DDPGAgent(SPEC, config)
+    o, g, u, o2, r = batch(rng, 64, max_action=config.max_action)
+    agent.update_normalizers(o * 3 + 2, g * 5 - 1)
+    for _ in range(steps):
+        agent.update(o, g, u, o2, r)
+        agent.update_target()
+    return agent, rng
+
+
+def test_gamma_default_and_override() -> None:
+    assert DDPGAgent(SPEC, small_config()).gamma == pytest.approx(0.98)
+    assert DDPGAgent(SPEC, small_config(gamma=0.9)).gamma == 0.9
+
+
+def test_same_seed_same_init() -> None:
+    a, b = DDPGAgent(SPEC, small_config(seed=3)), DDPGAgent(SPEC, small_config(seed=3))
+    c = DDPGAgent(SPEC, small_config(seed=4))
+    np.testing.assert_array_equal(a.snapshot(0).weights, b.snapshot(0).weights)
+    assert not np.array_equal(a.snapshot(0).weights, c.snapshot(0).weights)
+
+
+def test_snapshot_matches_torch_actor() -> None:
+    agent, rng = fitted_agent(DDPGConfig(seed=1, max_action=2.0))  # full-size actor
+    snap = agent.snapshot(7)
+    snap.validate()
+    assert snap.version == 7 and snap.env_id == SPEC.env_id
+    assert snap.layer_sizes == [28, 256, 256, 256, 4]
+    assert snap.weights.dtype == np.float32 and len(snap.weights) == flat_weight_count(snap.layer_sizes)
+    assert not np.allclose(snap.obs_mean, 0) and not np.allclose(snap.obs_std, 1)
+    actor = NumpyActor(snap)
+    o, g, *_ = batch(rng, 100)
+    o = o * 3 + 2  # in the range the normalizer saw, plus some out of the clip range
+    g = g * 5 - 1
+    o[:5] *= 50
+    expected = agent.act(o, g)
+    got = actor.act(o, g)
+    assert np.abs(expected).max() > 0.1  # a live policy, not all zeros
+    np.testing.assert_allclose(got, expected, atol=1e-5)
+    np.testing.assert_allclose(actor.act(o[0], g[0]), agent.act(o[0], g[0]), atol=1e-5)
+
+
+def test_snapshot_is_a_copy() -> None:
+    agent, rng = fitted_agent(small_config())
+    snap = agent.snapshot(1)
+    w = snap.weights.copy()
+    agent.update(*batch(rng, 32))
+    np.testing.assert_array_equal(snap.weights, w)
+
+
+def test_critic_fits_fixed_batch() -> None:
+    # gamma = 0: the target is the reward itself, so Q must regress onto r on a fixed batch.
+    agent = DDPGAgent(SPEC, small_config(gamma=0.0, critic_lr=3e-3))
+    rng = np.random.default_rng(1)
+    o, g, u, o2, r = batch(rng, 128)
+    agent.update_normalizers(o, g)
+    infos = [agent.update(o, g, u, o2, r) for _ in range(200)]
+    assert isinstance(infos[-1], UpdateInfo)
+    assert infos[0].critic_loss > 0.1
+    assert infos[-1].critic_loss < 1e-3 * infos[0].critic_loss
+    np.testing.assert_allclose(agent.q_value(o, g, u), r, atol=0.05)
+    assert infos[-1].td_errors.shape == (128,) and infos[-1].td_errors.dtype == np.float32
+
+
+def test_critic_bootstraps_towards_fixed_point() -> None:
+    # Constant reward -1 and fresh batches: Q -> -1/(1-gamma) = -2 by bootstrapping alone.
+    agent = DDPGAgent(SPEC, small_config(gamma=0.5, polyak=0.5, critic_lr=3e-3))
+    rng = np.random.default_rng(1)
+    agent.update_normalizers(*batch(rng, 1024)[:2])
+    o, g, u, _, _ = batch(rng, 500)
+    assert abs(agent.q_value(o, g, u).mean()) < 0.5  # starts near 0, far from -2
+    r = -np.ones(256, np.float32)
+    for _ in range(300):
+        bo, bg, bu, bo2, _ = batch(rng, 256)
+        info = agent.update(bo, bg, bu, bo2, r)
+        agent.update_target()
+    q = agent.q_value(o, g, u)
+    assert q.mean() == pytest.approx(-2.0, abs=0.15)
+    assert np.median(np.abs(q + 2.0)) < 0.3
+    assert info.mean_q == pytest.approx(-2.0, abs=0.2)
+
+
+def test_td_errors_match_targets_and_q() -> None:
+    agent, rng = fitted_agent(small_config())
+    o, g, u, o2, r = batch(rng, 16)
+    y = agent.compute_targets(o2, g, r)
+    q = agent.q_value(o, g, u)
+    info = agent.update(o, g, u, o2, r.reshape(-1, 1))  # (n, 1) rewards accepted too
+    np.testing.assert_allclose(info.td_errors, np.abs(y - q), atol=1e-6)
+    np.testing.assert_allclose(info.critic_loss, np.mean((y - q) ** 2), rtol=1e-5)
+    assert info.mean_q == pytest.approx(float(q.mean()), abs=1e-6)
+
+
+def test_target_clipping() -> None:
+    agent = DDPGAgent(SPEC, small_config(gamma=0.9))
+    rng = np.random.default_rng(2)
+    o, g, _, o2, _ = batch(rng, 200)
+    # Rewards far outside [-1, 0] push the raw target past both bounds.
+    r = rng.uniform(-30, 5, 200).astype(np.float32)
+    y = agent.compute_targets(o2, g, r)
+    assert y.max() <= 0.0 and y.min() >= -10.0
+    assert np.isclose(y, 0.0).any() and np.isclose(y, -10.0).any()
+    unclipped = DDPGAgent(SPEC, small_config(gamma=0.9, clip_return=False))
+    y_raw = unclipped.compute_targets(o2, g, r)
+    assert y_raw.max() > 0.0 and y_raw.min() < -10.0
+    np.testing.assert_allclose(y, np.clip(y_raw, -10.0, 0.0), atol=1e-6)  # same init (seed)
+
+
+def test_polyak_update() -> None:
+    agent, rng = fitted_agent(small_config(polyak=0.8), steps=0)
+    agent.update(*batch(rng, 32))  # main != target now
+    pairs = [(agent.actor, agent.actor_target), (agent.critic, agent.critic_target)]
+    old = [[p.detach().clone() for p in t.parameters()] for _, t in pairs]
+    main = [[p.detach().clone() for p in m.parameters()] for m, _ in pairs]
+    assert any(not torch.equal(a, b) for a, b in zip(old[0], main[0]))
+    agent.update_target()
+    for (_, target), olds, mains in zip(pairs, old, main):
+        for p, p_old, p_main in zip(target.parameters(), olds, mains):
+            torch.testing.assert_close(p, 0.8 * p_old + 0.2 * p_main, rtol=0, atol=1e-7)
+
+
+def test_weighted_loss_selects_one_transition() -> None:
+    o, g, u, o2, r = batch(np.random.default_rng(3), 8)
+    w = np.zeros(8, np.float32)
+    w[5] = 8.0  # mean over 8 with weight 8 on one == that transition's squared error
+    a = DDPGAgent(SPEC, small_config())
+    b = DDPGAgent(SPEC, small_config())
+    for agent in (a, b):
+        agent.update_normalizers(o, g)
+    info_w = a.update(o, g, u, o2, r, weights=w)
+    info_1 = b.update(o[5:6], g[5:6], u[5:6], o2[5:6], r[5:6])
+    assert info_w.critic_loss == pytest.approx(info_1.critic_loss, rel=1e-5)
+    assert info_w.critic_loss > 1e-4
+    # Same critic gradient, so the same critic afterwards.
+    for pa, pb in zip(a.critic.parameters(), b.critic.parameters()):
+        torch.testing.assert_close(pa, pb, rtol=1e-5, atol=1e-6)
+
+
+def test_bad_shapes_rejected() -> None:
+    agent = DDPGAgent(SPEC, small_config())
+    o, g, u, o2, r = batch(np.random.default_rng(4), 8)
+    with pytest.raises(ValueError):
+        agent.update(o, g, u[:, :3], o2, r)
+    with pytest.raises(ValueError):
+        agent.update(o, g, u, o2, r[:5])
+    with pytest.raises(ValueError):
+        agent.update(o, g, u, o2, r, weights=np.ones(3, np.float32))
+
+
+def test_checkpoint_round_trip_weights_only() -> None:
+    agent, rng = fitted_agent(small_config(), steps=5)
+    buf = io.BytesIO()
+    torch.save(agent.state_dict(), buf)
+    buf.seek(0)
+    state = torch.load(buf, weights_only=True)
+    fresh = DDPGAgent(SPEC, small_config(seed=123))
+    o, g, u, o2, r = batch(rng, 50)
+    assert not np.allclose(fresh.act(o, g), agent.act(o, g))
+    fresh.load_state_dict(state)
+    np.testing.assert_array_equal(fresh.act(o, g), agent.act(o, g))
+    np.testing.assert_array_equal(fresh.q_value(o, g, u), agent.q_value(o, g, u))
+    np.testing.assert_array_equal(fresh.compute_targets(o2, g, r), agent.compute_targets(o2, g, r))
+    np.testing.assert_array_equal(fresh.obs_normalizer.std, agent.obs_normalizer.std)
+    # Optimizer state restored too: the next update is identical.
+    ia, ib = agent.update(o, g, u, o2, r), fresh.update(o, g, u, o2, r)
+    assert ia.critic_loss == ib.critic_loss and ia.actor_loss == ib.actor_loss
+    np.testing.assert_array_equal(fresh.act(o, g), agent.act(o, g))
+
+
+def test_checkpoint_dimension_mismatch() -> None:
+    state = DDPGAgent(SPEC, small_config()).state_dict()
+    other = EpisodeSpec(env_id="x", horizon=50, obs_dim=10, goal_dim=3, action_dim=4)
+    with pytest.raises(ValueError):
+        DDPGAgent(other, small_config()).load_state_dict(state)
+
+
+def test_actor_loss_value() -> None:
+    agent, rng = fitted_agent(small_config(max_action=2.0, action_l2=0.5))
+    o, g, u, o2, r = batch(rng, 32, max_action=2.0)
+    pi = agent.act(o, g)
+    expected = -agent.q_value(o, g, pi).mean() + 0.5 * np.mean((pi / 2.0) ** 2)
+    info = agent.update(o, g, u, o2, r)
+    assert info.actor_loss == pytest.approx(float(expected), rel=1e-5, abs=1e-6)
