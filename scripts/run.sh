@@ -63,11 +63,13 @@ start_node() {  # node name
   ros2 run "$pkg" "$exe" --ros-args -r "__node:=$node" \
     --params-file "$RUN_DIR/params/$node.yaml" > "$RUN_DIR/logs/$node.log" 2>&1 &
   PIDS[$node]=$!
+  echo "$node $!" >> "$RUN_DIR/pids"
 }
 
 echo "[run] config $CONFIG"
 echo "[run] results in $RUN_DIR (progress.csv, checkpoints/, logs/)"
 echo "[run] ROS_DOMAIN_ID=$ROS_DOMAIN_ID, discovery $ROS_AUTOMATIC_DISCOVERY_RANGE"
+: > "$RUN_DIR/pids"
 for node in "${NODES[@]}"; do start_node "$node"; done
 echo "[run] started ${NODES[*]}; following logs/learner_node.log"
 tail -n +1 -F "$RUN_DIR/logs/learner_node.log" 2>/dev/null | grep --line-buffered -E "epoch|finished|failed|waiting|resumed|Error" &

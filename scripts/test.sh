@@ -1,0 +1,12 @@
+#!/usr/bin/env bash
+# Run the test suite (unit + integration), bootstrapping the set-up on first use.
+#   scripts/test.sh [pytest args...]
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+"$ROOT/scripts/setup.sh"
+set +u
+# shellcheck disable=SC1091
+source "$ROOT/scripts/env.sh"
+set -u
+cd "$ROOT"
+exec python -m pytest "$@"

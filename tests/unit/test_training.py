@@ -1,0 +1,30 @@
+import math
+
+import pytest
+
+from cdp_core.training import CsvLog, CycleGate, EpochRecord, read_csv
+
+
+def test_cycle_gate_keeps_the_update_to_data_ratio():
+    gate = CycleGate(episodes_per_cycle=16)
+    assert not gate.ready(0, 15) and gate.ready(0, 16)
+    assert not gate.ready(3, 63) and gate.ready(3, 64)
+    with pytest.raises(ValueError):
+        CycleGate(0)
+
+
+def record(epoch, success):
+    return EpochRecord(epoch=epoch, test_success_rate=success, test_episodes=10, critic_loss=0.1,
+                       actor_loss=0.2, mean_q=-3.0, episodes=32 * (epoch + 1),
+                       env_steps=1600 * (epoch + 1), updates=40, epoch_time_s=1.5,
+                       wall_time_s=1.5 * (epoch + 1), buffer_episodes=32, policy_version=50)
+
+
+def test_csv_appends_and_resumes(tmp_path):
+    path = str(tmp_path / "run" / "progress.csv")
+    CsvLog(path).append(record(0, 0.5))
+    CsvLog(path).append(record(1, math.nan))  # a resumed run appends without a second header
+    rows = read_csv(path)
+    assert [r["epoch"] for r in rows] == [0, 1]
+    assert rows[0]["test_success_rate"] == 0.5 and math.isnan(rows[1]["test_success_rate"])
+    assert "n/a" in record(1, math.nan).progress_line()
