@@ -27,4 +27,4 @@ learner_node:
     n_batches: 40
     batch_size: 2048
     test_episodes: 10
-    torch_threads: 2
+    torch_threads: 1            # 2 threads oversubscribe 2 cores shared with env nodes: 10x slower

@@ -51,7 +51,7 @@ stop_all() {
   done
   for pid in "${PIDS[@]}"; do kill -KILL "$pid" 2>/dev/null || true; done
 }
-trap 'echo "[run] interrupted; stopping all nodes" >&2; stop_all; exit 130' INT TERM
+trap 'echo "[run] interrupted; stopping all nodes" >&2; stop_all; [[ -n "${TAIL:-}" ]] && kill "$TAIL" 2>/dev/null; exit 130' INT TERM
 
 start_node() {  # node name
   local node="$1" pkg exe

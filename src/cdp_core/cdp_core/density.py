@@ -121,6 +121,9 @@ class TrajectoryDensityModel:
         self.config = config if config is not None else DensityConfig()
         self._model: BayesianGaussianMixture | None = None
         self._dim: int | None = None
+        # One generator for all fits: successive refits subsample different slots,
+        # yet the sequence is reproducible from random_state.
+        self._subsample_rng = np.random.default_rng(self.config.random_state)
 
     @property
     def is_fitted(self) -> bool:
@@ -147,8 +150,7 @@ class TrajectoryDensityModel:
             )
         start = time.perf_counter()
         if cfg.max_fit_samples and n > cfg.max_fit_samples:
-            rng = np.random.default_rng(cfg.random_state)
-            x = x[rng.choice(n, size=cfg.max_fit_samples, replace=False)]
+            x = x[self._subsample_rng.choice(n, size=cfg.max_fit_samples, replace=False)]
         model = BayesianGaussianMixture(
             n_components=cfg.n_components,
             weight_concentration_prior_type=cfg.weight_concentration_prior_type,

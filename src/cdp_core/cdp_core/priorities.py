@@ -88,7 +88,7 @@ class SamplingSnapshot:
         probs: (size,) read-only probability of each slot (probs[slot]).
         slots: Read-only slots with positive probability, or None for uniform.
         cdf: Read-only cumulative weights over `slots` (cdf[-1] = total), or None.
-        prioritized: False while no density model exists (uniform sampling).
+        prioritized: False for uniform sampling (no density model / no valued slot).
     """
 
     size: int
@@ -131,8 +131,8 @@ class RankPrioritizer:
       * `assign(slots, comp)` for episodes stored between refits, scored by the current
         model: values are written and the snapshot is marked dirty; it is rebuilt once,
         lazily, on the next `sample` / `snapshot` / `flush`. A rebuild re-ranks all
-        slots (O(N log N), about 1-2 ms at N = 20k), so a burst of episodes costs one
-        rebuild instead of one per episode, and samplers never see a stale size.
+        slots (O(N log N), about 3 ms at N = 20k here), so a burst of episodes costs
+        one rebuild instead of one each, and the next draw already covers them.
       * A filled slot without a value under the current model (stored after the refit
         but never assigned) gets the mean weight of the valued slots, i.e. is treated
         as average rather than starved or favoured.
@@ -263,7 +263,9 @@ class RankPrioritizer:
             raise ValueError(f"complementary shape {c.shape} != slots shape {s.shape}")
         if s.size and (s.min() < 0 or s.max() >= self.capacity):
             raise ValueError(f"slots must be in [0, {self.capacity})")
-        if np.unique(s).size != s.size:
+        seen = np.zeros(self.capacity, dtype=bool)
+        seen[s] = True  # O(N + capacity): cheaper than sorting for a duplicate check
+        if np.count_nonzero(seen) != s.size:
             raise ValueError("slots contain duplicates")
         if not np.isfinite(c).all():
             raise ValueError("complementary contains NaN or inf")
@@ -293,12 +295,11 @@ class RankPrioritizer:
     def _build(self) -> SamplingSnapshot:
         size = self._size
         if size == 0:
-            empty = _frozen(np.zeros(0))
-            return SamplingSnapshot(0, empty, None, None, self._prioritized)
+            return SamplingSnapshot(0, _frozen(np.zeros(0)), None, None, False)
         valued = np.flatnonzero(self._valued[:size])
         if not self._prioritized or valued.size == 0:
             probs = _frozen(np.full(size, 1.0 / size))
-            return SamplingSnapshot(size, probs, None, None, self._prioritized)
+            return SamplingSnapshot(size, probs, None, None, False)
         p_valued = rank_probabilities(
             self._comp[valued], self.exponent, tiebreak=self._tie[valued]
         )

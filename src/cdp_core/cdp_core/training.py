@@ -43,6 +43,9 @@ class EpochRecord:
     wall_time_s: float
     buffer_episodes: int
     policy_version: int
+    wait_episodes_s: float = 0.0  # time the rate limiter waited for env nodes this epoch
+    wait_batches_s: float = 0.0   # time spent waiting for SampleBatch answers this epoch
+    train_s: float = 0.0          # time in DDPG updates this epoch
 
     @classmethod
     def columns(cls) -> list[str]:
@@ -53,7 +56,9 @@ class EpochRecord:
         return (f"epoch {self.epoch:4d} | test success {success} ({self.test_episodes} eps) | "
                 f"critic {self.critic_loss:.4f} actor {self.actor_loss:.4f} Q {self.mean_q:.2f} | "
                 f"episodes {self.episodes} steps {self.env_steps} updates {self.updates} | "
-                f"{self.epoch_time_s:.1f} s/epoch, {self.wall_time_s:.0f} s total")
+                f"{self.epoch_time_s:.1f} s/epoch (train {self.train_s:.1f}, wait episodes "
+                f"{self.wait_episodes_s:.1f}, wait batches {self.wait_batches_s:.1f}), "
+                f"{self.wall_time_s:.0f} s total")
 
 
 class CsvLog:

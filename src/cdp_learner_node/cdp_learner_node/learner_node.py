@@ -150,9 +150,9 @@ class LearnerNode(Node):
         self.policy_pub.publish(fill_policy_msg(PolicyParams(), self.agent.snapshot(self.version),
                                                 test_epoch))
 
-    def wait_for_cycle(self, cycles_done: int) -> None:
+    def wait_for_cycle(self, cycles_done: int, times: dict) -> None:
         due = self.gate.episodes_due(cycles_done)
-        waited_since = time.monotonic()
+        waited_since = start = time.monotonic()
         with self.lock:
             while self.episodes_received < due:
                 self.check_running()
@@ -164,6 +164,7 @@ class LearnerNode(Node):
                     waited_since = time.monotonic()
             episodes = list(self.new_episodes)
             self.new_episodes.clear()
+        times["wait_episodes_s"] += time.monotonic() - start
         if episodes:
             self.update_normalizers(episodes)
             self.totals["episodes"] += len(episodes)
@@ -184,8 +185,15 @@ class LearnerNode(Node):
     def request_batch(self):
         return self.sample_client.call_async(SampleBatch.Request(batch_size=self.batch_size))
 
-    def next_batch(self):
+    def next_batch(self, times: dict):
         """The prefetched batch; the request for the following one goes out first."""
+        start = time.monotonic()
+        try:
+            return self._next_batch()
+        finally:
+            times["wait_batches_s"] += time.monotonic() - start
+
+    def _next_batch(self):
         while True:
             future = self.pending_batch or self.request_batch()
             self.pending_batch = self.request_batch()
@@ -201,10 +209,11 @@ class LearnerNode(Node):
             self.check_running()
             time.sleep(0.05)
 
-    def train_cycle(self, sums: dict) -> None:
+    def train_cycle(self, sums: dict, times: dict) -> None:
         s = self.spec
         for _ in range(self.n_batches):
-            resp = self.next_batch()
+            resp = self.next_batch(times)
+            start = time.monotonic()
             n = resp.batch_size
             weights = read_f32(resp.weights) if len(resp.weights) else None
             info = self.agent.update(
@@ -215,6 +224,7 @@ class LearnerNode(Node):
             sums["actor"] += info.actor_loss
             sums["q"] += info.mean_q
             sums["n"] += 1
+            times["train_s"] += time.monotonic() - start
         self.agent.update_target()
         self.totals["updates"] += self.n_batches
 
@@ -256,12 +266,18 @@ class LearnerNode(Node):
         for epoch in range(self.start_epoch, self.n_epochs):
             epoch_start = time.monotonic()
             sums = {"critic": 0.0, "actor": 0.0, "q": 0.0, "n": 0}
-            for _ in range(self.n_cycles):
-                self.wait_for_cycle(cycles_done)
-                self.train_cycle(sums)
+            times = {"wait_episodes_s": 0.0, "wait_batches_s": 0.0, "train_s": 0.0}
+            for cycle in range(self.n_cycles):
+                self.wait_for_cycle(cycles_done, times)
+                self.train_cycle(sums, times)
                 cycles_done += 1
                 self.version += 1
                 self.publish_policy()
+                if (cycle + 1) % max(1, self.n_cycles // 5) == 0 and cycle + 1 < self.n_cycles:
+                    self.get_logger().info(
+                        f"epoch {epoch} cycle {cycle + 1}/{self.n_cycles}: "
+                        f"{time.monotonic() - epoch_start:.0f} s, train {times['train_s']:.0f} s, "
+                        f"waiting for episodes {times['wait_episodes_s']:.0f} s")
             self.publish_policy(test_epoch=epoch)
             success, test_eps = self.collect_test_results(epoch)
             buffer_episodes = self.refit(epoch)
@@ -273,7 +289,7 @@ class LearnerNode(Node):
                 episodes=self.totals["episodes"], env_steps=self.totals["env_steps"],
                 updates=self.totals["updates"], epoch_time_s=time.monotonic() - epoch_start,
                 wall_time_s=self.totals["wall_time_s"], buffer_episodes=buffer_episodes,
-                policy_version=self.version)
+                policy_version=self.version, **times)
             self.report(record)
             self.save_checkpoint(epoch, success)
             if self.stop_success >= 0 and not math.isnan(success) and success >= self.stop_success:

@@ -22,3 +22,8 @@ float64 wall_time_s
 uint64 buffer_episodes
 # Policy version at the end of this epoch.
 int64 policy_version
+# Where this epoch's time went: waiting for the cycle's episodes (rate limiter), waiting for
+# SampleBatch answers, and DDPG updates.
+float64 wait_episodes_s
+float64 wait_batches_s
+float64 train_s
