@@ -10,9 +10,10 @@ export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 # More, faster initial discovery announcements and a larger shared-memory segment.
 export FASTRTPS_DEFAULT_PROFILES_FILE="${FASTRTPS_DEFAULT_PROFILES_FILE:-$_cdp_root/config/fastdds.xml}"
 export PATH="$_cdp_root/.venv/bin:$PATH"
-if [[ -f "$_cdp_root/install/setup.bash" ]]; then
+_cdp_install="$_cdp_root/${CDP_INSTALL_BASE:-install}"
+if [[ -f "$_cdp_install/setup.bash" ]]; then
   # shellcheck disable=SC1091
-  source "$_cdp_root/install/setup.bash"
+  source "$_cdp_install/setup.bash"
 fi
 # The venv holds the ROS wheels' share/ (std_msgs, ...): ament_index must see it.
 case ":${AMENT_PREFIX_PATH:-}:" in
@@ -21,4 +22,4 @@ case ":${AMENT_PREFIX_PATH:-}:" in
 esac
 # Core (ROS-free) modules importable from the source tree as well as from install/.
 export PYTHONUNBUFFERED=1
-unset _cdp_root
+unset _cdp_root _cdp_install

@@ -34,20 +34,24 @@ if [[ ! -f "$VENV/.cdp-cmake-fixed" ]]; then
 fi
 
 # 3. colcon build of src/ (skipped when no file under src/ changed since the last build).
+# CDP_INSTALL_BASE (default install) lets a developer build beside a running training run.
+INSTALL="${CDP_INSTALL_BASE:-install}"
+BUILD="build${CDP_INSTALL_BASE:+-$CDP_INSTALL_BASE}"
 src_hash="$( (find src -type f -not -path '*/__pycache__/*' -print0 | sort -z | xargs -0 sha256sum) | sha256sum | cut -c1-16)"
-if [[ $FORCE == 1 || ! -f install/setup.bash || "$(cat install/.cdp-src 2>/dev/null)" != "$src_hash" ]]; then
+if [[ $FORCE == 1 || ! -f "$INSTALL/setup.bash" || "$(cat "$INSTALL/.cdp-src" 2>/dev/null)" != "$src_hash" ]]; then
   log "colcon build of src/"
-  mkdir -p build
+  mkdir -p "$BUILD"
   (
     export PATH="$VENV/bin:$PATH"
     export AMENT_PREFIX_PATH="$VENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
     export CMAKE_PREFIX_PATH="$VENV${CMAKE_PREFIX_PATH:+:$CMAKE_PREFIX_PATH}"
-    "$VENV/bin/colcon" --log-base build/log build --base-paths src \
+    "$VENV/bin/colcon" --log-base "$BUILD/log" build --base-paths src \
+      --build-base "$BUILD" --install-base "$INSTALL" \
       --cmake-args -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF \
-      > build/colcon.log 2>&1 \
-      || { mkdir -p build; tail -40 build/colcon.log >&2; log "colcon build failed; full log: build/colcon.log"; exit 1; }
+      > "$BUILD/colcon.log" 2>&1 \
+      || { tail -40 "$BUILD/colcon.log" >&2; log "colcon build failed; full log: $BUILD/colcon.log"; exit 1; }
   )
-  echo "$src_hash" > install/.cdp-src
+  echo "$src_hash" > "$INSTALL/.cdp-src"
 fi
 
 # 4. A `ros2` command in the venv, unless a real ros2cli is installed.

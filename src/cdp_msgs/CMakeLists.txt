@@ -10,8 +10,10 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/TestResult.msg"
   "msg/EpochStats.msg"
   "msg/ReplayStats.msg"
+  "msg/DensityStats.msg"
   "srv/SampleBatch.srv"
   "srv/RefitDensity.srv"
+  "srv/UpdatePriorities.srv"
 )
 
 ament_export_dependencies(rosidl_default_runtime)

@@ -7,11 +7,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .buffer import EpisodeBuffer
+from .density import DensityConfig, TrajectoryDensityModel, complementary_density, log_sum_density
 from .episode import EpisodeArrays
 from .her import RewardFn, future_probability, sample_transitions, sample_uniform
+from .priorities import RankPrioritizer
 from .spec import EpisodeSpec
+from .sumtree import PrioritizedTransitionSampler
 
-REPLAY_METHODS = ("uniform",)
+# uniform: DDPG+HER; cdp: + Curiosity-Driven Prioritization; per: + Prioritized Experience Replay.
+REPLAY_METHODS = ("uniform", "cdp", "per")
 REPLAY_STRATEGIES = ("future", "none")
 
 
@@ -29,6 +33,15 @@ class ReplayConfig:
     capacity_transitions: int = 1_000_000  # buffer size in transitions (whole episodes kept)
     max_batch_size: int = 65_536          # larger requests are refused
     seed: int = 0
+    # CDP: the V-GMM settings and the rank exponent (1 = the paper: p proportional to rank).
+    density: DensityConfig = field(default_factory=DensityConfig)
+    rank_exponent: float = 1.0
+    # PER (Schaul et al. 2016, proportional): priority (|TD| + eps)^alpha, importance
+    # weights with beta annealed from per_beta0 to 1 over per_beta_steps sampled batches.
+    per_alpha: float = 0.6
+    per_beta0: float = 0.4
+    per_beta_steps: int = 100_000
+    per_eps: float = 1e-6
 
 
 @dataclass
@@ -40,6 +53,13 @@ class RefitReport:
     converged: bool = False
     effective_components: int = 0
     fit_samples: int = 0
+    lower_bound: float = 0.0
+    log_density_min: float = 0.0
+    log_density_mean: float = 0.0
+    log_density_max: float = 0.0
+    max_probability: float = 0.0
+    effective_trajectories: float = 0.0
+    fitted: bool = False
     message: str = ""
 
 
@@ -53,7 +73,7 @@ class Batch:
     slots: np.ndarray
     t: np.ndarray
     weights: np.ndarray | None = None  # None: every importance weight is 1
-    extras: dict = field(default_factory=dict)
+    complementary: np.ndarray | None = None  # CDP: complementary density per transition
 
 
 class ReplayMemory:
@@ -78,11 +98,36 @@ class ReplayMemory:
                          if config.replay_strategy == "future" else 0.0)
         self.rng = np.random.default_rng(config.seed)
         self.lock = threading.Lock()
+        self.refit_lock = threading.Lock()  # one refit at a time
         self.batches_served = 0
+        capacity = self.buffer.capacity
+        self.method = config.replay_method
+        if self.method == "cdp":
+            self.density = TrajectoryDensityModel(config.density)
+            self.prioritizer = RankPrioritizer(capacity, config.rank_exponent)
+            self.complementary = np.full(capacity, np.nan, np.float32)
+            self.log_normalizer: float | None = None
+        if self.method == "per":
+            self.per = PrioritizedTransitionSampler(
+                capacity * spec.horizon, config.per_alpha, config.per_beta0,
+                config.per_beta_steps, config.per_eps)
 
     def add_episode(self, episode: EpisodeArrays) -> int:
         with self.lock:
-            return self.buffer.store(episode)
+            slot = self.buffer.store(episode)
+            if self.method == "cdp":
+                self.prioritizer.set_size(self.buffer.size)
+                if self.log_normalizer is not None:
+                    # Scored by the current model, on the scale of the last refit.
+                    log_density = self.density.log_density(
+                        self.buffer.trajectory_features(np.array([slot])))
+                    comp = complementary_density(log_density, self.log_normalizer)
+                    self.prioritizer.assign(np.array([slot]), comp, log_density)
+                    self.complementary[slot] = comp[0]
+            elif self.method == "per":
+                T = self.spec.horizon
+                self.per.add(slot * T + np.arange(T))
+            return slot
 
     def check_batch_size(self, batch_size: int) -> None:
         if batch_size <= 0:
@@ -97,15 +142,93 @@ class ReplayMemory:
         """A batch of transitions; raises RequestRefused for bad sizes or an empty buffer."""
         with self.lock:
             self.check_batch_size(batch_size)
-            b = self.buffer
-            slots, t = sample_uniform(b.size, self.spec.horizon, batch_size, self.rng)
+            b, T = self.buffer, self.spec.horizon
+            weights = complementary = None
+            if self.method == "cdp":
+                # Trajectories by rank of complementary density; the time step as in HER.
+                slots = self.prioritizer.sample(batch_size, self.rng)
+                t = self.rng.integers(0, T, batch_size)
+                if self.log_normalizer is not None:
+                    complementary = self.complementary[slots]
+            elif self.method == "per":
+                index, w = self.per.sample(batch_size, b.transitions, self.rng)
+                slots, t = index // T, index % T
+                weights = w.astype(np.float32)
+            else:
+                slots, t = sample_uniform(b.size, T, batch_size, self.rng)
             tr = sample_transitions(b.o, b.ag, b.g, b.u, slots, t, self.future_p,
                                     self.reward_fn, self.rng)
             self.batches_served += 1
-        return Batch(tr["o"], tr["g"], tr["u"], tr["o2"], tr["r"], slots, t)
+        return Batch(tr["o"], tr["g"], tr["u"], tr["o2"], tr["r"], slots, t, weights,
+                     complementary)
+
+    def update_priorities(self, slots: np.ndarray, t: np.ndarray, td_errors: np.ndarray) -> int:
+        """PER: new priorities from the learner's |TD errors|; refused whole on bad input."""
+        if self.method != "per":
+            raise RequestRefused(f"replay_method {self.method!r} keeps no TD priorities")
+        slots, t = np.asarray(slots, np.int64), np.asarray(t, np.int64)
+        td_errors = np.asarray(td_errors, np.float64)
+        if not (slots.shape == t.shape == td_errors.shape) or slots.ndim != 1:
+            raise RequestRefused(
+                f"index and TD arrays differ in length: {slots.size} trajectory indices, "
+                f"{t.size} time indices, {td_errors.size} TD errors")
+        if not np.isfinite(td_errors).all():
+            raise RequestRefused("TD errors contain NaN or Inf")
+        with self.lock:
+            if slots.size and (slots.max() >= self.buffer.size or t.max() >= self.spec.horizon):
+                raise RequestRefused(
+                    f"unknown transition: trajectory index < {self.buffer.size} and time "
+                    f"index < {self.spec.horizon} required")
+            self.per.update_priorities(slots * self.spec.horizon + t, np.abs(td_errors))
+        return int(slots.size)
 
     def refit(self, epoch: int) -> RefitReport:
-        """End-of-epoch call. Uniform replay fits no model and only reports the buffer."""
+        """End-of-epoch call. CDP refits the V-GMM on the whole buffer and swaps in new
+        priorities; the fit runs outside the lock, so storing and sampling go on (with the
+        old priorities) meanwhile. Other methods only report the buffer."""
+        if self.method != "cdp":
+            with self.lock:
+                return RefitReport(self.buffer.size, self.buffer.transitions,
+                                   message=f"epoch {epoch}: {self.method} replay fits no model")
+        if not self.refit_lock.acquire(blocking=False):
+            raise RequestRefused("a refit is already running")
+        try:
+            return self._refit_cdp(epoch)
+        finally:
+            self.refit_lock.release()
+
+    def _refit_cdp(self, epoch: int) -> RefitReport:
         with self.lock:
-            return RefitReport(self.buffer.size, self.buffer.transitions,
-                               message=f"epoch {epoch}: {self.config.replay_method} replay, no density model")
+            size = self.buffer.size
+            stored_before = self.buffer.stored_total
+            features = self.buffer.trajectory_features().copy()
+        if size < self.config.density.n_components:
+            return RefitReport(size, size * self.spec.horizon,
+                               message=f"epoch {epoch}: {size} trajectories are too few to fit")
+        fit = self.density.fit(features)
+        log_density = self.density.log_density(features)
+        with self.lock:
+            b = self.buffer
+            full = np.empty(b.size, np.float64)
+            full[:size] = log_density
+            # Episodes stored during the fit (new slots or overwritten ones): score them too.
+            stored_since = b.stored_total - stored_before
+            if stored_since:
+                changed = np.unique((stored_before + np.arange(stored_since)) % b.capacity)
+                full[changed] = self.density.log_density(b.trajectory_features(changed))
+            comp = complementary_density(full)
+            self.prioritizer.set_size(b.size)
+            snapshot = self.prioritizer.refresh(np.arange(b.size), comp, full)
+            self.complementary[: b.size] = comp
+            self.log_normalizer = log_sum_density(full)
+            probs = snapshot.probs
+            return RefitReport(
+                b.size, b.transitions, fit_time_s=fit.fit_time_s, fit_iterations=fit.iterations,
+                converged=fit.converged, effective_components=fit.effective_components,
+                fit_samples=fit.fit_samples, lower_bound=fit.lower_bound,
+                log_density_min=float(full.min()), log_density_mean=float(full.mean()),
+                log_density_max=float(full.max()), max_probability=float(probs.max()),
+                effective_trajectories=float(1.0 / np.square(probs).sum()), fitted=True,
+                message=(f"epoch {epoch}: fitted on {fit.fit_samples} trajectories in "
+                         f"{fit.fit_time_s:.2f} s, {fit.iterations} iterations"
+                         + ("" if fit.converged else " (not converged)")))

@@ -47,7 +47,7 @@ class SumTree:
         return self._tree[self._leaf0 + self._check_indices(indices)]
 
     def update(self, indices: np.ndarray, priorities: np.ndarray) -> None:
-        """Set priorities of leaves; for a repeated index the last value wins.
+        """Set priorities of leaves (a scalar is broadcast); a repeated index: last wins.
 
         Raises ValueError (and changes nothing) on mismatched lengths, out-of-range
         indices, or priorities that are negative or not finite.

@@ -27,3 +27,9 @@ int64 policy_version
 float64 wait_episodes_s
 float64 wait_batches_s
 float64 train_s
+# Pearson correlation, over the trajectories trained on this epoch, between each trajectory's
+# complementary density and its mean |TD error| (the paper's Figure 4); NaN when not available
+# (replay methods other than cdp, or no density model yet).
+float64 density_td_correlation
+# Seconds the replay node's last density refit took (0 when it fits none).
+float64 refit_time_s

@@ -753,8 +753,7 @@ def cmd_topic_info(args) -> int:
         if not types:
             raise CliError(f"Unknown topic '{topic}'")
         publishers = node.get_publishers_info_by_topic(topic)
-        subscriptions = [s for s in node.get_subscriptions_info_by_topic(topic)
-                         if not s.node_name.startswith("_ros2cli_")]
+        subscriptions = node.get_subscriptions_info_by_topic(topic)
     sep = "\n" if args.verbose else ""
     print(f"Type: {', '.join(types)}{sep}")
     for label, endpoints in (("Publisher", publishers), ("Subscription", subscriptions)):

@@ -1,0 +1,246 @@
+"""Stack benchmark: measures, in one run on this machine,
+
+1. env steps/s: the env node's rollout loop in-process, and a real env node process;
+2. learner DDPG updates/s at batch 256 and 2048;
+3. SampleBatch round trip p50/p99 against a real replay node;
+4. the ratio of a full-stack epoch's wall time (real processes via scripts/run.sh) to an
+   in-process loop of the same core components doing the same work (target <= 1.10).
+
+Usage: scripts/bench.sh [--quick]   (or, in the stack's environment: python bench/bench_stack.py)
+Prints a table and writes bench/results/stack.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "src", "cdp_core"))
+
+import torch  # noqa: E402
+
+from cdp_core.ddpg import DDPGAgent, DDPGConfig  # noqa: E402
+from cdp_core.envs import make_env, spec_of  # noqa: E402
+from cdp_core.her import future_probability, sample_transitions  # noqa: E402
+from cdp_core.policy import NumpyActor  # noqa: E402
+from cdp_core.replay import ReplayConfig, ReplayMemory  # noqa: E402
+from cdp_core.rewards import GoalReward  # noqa: E402
+from cdp_core.rollout import RolloutWorker  # noqa: E402
+from cdp_core.training import read_csv  # noqa: E402
+
+ENV_ID = "FetchPush-v4"
+
+
+def bench_rollout_in_process(n_envs: int, batches: int) -> float:
+    worker = RolloutWorker(ENV_ID, n_envs, seed=0)
+    agent = DDPGAgent(worker.spec, DDPGConfig())
+    actor = NumpyActor(agent.snapshot(0))
+    worker.collect(actor)
+    start = time.perf_counter()
+    for _ in range(batches):
+        worker.collect(actor)
+    steps = batches * n_envs * worker.spec.horizon
+    return steps / (time.perf_counter() - start)
+
+
+def bench_updates(batch_size: int, n: int) -> float:
+    torch.set_num_threads(1)
+    env = make_env(ENV_ID)
+    agent = DDPGAgent(spec_of(env, ENV_ID), DDPGConfig())
+    s = agent_spec = spec_of(env, ENV_ID)
+    del agent_spec
+    rng = np.random.default_rng(0)
+    batch = (rng.normal(size=(batch_size, s.obs_dim)).astype(np.float32),
+             rng.normal(size=(batch_size, s.goal_dim)).astype(np.float32),
+             rng.uniform(-1, 1, (batch_size, s.action_dim)).astype(np.float32),
+             rng.normal(size=(batch_size, s.obs_dim)).astype(np.float32),
+             -np.ones(batch_size, np.float32))
+    agent.update(*batch)
+    start = time.perf_counter()
+    for _ in range(n):
+        agent.update(*batch)
+    return n / (time.perf_counter() - start)
+
+
+def start_node(pkg, exe, *args, log):
+    return subprocess.Popen(["ros2", "run", pkg, exe, "--ros-args", *args],
+                            stdout=open(log, "w"), stderr=subprocess.STDOUT, cwd=ROOT)
+
+
+def stop(proc):
+    if proc.poll() is None:
+        proc.send_signal(2)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def bench_ros(tmp: str, seconds: float) -> dict:
+    import rclpy
+    from cdp_msgs.msg import Episode
+    from cdp_msgs.srv import SampleBatch
+    from cdp_tools.convert import EPISODE_QOS, fill_episode_msg
+    from cdp_tools.nodeutil import BackgroundSpin, wait_future
+
+    results = {}
+    rclpy.init()
+    node = rclpy.create_node("bench_client")
+    counts = {"episodes": 0}
+    node.create_subscription(Episode, "bench_episodes",
+                             lambda m: counts.__setitem__("episodes", counts["episodes"] + 1),
+                             EPISODE_QOS)
+    pub = node.create_publisher(Episode, "episodes", EPISODE_QOS)
+    client = node.create_client(SampleBatch, "sample_batch")
+    spin = BackgroundSpin(node)
+    env_proc = replay_proc = None
+    try:
+        # A real env node, random actions, free-running, into a topic only this bench reads.
+        env_proc = start_node("cdp_env_node", "env_node", "-p", f"env_id:={ENV_ID}",
+                              "-p", "n_envs:=8", "-p", "max_policy_lag:=-1",
+                              "-p", "min_subscribers:=1", "-p", "episodes_topic:=bench_episodes",
+                              log=os.path.join(tmp, "env.log"))
+        deadline = time.monotonic() + 120
+        while counts["episodes"] < 16 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        first, t0 = counts["episodes"], time.monotonic()
+        time.sleep(seconds)
+        got, elapsed = counts["episodes"] - first, time.monotonic() - t0
+        results["env_node_steps_per_s"] = got * 50 / elapsed
+        stop(env_proc)
+
+        replay_proc = start_node("cdp_replay_node", "replay_node", "-p", f"env_id:={ENV_ID}",
+                                 log=os.path.join(tmp, "replay.log"))
+        assert client.wait_for_service(timeout_sec=60), "replay node did not start"
+        while pub.get_subscription_count() == 0:
+            time.sleep(0.05)
+        worker = RolloutWorker(ENV_ID, 8, seed=1)
+        for b in range(25):
+            batch = worker.collect(None)
+            for i in range(8):
+                pub.publish(fill_episode_msg(Episode(), worker.spec, batch.episode(i), "bench",
+                                             b * 8 + i, -1))
+        for batch_size in (256, 2048):
+            times = []
+            for k in range(300):
+                req = SampleBatch.Request(batch_size=batch_size)
+                t = time.perf_counter()
+                future = client.call_async(req)
+                assert wait_future(future, 30)
+                dt = time.perf_counter() - t
+                if future.result().success and k >= 20:  # skip warm-up
+                    times.append(dt)
+            results[f"sample_{batch_size}_p50_ms"] = float(np.percentile(times, 50) * 1e3)
+            results[f"sample_{batch_size}_p99_ms"] = float(np.percentile(times, 99) * 1e3)
+    finally:
+        for proc in (env_proc, replay_proc):
+            if proc is not None:
+                stop(proc)
+        spin.stop()
+        node.destroy_node()
+        rclpy.shutdown()
+    return results
+
+
+def in_process_epochs(workers: int, n_envs: int, n_cycles: int, n_batches: int,
+                      batch_size: int, epochs: int, test_episodes: int) -> list[float]:
+    """The stack's work, sequentially in one process with the same core components."""
+    torch.set_num_threads(1)
+    rollout = [RolloutWorker(ENV_ID, n_envs, seed=1000 * (i + 1)) for i in range(workers)]
+    tester = RolloutWorker(ENV_ID, 1, seed=7, noise_eps=0.0, random_eps=0.0)
+    spec = rollout[0].spec
+    reward = GoalReward.from_env(rollout[0].envs[0])
+    memory = ReplayMemory(spec, reward, ReplayConfig())
+    agent = DDPGAgent(spec, DDPGConfig())
+    rng = np.random.default_rng(0)
+    future_p = future_probability(4)
+    actor = None
+    version = 0
+    times = []
+    for _ in range(epochs):
+        start = time.perf_counter()
+        for _ in range(n_cycles):
+            episodes = []
+            for w in rollout:
+                batch = w.collect(actor)
+                episodes += [batch.episode(i) for i in range(w.n_envs)]
+            for ep in episodes:
+                memory.add_episode(ep)
+            o = np.stack([e.observations for e in episodes])
+            ag = np.stack([e.achieved_goals for e in episodes])
+            g = np.stack([e.desired_goals for e in episodes])
+            u = np.stack([e.actions for e in episodes])
+            n = len(episodes) * spec.horizon
+            tr = sample_transitions(o, ag, g, u, rng.integers(0, len(episodes), n),
+                                    rng.integers(0, spec.horizon, n), future_p, reward, rng)
+            agent.update_normalizers(tr["o"], tr["g"])
+            for _ in range(n_batches):
+                b = memory.sample(batch_size)
+                agent.update(b.o, b.g, b.u, b.o2, b.r, b.weights)
+            agent.update_target()
+            version += 1
+            actor = NumpyActor(agent.snapshot(version))
+        for _ in range(test_episodes):
+            tester.collect(actor, explore=False)
+        memory.refit(0)
+        times.append(time.perf_counter() - start)
+    return times
+
+
+def stack_epochs(tmp: str, workers: int, n_envs: int, n_cycles: int, n_batches: int,
+                 batch_size: int, epochs: int) -> list[dict]:
+    run_dir = os.path.join(tmp, "stack")
+    cmd = [os.path.join(ROOT, "scripts", "run.sh"), os.path.join(ROOT, "config", f"{ENV_ID}.yaml"),
+           "--run-dir", run_dir, "--workers", str(workers),
+           "--set", f"env_node.n_envs={n_envs}", "--set", f"learner_node.n_cycles={n_cycles}",
+           "--set", f"learner_node.n_batches={n_batches}",
+           "--set", f"learner_node.batch_size={batch_size}",
+           "--set", f"learner_node.n_epochs={epochs}", "--set", "learner_node.torch_threads=1"]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+    if out.returncode != 0:
+        raise RuntimeError(out.stdout + out.stderr)
+    return read_csv(os.path.join(run_dir, "progress.csv"))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
+    args = ap.parse_args()
+    q = args.quick
+    results: dict = {"machine": f"{os.cpu_count()} cores", "env_id": ENV_ID}
+    results["rollout_in_process_steps_per_s"] = bench_rollout_in_process(8, 2 if q else 6)
+    results["updates_per_s_batch_256"] = bench_updates(256, 20 if q else 100)
+    results["updates_per_s_batch_2048"] = bench_updates(2048, 5 if q else 20)
+    with tempfile.TemporaryDirectory() as tmp:
+        results.update(bench_ros(tmp, 3 if q else 10))
+        # The FetchPush config's shape (2 workers x 8 envs, batch 2048), shorter epochs.
+        shape = dict(workers=2, n_envs=8, n_cycles=3 if q else 10, n_batches=40,
+                     batch_size=2048, epochs=3)
+        rows = stack_epochs(tmp, **shape)
+        stack_times = [r["epoch_time_s"] for r in rows[1:]]  # epoch 0 includes start-up
+        local_times = in_process_epochs(**shape, test_episodes=10)[1:]
+    results["epoch_shape"] = shape
+    results["stack_epoch_s"] = float(np.mean(stack_times))
+    results["in_process_epoch_s"] = float(np.mean(local_times))
+    results["stack_to_in_process_ratio"] = results["stack_epoch_s"] / results["in_process_epoch_s"]
+    width = max(len(k) for k in results)
+    for key, value in results.items():
+        text = f"{value:.3f}" if isinstance(value, float) else str(value)
+        print(f"{key:<{width}}  {text}")
+    os.makedirs(os.path.join(ROOT, "bench", "results"), exist_ok=True)
+    with open(os.path.join(ROOT, "bench", "results", "stack.json"), "w") as f:
+        json.dump(results, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

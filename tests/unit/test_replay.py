@@ -1,0 +1,184 @@
+"""ReplayMemory with each replay method: uniform, cdp and per."""
+import threading
+
+import numpy as np
+import pytest
+
+from cdp_core.episode import EpisodeArrays
+from cdp_core.replay import ReplayConfig, ReplayMemory, RequestRefused
+from cdp_core.spec import EpisodeSpec
+
+SPEC = EpisodeSpec("FetchPush-v4", horizon=10, obs_dim=4, goal_dim=3, action_dim=2)
+
+
+def reward_fn(ag2, g):
+    return -(np.linalg.norm(ag2 - g, axis=-1) > 0.05).astype(np.float32)
+
+
+def trajectory(rng, rare: bool) -> EpisodeArrays:
+    """Common trajectories: the object stays near the origin. Rare: it moves far and wide."""
+    T = SPEC.horizon
+    ag = rng.normal(0, 0.01, (T + 1, 3))
+    if rare:
+        ag += np.linspace(0, 1, T + 1)[:, None] * rng.normal(0, 1.0, 3) + rng.normal(0, .1, (T + 1, 3))
+    return EpisodeArrays(rng.normal(size=(T + 1, 4)).astype(np.float32), ag.astype(np.float32),
+                         np.zeros((T, 3), np.float32), np.zeros((T, 2), np.float32),
+                         np.zeros(T, bool))
+
+
+def filled(method, n_common=500, n_rare=100, seed=0, **config):
+    rng = np.random.default_rng(seed)
+    memory = ReplayMemory(SPEC, reward_fn, ReplayConfig(replay_method=method, **config))
+    rare = rng.permutation(np.r_[np.zeros(n_common, bool), np.ones(n_rare, bool)])
+    for is_rare in rare:
+        memory.add_episode(trajectory(rng, is_rare))
+    return memory, rare
+
+
+def test_unknown_method_is_refused():
+    with pytest.raises(ValueError, match="replay_method"):
+        ReplayMemory(SPEC, reward_fn, ReplayConfig(replay_method="best"))
+
+
+def test_bad_requests_are_refused():
+    memory = ReplayMemory(SPEC, reward_fn, ReplayConfig(max_batch_size=100))
+    with pytest.raises(RequestRefused, match="empty"):
+        memory.sample(10)
+    memory.add_episode(trajectory(np.random.default_rng(0), False))
+    for size in (0, -3, 101):
+        with pytest.raises(RequestRefused, match="batch_size"):
+            memory.sample(size)
+    assert len(memory.sample(100).r) == 100
+
+
+def test_cdp_is_uniform_before_the_first_fit_then_favours_rare_trajectories():
+    memory, rare = filled("cdp")
+    before = memory.sample(60_000)
+    assert before.complementary is None
+    counts = np.bincount(before.slots, minlength=len(rare))
+    assert abs(counts[rare].sum() / 60_000 - rare.mean()) < 0.01  # uniform: the rare share
+
+    report = memory.refit(0)
+    assert report.fitted and report.fit_samples == len(rare) and report.fit_time_s > 0
+    assert 1 <= report.effective_components <= 3
+    probs = memory.prioritizer.probabilities()[: len(rare)]
+    assert probs.sum() == pytest.approx(1.0)
+    # Rank-based: the rare sixth holds the top ranks, so its mean probability is about
+    # (N - n_rare/2) / ((N - n_rare) / 2) = 2.2 times the common trajectories'.
+    assert probs[rare].mean() > 2 * probs[~rare].mean()
+    assert np.mean(probs[rare] > np.quantile(probs[~rare], 0.9)) > 0.95
+    assert probs.min() == 0.0  # the most common trajectory has rank 0
+    after = memory.sample(60_000)
+    assert after.complementary is not None and after.complementary.shape == (60_000,)
+    share = np.isin(after.slots, np.flatnonzero(rare)).mean()
+    assert share > 1.6 * rare.mean()
+
+
+def test_cdp_empirical_frequencies_match_rank_probabilities():
+    memory, rare = filled("cdp", n_common=150, n_rare=30, seed=3)
+    memory.refit(0)
+    probs = memory.prioritizer.probabilities()[: len(rare)]
+    draws = 300_000
+    slots = np.concatenate([memory.sample(50_000).slots for _ in range(draws // 50_000)])
+    freq = np.bincount(slots, minlength=len(rare)) / draws
+    # Tolerance: 5 binomial standard deviations of each slot's frequency.
+    sigma = np.sqrt(probs * (1 - probs) / draws)
+    assert np.all(np.abs(freq - probs) <= 5 * sigma + 1e-9)
+    # The rank law itself: p proportional to rank 0..N-1 of the complementary density, i.e.
+    # of descending density (log densities break the ties where 1 - rho rounds to 1).
+    log_density = memory.density.log_density(memory.buffer.trajectory_features())
+    order = np.argsort(np.argsort(-log_density, kind="stable"), kind="stable")
+    np.testing.assert_allclose(probs, order / order.sum(), atol=1e-12)
+
+
+def test_cdp_scores_episodes_stored_between_refits():
+    memory, rare = filled("cdp", n_common=200, n_rare=40, seed=1)
+    memory.refit(0)
+    rng = np.random.default_rng(9)
+    slot_common = memory.add_episode(trajectory(rng, False))
+    slot_rare = memory.add_episode(trajectory(rng, True))
+    probs = memory.prioritizer.probabilities()
+    assert probs[slot_rare] > probs[slot_common]
+    assert np.isfinite(memory.complementary[[slot_common, slot_rare]]).all()
+
+
+def test_sampling_during_refits_never_sees_a_torn_distribution():
+    memory, rare = filled("cdp", n_common=300, n_rare=60, seed=2, capacity_transitions=400 * 10)
+    memory.refit(0)
+    errors = []
+    stop = threading.Event()
+
+    def sampler():
+        rng = np.random.default_rng(5)
+        while not stop.is_set():
+            batch = memory.sample(512)
+            snapshot = memory.prioritizer.snapshot
+            if batch.slots.min() < 0 or batch.slots.max() >= memory.buffer.size:
+                errors.append("index outside the buffer")
+            if not np.isclose(snapshot.probs.sum(), 1.0):
+                errors.append(f"probabilities sum to {snapshot.probs.sum()}")
+            memory.add_episode(trajectory(rng, bool(rng.random() < 0.2)))
+
+    thread = threading.Thread(target=sampler)
+    thread.start()
+    try:
+        for epoch in range(3):
+            memory.refit(epoch + 1)
+    finally:
+        stop.set()
+        thread.join()
+    assert not errors, errors[:3]
+
+
+def test_only_one_refit_at_a_time():
+    memory, _ = filled("cdp", n_common=50, n_rare=10)
+    assert memory.refit_lock.acquire()
+    try:
+        with pytest.raises(RequestRefused, match="already running"):
+            memory.refit(0)
+    finally:
+        memory.refit_lock.release()
+
+
+def test_per_weights_and_priority_updates():
+    memory, _ = filled("per", n_common=50, n_rare=0)
+    batch = memory.sample(256)
+    assert batch.weights is not None and batch.weights.shape == (256,)
+    assert np.all((batch.weights > 0) & (batch.weights <= 1))
+    # One transition with a huge TD error, every other sampled one with ~0: it dominates.
+    td = np.zeros(256)
+    td[0] = 1000.0
+    assert memory.update_priorities(batch.slots, batch.t, td) == 256
+    index = batch.slots[0] * SPEC.horizon + batch.t[0]
+    expected = memory.per.tree.get(np.array([index]))[0] / memory.per.tree.total
+    assert expected > 0.1  # (1000 + eps)^0.6 against ~1 for each transition never sampled
+    draws = 20 * 4096
+    hits = sum(int(((b.slots == batch.slots[0]) & (b.t == batch.t[0])).sum())
+               for b in (memory.sample(4096) for _ in range(20)))
+    assert abs(hits / draws - expected) < 5 * np.sqrt(expected * (1 - expected) / draws)
+
+
+@pytest.mark.parametrize("slots,t,td,reason", [
+    ([0, 1], [0], [1.0, 1.0], "differ in length"),
+    ([0, 1], [0, 1], [1.0, np.nan], "NaN"),
+    ([0, 10_000], [0, 1], [1.0, 1.0], "unknown transition"),
+    ([0, 1], [0, 99], [1.0, 1.0], "unknown transition"),
+])
+def test_per_bad_priority_updates_change_nothing(slots, t, td, reason):
+    memory, _ = filled("per", n_common=20, n_rare=0)
+    total = memory.per.tree.total
+    with pytest.raises(RequestRefused, match=reason):
+        memory.update_priorities(np.array(slots), np.array(t), np.array(td))
+    assert memory.per.tree.total == total
+
+
+def test_uniform_memory_refuses_priority_updates():
+    memory, _ = filled("uniform", n_common=5, n_rare=0)
+    with pytest.raises(RequestRefused, match="keeps no TD priorities"):
+        memory.update_priorities(np.array([0]), np.array([0]), np.array([1.0]))
+
+
+def test_no_her_strategy_keeps_the_desired_goals():
+    memory, _ = filled("uniform", n_common=5, n_rare=0, replay_strategy="none")
+    batch = memory.sample(500)
+    assert np.all(batch.g == 0)
