@@ -28,3 +28,22 @@ def test_csv_appends_and_resumes(tmp_path):
     assert [r["epoch"] for r in rows] == [0, 1]
     assert rows[0]["test_success_rate"] == 0.5 and math.isnan(rows[1]["test_success_rate"])
     assert "n/a" in record(1, math.nan).progress_line()
+
+
+def test_density_td_correlation_per_trajectory():
+    import numpy as np
+
+    from cdp_core.training import DensityTdCorrelation
+
+    corr = DensityTdCorrelation()
+    assert math.isnan(corr.pearson())
+    rng = np.random.default_rng(0)
+    comp = rng.random(50)
+    for _ in range(20):  # batches hitting slots repeatedly; TD grows with the density
+        slots = rng.integers(0, 50, 64)
+        corr.add(slots, 2.0 * comp[slots] + 0.01 * rng.normal(size=64), comp[slots])
+    corr.add(np.array([120]), np.array([1.0]), np.array([0.5]))  # grows the arrays
+    assert corr.pearson() > 0.95
+    anti = DensityTdCorrelation()
+    anti.add(np.arange(10), np.arange(10.0)[::-1], np.arange(10.0))
+    assert anti.pearson() == pytest.approx(-1.0)

@@ -6,6 +6,8 @@ import math
 import os
 from dataclasses import asdict, dataclass, fields
 
+import numpy as np
+
 
 class CycleGate:
     """Fixed update-to-data ratio, whatever the machine's speed (cf. Reverb's SampleToInsertRatio).
@@ -46,6 +48,8 @@ class EpochRecord:
     wait_episodes_s: float = 0.0  # time the rate limiter waited for env nodes this epoch
     wait_batches_s: float = 0.0   # time spent waiting for SampleBatch answers this epoch
     train_s: float = 0.0          # time in DDPG updates this epoch
+    density_td_correlation: float = float("nan")  # CDP: Pearson r of complementary density
+    refit_time_s: float = 0.0                     # and mean |TD| per trajectory; last refit
 
     @classmethod
     def columns(cls) -> list[str]:
@@ -75,6 +79,43 @@ class CsvLog:
         with open(self.path, "a", newline="") as f:
             row = asdict(record)
             csv.writer(f).writerow([row[c] for c in EpochRecord.columns()])
+
+
+class DensityTdCorrelation:
+    """Per-trajectory mean |TD error| against complementary density, over one epoch.
+
+    Trajectories are keyed by buffer slot; a slot overwritten within the epoch mixes two
+    trajectories (rare: the buffer holds far more episodes than an epoch adds).
+    """
+
+    def __init__(self):
+        self.td_sum = np.zeros(0)
+        self.count = np.zeros(0)
+        self.complementary = np.zeros(0)
+
+    def add(self, slots: np.ndarray, td_errors: np.ndarray, complementary: np.ndarray) -> None:
+        slots = np.asarray(slots, np.int64)
+        if slots.size == 0:
+            return
+        needed = int(slots.max()) + 1
+        if needed > self.td_sum.size:
+            pad = max(needed, 2 * self.td_sum.size) - self.td_sum.size
+            self.td_sum = np.concatenate([self.td_sum, np.zeros(pad)])
+            self.count = np.concatenate([self.count, np.zeros(pad)])
+            self.complementary = np.concatenate([self.complementary, np.zeros(pad)])
+        np.add.at(self.td_sum, slots, np.abs(td_errors))
+        np.add.at(self.count, slots, 1)
+        self.complementary[slots] = complementary
+
+    def pearson(self) -> float:
+        seen = self.count > 0
+        if seen.sum() < 3:
+            return float("nan")
+        td = self.td_sum[seen] / self.count[seen]
+        comp = self.complementary[seen]
+        if td.std() == 0 or comp.std() == 0:
+            return float("nan")
+        return float(np.corrcoef(comp, td)[0, 1])
 
 
 def read_csv(path: str) -> list[dict[str, float]]:

@@ -25,11 +25,11 @@ from cdp_core.envs import make_env, spec_of
 from cdp_core.episode import EpisodeRejected
 from cdp_core.her import future_probability, sample_transitions
 from cdp_core.rewards import GoalReward
-from cdp_core.training import CsvLog, CycleGate, EpochRecord
+from cdp_core.training import CsvLog, CycleGate, DensityTdCorrelation, EpochRecord
 from cdp_msgs.msg import Episode, EpochStats, PolicyParams, TestResult
-from cdp_msgs.srv import RefitDensity, SampleBatch
+from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
 from cdp_tools.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, episode_from_msg,
-                               fill_policy_msg, read_f32)
+                               f32, fill_policy_msg, read_f32)
 from cdp_tools.nodeutil import BackgroundSpin, declare, shutdown_quietly, wait_future
 
 
@@ -115,7 +115,13 @@ class LearnerNode(Node):
         self.create_subscription(TestResult, "test_results", self.on_test_result, REPORT_QOS)
         self.sample_client = self.create_client(SampleBatch, "sample_batch")
         self.refit_client = self.create_client(RefitDensity, "refit_density")
+        self.priority_client = self.create_client(UpdatePriorities, "update_priorities")
         self.pending_batch = None
+        self.pending_refit = None
+        self.buffer_episodes = 0
+        self.last_refit_time_s = 0.0
+        self.refused_priority_updates = 0
+        self.correlation = DensityTdCorrelation()
         self.get_logger().info(
             f"{self.env_id}: {self.n_epochs} epochs x {self.n_cycles} cycles x {self.n_batches} "
             f"batches of {self.batch_size}, {self.episodes_per_cycle} episodes per cycle, "
@@ -202,6 +208,7 @@ class LearnerNode(Node):
                 raise RuntimeError(f"no SampleBatch answer within {self.service_timeout_s} s")
             response = future.result()
             if response.success:
+                self.buffer_episodes = int(response.episodes_stored)
                 return response
             # The replay node may not have stored the episodes this learner has already seen.
             self.get_logger().warn(f"SampleBatch refused: {response.message}; retrying",
@@ -225,8 +232,25 @@ class LearnerNode(Node):
             sums["q"] += info.mean_q
             sums["n"] += 1
             times["train_s"] += time.monotonic() - start
+            if weights is not None:  # PER: new priorities from this update's TD errors
+                self.send_priorities(resp, info.td_errors)
+            if len(resp.complementary_density):
+                self.correlation.add(np.frombuffer(resp.trajectory_indices, np.uint32),
+                                     info.td_errors, read_f32(resp.complementary_density))
         self.agent.update_target()
         self.totals["updates"] += self.n_batches
+
+    def send_priorities(self, resp, td_errors: np.ndarray) -> None:
+        request = UpdatePriorities.Request(trajectory_indices=resp.trajectory_indices,
+                                           time_indices=resp.time_indices, td_errors=f32(td_errors))
+        self.priority_client.call_async(request).add_done_callback(self.on_priorities_done)
+
+    def on_priorities_done(self, future) -> None:
+        response = future.result()
+        if response is not None and not response.success:
+            self.refused_priority_updates += 1
+            self.get_logger().warn(f"UpdatePriorities refused: {response.message}",
+                                   throttle_duration_sec=10.0)
 
     def collect_test_results(self, epoch: int) -> tuple[float, int]:
         deadline = time.monotonic() + self.test_timeout_s
@@ -244,17 +268,33 @@ class LearnerNode(Node):
             return math.nan, 0
         return sum(r.success_rate * r.episodes for r in results) / episodes, episodes
 
-    def refit(self, epoch: int) -> int:
+    def request_refit(self, epoch: int) -> None:
+        """Start the end-of-epoch density refit without waiting for it: the replay node fits
+        beside sampling and swaps the new priorities in when done, so training goes on."""
+        self.collect_refit()
+        if self.pending_refit is not None:
+            self.get_logger().warn(f"epoch {epoch}: the previous refit is still running; "
+                                   "skipping this one")
+            return
         if not self.refit_client.wait_for_service(timeout_sec=self.service_timeout_s):
             raise RuntimeError("refit_density service not available")
-        future = self.refit_client.call_async(RefitDensity.Request(epoch=epoch))
-        if not wait_future(future, self.service_timeout_s * 10):
-            self.check_running()
-            raise RuntimeError("no RefitDensity answer")
+        self.pending_refit = self.refit_client.call_async(RefitDensity.Request(epoch=epoch))
+
+    def collect_refit(self) -> None:
+        future = self.pending_refit
+        if future is None or not future.done():
+            return
+        self.pending_refit = None
         response = future.result()
-        if not response.success:
-            self.get_logger().warn(f"RefitDensity failed: {response.message}")
-        return int(response.stored_episodes)
+        if response is None or not response.success:
+            self.get_logger().warn(f"RefitDensity failed: {getattr(response, 'message', '')}")
+            return
+        self.last_refit_time_s = float(response.fit_time_s)
+        if response.fit_samples:
+            self.get_logger().info(
+                f"density refit: {response.fit_samples} trajectories, {response.fit_time_s:.2f} s, "
+                f"{response.fit_iterations} iterations, {response.effective_components} "
+                f"effective components{'' if response.converged else ', not converged'}")
 
     def run(self) -> None:
         self.get_logger().info("waiting for the replay node's sample_batch service")
@@ -279,8 +319,9 @@ class LearnerNode(Node):
                         f"{time.monotonic() - epoch_start:.0f} s, train {times['train_s']:.0f} s, "
                         f"waiting for episodes {times['wait_episodes_s']:.0f} s")
             self.publish_policy(test_epoch=epoch)
+            self.request_refit(epoch)
             success, test_eps = self.collect_test_results(epoch)
-            buffer_episodes = self.refit(epoch)
+            self.collect_refit()
             n = max(sums["n"], 1)
             self.totals["wall_time_s"] = time.monotonic() - run_start
             record = EpochRecord(
@@ -288,8 +329,11 @@ class LearnerNode(Node):
                 critic_loss=sums["critic"] / n, actor_loss=sums["actor"] / n, mean_q=sums["q"] / n,
                 episodes=self.totals["episodes"], env_steps=self.totals["env_steps"],
                 updates=self.totals["updates"], epoch_time_s=time.monotonic() - epoch_start,
-                wall_time_s=self.totals["wall_time_s"], buffer_episodes=buffer_episodes,
-                policy_version=self.version, **times)
+                wall_time_s=self.totals["wall_time_s"], buffer_episodes=self.buffer_episodes,
+                policy_version=self.version, **times,
+                density_td_correlation=self.correlation.pearson(),
+                refit_time_s=self.last_refit_time_s)
+            self.correlation = DensityTdCorrelation()
             self.report(record)
             self.save_checkpoint(epoch, success)
             if self.stop_success >= 0 and not math.isnan(success) and success >= self.stop_success:

@@ -5,18 +5,20 @@ ReplayStats, answered with success=false, and never touches the buffer.
 """
 from __future__ import annotations
 
+import numpy as np
 import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 
+from cdp_core.density import DensityConfig
 from cdp_core.envs import make_env, spec_of
 from cdp_core.episode import EpisodeRejected
 from cdp_core.replay import ReplayConfig, ReplayMemory, RequestRefused
 from cdp_core.rewards import GoalReward
-from cdp_msgs.msg import Episode, ReplayStats
-from cdp_msgs.srv import RefitDensity, SampleBatch
-from cdp_tools.convert import EPISODE_QOS, REPORT_QOS, episode_from_msg, f32, u32
+from cdp_msgs.msg import DensityStats, Episode, ReplayStats
+from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
+from cdp_tools.convert import EPISODE_QOS, REPORT_QOS, episode_from_msg, f32, read_f32, u32
 from cdp_tools.nodeutil import declare, shutdown_quietly
 
 
@@ -24,9 +26,37 @@ class ReplayNode(Node):
     def __init__(self):
         super().__init__("replay_node")
         env_id = declare(self, "env_id", "FetchReach-v4", "Gymnasium id of the task stored here")
+        d = DensityConfig()
+        density = DensityConfig(
+            n_components=declare(self, "density.n_components", d.n_components,
+                                 "V-GMM: upper bound on mixture components"),
+            weight_concentration_prior_type=declare(
+                self, "density.weight_concentration_prior_type",
+                d.weight_concentration_prior_type,
+                "V-GMM weight prior: dirichlet_distribution (paper) or dirichlet_process"),
+            covariance_type=declare(self, "density.covariance_type", d.covariance_type,
+                                    "V-GMM covariance: full (paper), tied, diag or spherical"),
+            max_iter=declare(self, "density.max_iter", d.max_iter,
+                             "V-GMM: most variational EM iterations per refit (bounds fit time)"),
+            tol=declare(self, "density.tol", d.tol, "V-GMM convergence threshold"),
+            reg_covar=declare(self, "density.reg_covar", d.reg_covar,
+                              "V-GMM: added to covariance diagonals"),
+            n_init=declare(self, "density.n_init", d.n_init, "V-GMM initialisations"),
+            init_params=declare(self, "density.init_params", d.init_params,
+                                "V-GMM initialisation: kmeans, k-means++, random, ..."),
+            random_state=declare(self, "density.random_state", 0, "V-GMM seed"),
+            max_fit_samples=declare(
+                self, "density.max_fit_samples", d.max_fit_samples,
+                "Fit on a random subsample of at most this many trajectories (0: the whole "
+                "buffer, the paper's setting); bounds Hand fit time"),
+            component_weight_threshold=declare(
+                self, "density.component_weight_threshold", d.component_weight_threshold,
+                "A component counts as effective above this weight"),
+        )
         config = ReplayConfig(
             replay_method=declare(self, "replay_method", ReplayConfig.replay_method,
-                                  "Trajectory prioritization: uniform"),
+                                  "Which trajectories are replayed: uniform (DDPG+HER), cdp "
+                                  "(+ Curiosity-Driven Prioritization) or per (+ PER)"),
             replay_strategy=declare(self, "replay_strategy", ReplayConfig.replay_strategy,
                                     "HER goal relabelling: future, or none (plain DDPG)"),
             replay_k=declare(self, "replay_k", ReplayConfig.replay_k,
@@ -37,6 +67,16 @@ class ReplayNode(Node):
             max_batch_size=declare(self, "max_batch_size", ReplayConfig.max_batch_size,
                                    "Largest SampleBatch request served"),
             seed=declare(self, "seed", 0, "Seed of the sampler"),
+            density=density,
+            rank_exponent=declare(self, "rank_exponent", ReplayConfig.rank_exponent,
+                                  "CDP: p proportional to rank^exponent (1: the paper; "
+                                  "1/temperature in the authors' later code)"),
+            per_alpha=declare(self, "per_alpha", ReplayConfig.per_alpha, "PER priority exponent"),
+            per_beta0=declare(self, "per_beta0", ReplayConfig.per_beta0,
+                              "PER importance-weight exponent at the start"),
+            per_beta_steps=declare(self, "per_beta_steps", ReplayConfig.per_beta_steps,
+                                   "PER: sampled batches over which beta anneals to 1"),
+            per_eps=declare(self, "per_eps", ReplayConfig.per_eps, "PER: added to |TD|"),
         )
         stats_period = declare(self, "stats_period_s", 5.0, "Period of ReplayStats messages")
         env = make_env(env_id)
@@ -57,7 +97,10 @@ class ReplayNode(Node):
                             callback_group=MutuallyExclusiveCallbackGroup())
         self.create_service(RefitDensity, "refit_density", self.on_refit,
                             callback_group=MutuallyExclusiveCallbackGroup())
+        self.create_service(UpdatePriorities, "update_priorities", self.on_update_priorities,
+                            callback_group=MutuallyExclusiveCallbackGroup())
         self.stats_pub = self.create_publisher(ReplayStats, "replay_stats", REPORT_QOS)
+        self.density_pub = self.create_publisher(DensityStats, "density_stats", REPORT_QOS)
         self.create_timer(stats_period, self.publish_stats)
         self.get_logger().info(
             f"{env_id}: capacity {self.memory.buffer.capacity} episodes "
@@ -86,7 +129,7 @@ class ReplayNode(Node):
     def on_sample(self, request, response):
         response.obs_dim, response.goal_dim = self.spec.obs_dim, self.spec.goal_dim
         response.action_dim = self.spec.action_dim
-        response.episodes_stored = self.accepted
+        response.episodes_stored = self.memory.buffer.size
         try:
             batch = self.memory.sample(int(request.batch_size))
         except RequestRefused as err:
@@ -101,12 +144,29 @@ class ReplayNode(Node):
         response.trajectory_indices, response.time_indices = u32(batch.slots), u32(batch.t)
         if batch.weights is not None:
             response.weights = f32(batch.weights)
+        if batch.complementary is not None:
+            response.complementary_density = f32(batch.complementary)
+        return response
+
+    def on_update_priorities(self, request, response):
+        try:
+            response.updated = self.memory.update_priorities(
+                np.frombuffer(request.trajectory_indices, np.uint32)
+                if len(request.trajectory_indices) else np.zeros(0, np.uint32),
+                np.frombuffer(request.time_indices, np.uint32)
+                if len(request.time_indices) else np.zeros(0, np.uint32),
+                read_f32(request.td_errors))
+            response.success, response.message = True, ""
+        except RequestRefused as err:
+            self.rejected_requests += 1
+            self.reject("UpdatePriorities request", str(err))
+            response.success, response.message, response.updated = False, str(err), 0
         return response
 
     def on_refit(self, request, response):
         try:
             report = self.memory.refit(int(request.epoch))
-        except RequestRefused as err:
+        except (RequestRefused, ValueError) as err:
             self.rejected_requests += 1
             self.reject("RefitDensity request", str(err))
             response.success, response.message = False, str(err)
@@ -120,6 +180,18 @@ class ReplayNode(Node):
         response.converged, response.effective_components = (report.converged,
                                                              report.effective_components)
         response.fit_samples = report.fit_samples
+        if report.fitted:
+            self.get_logger().info(report.message)
+            self.density_pub.publish(DensityStats(
+                epoch=int(request.epoch), fit_time_s=report.fit_time_s,
+                fit_iterations=report.fit_iterations, converged=report.converged,
+                effective_components=report.effective_components,
+                fit_samples=report.fit_samples, stored_episodes=report.stored_episodes,
+                lower_bound=report.lower_bound, log_density_min=report.log_density_min,
+                log_density_mean=report.log_density_mean,
+                log_density_max=report.log_density_max,
+                max_probability=report.max_probability,
+                effective_trajectories=report.effective_trajectories))
         self.publish_stats()
         return response
 
@@ -140,7 +212,7 @@ def main(args=None):
     node = None
     try:
         node = ReplayNode()
-        executor = MultiThreadedExecutor(num_threads=3)
+        executor = MultiThreadedExecutor(num_threads=4)
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):

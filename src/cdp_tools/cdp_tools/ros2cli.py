@@ -145,28 +145,31 @@ class _Dumper(yaml.SafeDumper):
         return True
 
 
+def _plain_array(value, type_str: str, elem: str, no_arr: bool, no_str: bool,
+                 truncate: int | None):
+    """An array/sequence field as a list (or ros2cli's ``--no-arr`` placeholder)."""
+    if no_arr:
+        if type_str.startswith("sequence<"):
+            return f"<sequence type: {elem}, length: {len(value)}>"
+        return f"<array type: {type_str}>"
+    items = value.tolist() if hasattr(value, "tolist") else list(value)  # numpy / array.array
+    tail = []
+    if truncate is not None and len(items) > truncate:
+        items, tail = items[:truncate], ["..."]
+    if elem == "octet":
+        items = [v[0] if isinstance(v, bytes) else v for v in items]
+    elif _is_message_type(elem) or _base_type(elem) in STRING_TYPES:
+        items = [_plain_value(v, elem, no_arr, no_str, truncate) for v in items]
+    return items + tail
+
+
 def _plain_value(value, type_str: str, no_arr: bool, no_str: bool, truncate: int | None):
     """Turn one field value into plain Python data (dict/list/scalars) for YAML."""
     if hasattr(value, "get_fields_and_field_types"):
         return message_to_dict(value, no_arr=no_arr, no_str=no_str, truncate_length=truncate)
     elem = element_type(type_str)
     if elem is not None:
-        if no_arr:
-            if type_str.startswith("sequence<"):
-                return f"<sequence type: {elem}, length: {len(value)}>"
-            return f"<array type: {type_str}>"
-        items = value.tolist() if hasattr(value, "tolist") else list(value)
-        if truncate is not None and len(items) > truncate:
-            items = items[:truncate]
-            tail = ["..."]
-        else:
-            tail = []
-        if _is_message_type(elem) or (no_str and _base_type(elem) in STRING_TYPES) \
-                or (truncate is not None and _base_type(elem) in STRING_TYPES):
-            items = [_plain_value(v, elem, no_arr, no_str, truncate) for v in items]
-        elif elem == "octet":
-            items = [v[0] if isinstance(v, bytes) else v for v in items]
-        return items + tail
+        return _plain_array(value, type_str, elem, no_arr, no_str, truncate)
     if isinstance(value, bytes):  # octet
         return value[0] if len(value) == 1 else list(value)
     if isinstance(value, str):
