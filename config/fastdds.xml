@@ -1,6 +1,7 @@
 <?xml version="1.0" encoding="UTF-8"?>
 <!-- Fast DDS profile of the CDP stack: quicker discovery between processes started at
-     different times (more, faster initial announcements). -->
+     different times (more, faster initial announcements), and periodic
+     announcements often enough for short-lived tools. -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <participant profile_name="cdp_participant" is_default_profile="true">
     <rtps>
@@ -13,6 +14,12 @@
               <nanosec>50000000</nanosec>
             </period>
           </initialAnnouncements>
+          <!-- Periodic announcements every 0.5 s (default 3 s): a short-lived process such
+               as the ros2 command then sees existing nodes in under a second. -->
+          <leaseAnnouncement>
+            <sec>0</sec>
+            <nanosec>500000000</nanosec>
+          </leaseAnnouncement>
         </discovery_config>
       </builtin>
     </rtps>
