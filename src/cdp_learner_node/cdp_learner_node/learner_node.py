@@ -142,6 +142,11 @@ class LearnerNode(Node):
             self.arrived.notify_all()
 
     def on_test_result(self, msg: TestResult) -> None:
+        if msg.episodes == 0 or not 0.0 <= msg.success_rate <= 1.0 or msg.epoch < 0:
+            self.get_logger().warn(
+                f"ignored TestResult from {msg.source!r}: epoch {msg.epoch}, "
+                f"{msg.episodes} episodes, success rate {msg.success_rate}")
+            return
         with self.lock:
             self.test_results[msg.epoch].append(msg)
             self.arrived.notify_all()
@@ -207,14 +212,33 @@ class LearnerNode(Node):
                 self.check_running()
                 raise RuntimeError(f"no SampleBatch answer within {self.service_timeout_s} s")
             response = future.result()
-            if response.success:
+            problem = self.check_batch(response) if response.success else response.message
+            if not problem:
                 self.buffer_episodes = int(response.episodes_stored)
                 return response
             # The replay node may not have stored the episodes this learner has already seen.
-            self.get_logger().warn(f"SampleBatch refused: {response.message}; retrying",
+            self.get_logger().warn(f"SampleBatch unusable: {problem}; retrying",
                                    throttle_duration_sec=5.0)
             self.check_running()
             time.sleep(0.05)
+
+    def check_batch(self, resp) -> str:
+        """Why a SampleBatch answer cannot be trained on ('' if it can)."""
+        s, n = self.spec, resp.batch_size
+        if n == 0:
+            return "empty batch"
+        expected = {"o": n * s.obs_dim, "o2": n * s.obs_dim, "g": n * s.goal_dim,
+                    "u": n * s.action_dim, "r": n, "trajectory_indices": n, "time_indices": n}
+        for name, length in expected.items():
+            if len(getattr(resp, name)) != length:
+                return f"{name} has {len(getattr(resp, name))} values, expected {length}"
+        for name in ("weights", "complementary_density"):
+            if len(getattr(resp, name)) not in (0, n):
+                return f"{name} has {len(getattr(resp, name))} values, expected 0 or {n}"
+        for name in ("o", "o2", "g", "u", "r", "weights"):
+            if not np.isfinite(read_f32(getattr(resp, name))).all():
+                return f"{name} contains NaN or Inf"
+        return ""
 
     def train_cycle(self, sums: dict, times: dict) -> None:
         s = self.spec
