@@ -21,7 +21,7 @@ from cdp_core.rollout import RolloutWorker
 from cdp_msgs.msg import Episode, PolicyParams, TestResult
 from cdp_tools.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, fill_episode_msg,
                                snapshot_from_msg)
-from cdp_tools.nodeutil import BackgroundSpin, declare, shutdown_quietly
+from cdp_tools.nodeutil import BackgroundSpin, declare, limit_blas_threads, shutdown_quietly
 
 
 class EnvNode(Node):
@@ -149,6 +149,7 @@ class EnvNode(Node):
 
 
 def main(args=None):
+    limit_blas_threads(1)
     rclpy.init(args=args)
     node = None
     spin = None

@@ -30,7 +30,8 @@ from cdp_msgs.msg import Episode, EpochStats, PolicyParams, TestResult
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
 from cdp_tools.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, episode_from_msg,
                                f32, fill_policy_msg, read_f32)
-from cdp_tools.nodeutil import BackgroundSpin, declare, shutdown_quietly, wait_future
+from cdp_tools.nodeutil import (BackgroundSpin, declare, limit_blas_threads, shutdown_quietly,
+                                wait_future)
 
 
 class Stopped(Exception):
@@ -405,6 +406,7 @@ class LearnerNode(Node):
 
 
 def main(args=None):
+    limit_blas_threads(1)
     rclpy.init(args=args)
     node = None
     spin = None

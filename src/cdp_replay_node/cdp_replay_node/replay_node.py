@@ -19,7 +19,7 @@ from cdp_core.rewards import GoalReward
 from cdp_msgs.msg import DensityStats, Episode, ReplayStats
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
 from cdp_tools.convert import EPISODE_QOS, REPORT_QOS, episode_from_msg, f32, read_f32, u32
-from cdp_tools.nodeutil import declare, shutdown_quietly
+from cdp_tools.nodeutil import declare, limit_blas_threads, shutdown_quietly
 
 
 class ReplayNode(Node):
@@ -208,6 +208,7 @@ class ReplayNode(Node):
 
 
 def main(args=None):
+    limit_blas_threads(1)
     rclpy.init(args=args)
     node = None
     try:

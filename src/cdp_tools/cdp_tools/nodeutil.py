@@ -8,6 +8,15 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
 
+def limit_blas_threads(threads: int = 1) -> None:
+    """Cap numpy's BLAS thread pool. The nodes share a few cores, and idle BLAS threads
+    spin: with the default pool an env node's small matmuls ran 5x slower and stole CPU
+    from the learner. torch's own threads are set separately (torch_threads)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=threads, user_api="blas")
+
+
 def declare(node, name: str, default, description: str, read_only: bool = True):
     """Declare a parameter with a description and return its value."""
     node.declare_parameter(name, default,
