@@ -16,5 +16,8 @@ setup(
     maintainer_email="cdp-team@example.com",
     description="Learner node: DDPG+HER training, policy publishing, epoch reports and checkpoints.",
     license="MIT",
-    entry_points={"console_scripts": ["learner_node = cdp_learner_node.learner_node:main"]},
+    entry_points={"console_scripts": [
+        "learner_node = cdp_learner_node.learner_node:main",
+        "evaluate = cdp_learner_node.evaluate:main",
+    ]},
 )

@@ -16,4 +16,5 @@ setup(
     maintainer_email="cdp-team@example.com",
     description="Command-line tools of the CDP stack (a ros2cli-like `ros2` command).",
     license="MIT",
+    entry_points={"console_scripts": ["plot = cdp_tools.plot:main"]},
 )

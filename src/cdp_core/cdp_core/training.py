@@ -118,6 +118,23 @@ class DensityTdCorrelation:
         return float(np.corrcoef(comp, td)[0, 1])
 
 
+def checkpoint_state(agent_state: dict, *, env_id: str, epoch: int, version: int,
+                     best_success: float, totals: dict) -> dict:
+    """The learner's checkpoint: torch tensors and plain Python values only, so that
+    torch.load(path, weights_only=True) reads it."""
+    return {"agent": agent_state, "env_id": env_id, "epoch": int(epoch), "version": int(version),
+            "best_success": float(best_success), **{k: totals[k] for k in totals}}
+
+
+def save_checkpoint_file(state: dict, path: str) -> None:
+    """Write atomically: a crash mid-save never leaves a torn checkpoint."""
+    import torch
+
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    torch.save(state, path + ".tmp")
+    os.replace(path + ".tmp", path)
+
+
 def read_csv(path: str) -> list[dict[str, float]]:
     with open(path, newline="") as f:
         return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]

@@ -25,7 +25,8 @@ from cdp_core.envs import make_env, spec_of
 from cdp_core.episode import EpisodeRejected
 from cdp_core.her import future_probability, sample_transitions
 from cdp_core.rewards import GoalReward
-from cdp_core.training import CsvLog, CycleGate, DensityTdCorrelation, EpochRecord
+from cdp_core.training import (CsvLog, CycleGate, DensityTdCorrelation, EpochRecord,
+                                checkpoint_state, save_checkpoint_file)
 from cdp_msgs.msg import Episode, EpochStats, PolicyParams, TestResult
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
 from cdp_tools.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, episode_from_msg,
@@ -109,6 +110,12 @@ class LearnerNode(Node):
         if resume:
             self.load_checkpoint(os.path.join(self.checkpoint_dir, "latest.pt"))
         self.csv = CsvLog(os.path.join(self.run_dir, "progress.csv"))
+        self.tensorboard = None
+        if declare(self, "tensorboard", True,
+                   "Also write each epoch's figures as TensorBoard events in run_dir/tensorboard"):
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.tensorboard = SummaryWriter(os.path.join(self.run_dir, "tensorboard"))
 
         self.policy_pub = self.create_publisher(PolicyParams, "policy", POLICY_QOS)
         self.stats_pub = self.create_publisher(EpochStats, "epoch_stats", REPORT_QOS)
@@ -369,24 +376,27 @@ class LearnerNode(Node):
     def report(self, record: EpochRecord) -> None:
         self.get_logger().info(record.progress_line())
         self.csv.append(record)
+        if self.tensorboard is not None:
+            # Indexed by environment steps: curves of runs with different worker counts align.
+            for column in EpochRecord.columns():
+                if column not in ("epoch", "env_steps"):
+                    self.tensorboard.add_scalar(f"cdp/{column}", float(getattr(record, column)),
+                                                record.env_steps)
+            self.tensorboard.flush()
         self.stats_pub.publish(EpochStats(**{c: getattr(record, c) for c in EpochRecord.columns()}))
 
     # ---- checkpoints -----------------------------------------------------------------
 
     def save_checkpoint(self, epoch: int, success: float) -> None:
-        os.makedirs(self.checkpoint_dir, exist_ok=True)
-        state = {"agent": self.agent.state_dict(), "epoch": epoch, "version": self.version,
-                 "env_id": self.env_id, "best_success": max(self.best_success, success
-                                                            if not math.isnan(success) else -1.0),
-                 **self.totals}
-        latest = os.path.join(self.checkpoint_dir, "latest.pt")
-        torch.save(state, latest + ".tmp")
-        os.replace(latest + ".tmp", latest)  # a crash mid-save never leaves a torn checkpoint
-        if not math.isnan(success) and success > self.best_success:
+        improved = not math.isnan(success) and success > self.best_success
+        if improved:
             self.best_success = success
-            torch.save(state, os.path.join(self.checkpoint_dir, "best.pt.tmp"))
-            os.replace(os.path.join(self.checkpoint_dir, "best.pt.tmp"),
-                       os.path.join(self.checkpoint_dir, "best.pt"))
+        state = checkpoint_state(self.agent.state_dict(), env_id=self.env_id, epoch=epoch,
+                                 version=self.version, best_success=self.best_success,
+                                 totals=self.totals)
+        save_checkpoint_file(state, os.path.join(self.checkpoint_dir, "latest.pt"))
+        if improved:
+            save_checkpoint_file(state, os.path.join(self.checkpoint_dir, "best.pt"))
 
     def load_checkpoint(self, path: str) -> None:
         if not os.path.exists(path):
@@ -426,6 +436,8 @@ def main(args=None):
         if spin is not None:
             spin.stop()
         if node is not None:
+            if node.tensorboard is not None:
+                node.tensorboard.close()
             node.destroy_node()
         shutdown_quietly()
     return code

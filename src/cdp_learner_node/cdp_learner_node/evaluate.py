@@ -1,0 +1,91 @@
+"""Evaluate a checkpoint: N deterministic test episodes, the success rate, optionally a video.
+
+    ros2 run cdp_learner_node evaluate CHECKPOINT [--episodes N] [--seed S]
+        [--video out.mp4] [--video-episodes K] [--fps F] [--size W H]
+
+Loads a learner checkpoint (checkpoints/latest.pt or best.pt; torch.load with
+weights_only=True), acts with the same numpy actor the env nodes use, and prints the
+success rate. With --video the first K episodes are rendered offscreen by MuJoCo and
+written as mp4 (or .gif). Rendering needs an offscreen GL: EGL (Mesa) by default, or OSMesa
+with MUJOCO_GL=osmesa (Debian: libosmesa6); no display is needed.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="evaluate a CDP learner checkpoint")
+    ap.add_argument("checkpoint")
+    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--seed", type=int, default=12345)
+    ap.add_argument("--video", default=None, help="write rendered episodes to this file")
+    ap.add_argument("--video-episodes", type=int, default=1)
+    ap.add_argument("--fps", type=int, default=25)
+    ap.add_argument("--size", type=int, nargs=2, default=(480, 480), metavar=("W", "H"))
+    args = ap.parse_args(argv)
+    if args.episodes < 1:
+        print("evaluate: --episodes must be >= 1", file=sys.stderr)
+        return 2
+    if args.video and "MUJOCO_GL" not in os.environ and "DISPLAY" not in os.environ:
+        os.environ["MUJOCO_GL"] = "egl"  # offscreen, before mujoco is imported
+
+    import numpy as np
+    import torch
+
+    from cdp_core.ddpg import DDPGAgent, DDPGConfig
+    from cdp_core.envs import make_env, spec_of
+    from cdp_core.policy import NumpyActor
+
+    try:
+        state = torch.load(args.checkpoint, weights_only=True)
+    except (OSError, RuntimeError) as err:
+        print(f"evaluate: cannot load {args.checkpoint}: {err}", file=sys.stderr)
+        return 1
+    env_id = state["env_id"]
+    render = args.video is not None
+    env = make_env(env_id, seed=args.seed, render_mode="rgb_array" if render else None)
+    if render:
+        env.unwrapped.width, env.unwrapped.height = args.size
+        env.unwrapped.mujoco_renderer.width, env.unwrapped.mujoco_renderer.height = args.size
+    spec = spec_of(env, env_id)
+    config = DDPGConfig(**{k: v for k, v in state["agent"]["config"].items()
+                           if k in DDPGConfig.__dataclass_fields__})
+    agent = DDPGAgent(spec, config)
+    agent.load_state_dict(state["agent"])
+    actor = NumpyActor(agent.snapshot(int(state["version"])))
+
+    frames, successes, returns = [], [], []
+    for episode in range(args.episodes):
+        obs, _ = env.reset()
+        total, success = 0.0, False
+        for _ in range(spec.horizon):
+            action = actor.act(obs["observation"], obs["desired_goal"])
+            obs, reward, _, _, info = env.step(action)
+            total += float(reward)
+            success = bool(info.get("is_success", 0.0))
+            if render and episode < args.video_episodes:
+                frames.append(env.render())
+        successes.append(success)
+        returns.append(total)
+    env.close()
+    rate = float(np.mean(successes))
+    print(f"{env_id}: checkpoint epoch {state['epoch']} (policy version {state['version']}): "
+          f"success rate {rate:.3f} over {args.episodes} episodes, mean return "
+          f"{np.mean(returns):.1f}")
+    if render:
+        import imageio.v2 as imageio
+
+        os.makedirs(os.path.dirname(os.path.abspath(args.video)), exist_ok=True)
+        if args.video.endswith(".gif"):
+            imageio.mimsave(args.video, frames, duration=1.0 / args.fps)
+        else:
+            imageio.mimsave(args.video, frames, fps=args.fps, macro_block_size=1)
+        print(f"wrote {len(frames)} frames to {args.video}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,94 @@
+"""Learning curves from progress.csv files: test success against environment steps and epochs.
+
+    ros2 run cdp_tools plot RUN_DIR [RUN_DIR ...] [--out PREFIX] [--label NAME ...]
+
+With one run the curves of that run; with several runs under one label (e.g. seeds of one
+method), their mean and min-max spread. Writes PREFIX_steps.png and PREFIX_epochs.png
+(default PREFIX: the first run's folder + /curves).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections import OrderedDict
+
+import numpy as np
+
+from cdp_core.training import read_csv
+
+
+def load(run: str) -> list[dict[str, float]]:
+    path = run if run.endswith(".csv") else os.path.join(run, "progress.csv")
+    rows = read_csv(path)
+    if not rows:
+        raise ValueError(f"{path} has no epochs yet")
+    return rows
+
+
+def mean_curve(runs: list[list[dict]], x: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Mean, min and max test success over runs, on the epochs all of them reached."""
+    n = min(len(r) for r in runs)
+    xs = np.array([[row[x] for row in r[:n]] for r in runs]).mean(axis=0)
+    ys = np.array([[row["test_success_rate"] for row in r[:n]] for r in runs])
+    return xs, np.nanmean(ys, axis=0), np.nanmin(ys, axis=0), np.nanmax(ys, axis=0)
+
+
+def plot_groups(groups: "OrderedDict[str, list[list[dict]]]", out_prefix: str,
+                title: str = "") -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    for x, xlabel in (("env_steps", "environment steps"), ("epoch", "epoch")):
+        fig, ax = plt.subplots(figsize=(6.4, 4.2))
+        for label, runs in groups.items():
+            xs, mean, low, high = mean_curve(runs, x)
+            line, = ax.plot(xs, mean, label=f"{label} ({len(runs)} run{'s' * (len(runs) > 1)})")
+            if len(runs) > 1:
+                ax.fill_between(xs, low, high, color=line.get_color(), alpha=0.2)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("test success rate")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower right")
+        if title:
+            ax.set_title(title)
+        fig.tight_layout()
+        path = f"{out_prefix}_{'steps' if x == 'env_steps' else 'epochs'}.png"
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="learning-curve PNGs from progress.csv files")
+    ap.add_argument("runs", nargs="+", help="run folders (or progress.csv files)")
+    ap.add_argument("--label", action="append", default=None,
+                    help="label per run; runs sharing a label are averaged (default: folder)")
+    ap.add_argument("--out", default=None, help="output path prefix")
+    ap.add_argument("--title", default="")
+    args = ap.parse_args(argv)
+    labels = args.label or [os.path.basename(os.path.normpath(r)) for r in args.runs]
+    if len(labels) != len(args.runs):
+        print("give one --label per run", file=sys.stderr)
+        return 2
+    groups: OrderedDict[str, list] = OrderedDict()
+    try:
+        for run, label in zip(args.runs, labels):
+            groups.setdefault(label, []).append(load(run))
+    except (OSError, ValueError) as err:
+        print(f"plot: {err}", file=sys.stderr)
+        return 1
+    first = args.runs[0] if not args.runs[0].endswith(".csv") else os.path.dirname(args.runs[0])
+    for path in plot_groups(groups, args.out or os.path.join(first, "curves"), args.title):
+        print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
