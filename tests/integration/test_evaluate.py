@@ -27,7 +27,9 @@ def test_evaluate_renders_a_video_from_a_checkpoint(tmp_path):
                          capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "success rate" in out.stdout and "over 2 episodes" in out.stdout
-    frames = list(imageio.get_reader(str(video), format="ffmpeg"))
+    reader = imageio.get_reader(str(video), format="ffmpeg")
+    frames = [frame for _, frame in zip(range(1000), reader)]
+    reader.close()
     assert len(frames) == 50 and frames[0].shape == (96, 96, 3)
     assert frames[0].std() > 5  # a rendered scene, not a blank image
 
