@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Run a benchmark in the stack's environment:  scripts/bench.sh [stack|replay] [args...]
+# Run a benchmark in the stack's environment:  scripts/bench.sh [stack|replay|suite] [args...]
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$ROOT/scripts/setup.sh"
@@ -10,4 +10,6 @@ set -u
 which="${1:-stack}"
 [[ $# -gt 0 ]] && shift
 export ROS_DOMAIN_ID="${BENCH_ROS_DOMAIN_ID:-61}"
-exec python "$ROOT/bench/bench_$which.py" "$@"
+script="$ROOT/bench/bench_$which.py"
+[[ -f "$script" ]] || script="$ROOT/bench/$which.py"
+exec python "$script" "$@"

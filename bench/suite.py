@@ -1,0 +1,255 @@
+"""Experiment suite: method x task x seed through the real stack, and the paper's tables/plots.
+
+    scripts/bench.sh suite run    [--suite NAME] [--only METHOD|TASK ...] [--max-runs N]
+    scripts/bench.sh suite report [--suite NAME] [--out docs/results]
+
+`run` goes through the runs of a suite in order, each with scripts/run.sh in its own folder
+runs/suite-NAME/<task>/<method>/seed<k>/ (config, per-epoch CSV, checkpoints, logs).
+Resumable: a finished run is skipped, a run stopped mid-way continues from its last
+checkpoint (--resume), so a long suite can be run in parts (--max-runs, --only) or stopped
+with Ctrl-C at any time. Each run is capped at the suite's environment steps.
+
+`report` aggregates whatever has finished into PNG learning curves (test success against
+environment steps and against epochs, mean and min-max over seeds), the paper's Table 1
+layout (best and final test success, training wall time), the sample-efficiency table
+(environment steps to first reach 50/90/99% mean test success, and HER's steps over CDP's),
+and the density/TD-error correlation over training, plus a results page (results.md).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import subprocess
+import sys
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+import yaml
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path[:0] = [os.path.join(ROOT, "src", "cdp_core"), os.path.join(ROOT, "src", "cdp_tools")]
+
+from cdp_core.training import read_csv  # noqa: E402
+
+METHOD_LABELS = {"her": "DDPG+HER", "cdp": "DDPG+HER+CDP", "per": "DDPG+HER+PER",
+                 "ddpg": "DDPG"}
+
+
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    tasks: tuple[str, ...]
+    methods: tuple[str, ...]
+    seeds: tuple[int, ...]
+    max_env_steps: int
+    config_dir: str = "config"
+
+    def config(self, task: str, method: str) -> str:
+        suffix = "" if method == "her" else f"_{method}"
+        return os.path.join(ROOT, self.config_dir, f"{task}{suffix}.yaml")
+
+
+SUITES = {
+    # Sized for this 2-core machine: about 40 minutes a run, 9 runs.
+    "push": Suite("push", ("FetchPush-v4",), ("her", "cdp", "per"), (0, 1, 2), 600_000),
+    # The paper's scale (19 workers, 200 epochs, six tasks): for bigger machines / several hosts.
+    "paper": Suite("paper", ("FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4",
+                             "HandManipulateEgg-v1", "HandManipulateBlock-v1",
+                             "HandManipulatePen-v1"),
+                   ("her", "cdp", "per"), (0, 1, 2, 3, 4), 10**12, "config/paper"),
+    # A few minutes: checks the runner and the report end to end.
+    "smoke": Suite("smoke", ("FetchReach-v4",), ("her", "cdp"), (0, 1), 4_000),
+}
+
+
+def run_dir(suite: Suite, task: str, method: str, seed: int) -> str:
+    return os.path.join(ROOT, "runs", f"suite-{suite.name}", task, method, f"seed{seed}")
+
+
+def steps_per_epoch(config_path: str) -> tuple[int, int]:
+    """(environment steps per epoch, epochs in the config) from a stack config."""
+    with open(config_path) as f:
+        config = yaml.safe_load(f)
+
+    def params(name):
+        return (config.get(name) or {}).get("ros__parameters") or {}
+
+    workers = int(params("run").get("workers", 1))
+    n_envs = int(params("env_node").get("n_envs", 2))
+    learner = params("learner_node")
+    task = params("/**")["env_id"]
+    horizon = 100 if task.startswith("Hand") else 50
+    return int(learner.get("n_cycles", 50)) * workers * n_envs * horizon, int(learner.get("n_epochs", 50))
+
+
+def planned_epochs(suite: Suite, config_path: str) -> int:
+    per_epoch, configured = steps_per_epoch(config_path)
+    return max(1, min(configured, suite.max_env_steps // per_epoch))
+
+
+def run_suite(suite: Suite, only: list[str], max_runs: int | None) -> int:
+    done_now = 0
+    # Seed-major order: a suite run in parts has every method at seed 0 before any seed 1.
+    for seed in suite.seeds:
+        for task in suite.tasks:
+            for method in suite.methods:
+                if only and method not in only and task not in only:
+                    continue
+                config = suite.config(task, method)
+                epochs = planned_epochs(suite, config)
+                folder = run_dir(suite, task, method, seed)
+                csv_path = os.path.join(folder, "progress.csv")
+                finished = os.path.exists(csv_path) and len(read_csv(csv_path)) >= epochs
+                if finished:
+                    print(f"[suite] {task} {method} seed {seed}: done ({epochs} epochs)")
+                    continue
+                if max_runs is not None and done_now >= max_runs:
+                    print("[suite] --max-runs reached; run again to continue")
+                    return 0
+                resume = os.path.exists(os.path.join(folder, "checkpoints", "latest.pt"))
+                print(f"[suite] {task} {method} seed {seed}: {'resuming' if resume else 'starting'}"
+                      f" ({epochs} epochs) in {folder}", flush=True)
+                cmd = [os.path.join(ROOT, "scripts", "run.sh"), config, "--run-dir", folder,
+                       "--set", f"all.seed={seed}", "--set", f"learner_node.n_epochs={epochs}"]
+                if resume:
+                    cmd.append("--resume")
+                code = subprocess.call(cmd)
+                if code != 0:
+                    print(f"[suite] run failed (exit {code}); rerun the suite to retry it",
+                          file=sys.stderr)
+                    return code
+                done_now += 1
+    print("[suite] all runs done")
+    return 0
+
+
+# ---- report -----------------------------------------------------------------------------
+
+def collect(suite: Suite) -> "OrderedDict[tuple[str, str], list[list[dict]]]":
+    runs: OrderedDict = OrderedDict()
+    for task in suite.tasks:
+        for method in suite.methods:
+            for seed in suite.seeds:
+                path = os.path.join(run_dir(suite, task, method, seed), "progress.csv")
+                if os.path.exists(path) and read_csv(path):
+                    runs.setdefault((task, method), []).append(read_csv(path))
+    return runs
+
+
+def first_reach(runs: list[list[dict]], level: float) -> float:
+    """Environment steps at which the mean test success over seeds first reaches level."""
+    n = min(len(r) for r in runs)
+    success = np.nanmean([[row["test_success_rate"] for row in r[:n]] for r in runs], axis=0)
+    steps = np.mean([[row["env_steps"] for row in r[:n]] for r in runs], axis=0)
+    hit = np.flatnonzero(success >= level)
+    return float(steps[hit[0]]) if hit.size else math.nan
+
+
+def fmt_pm(values) -> str:
+    values = np.asarray(values, float)
+    return f"{np.nanmean(values):.3f} ± {np.nanstd(values):.3f}" if values.size else "n/a"
+
+
+def fmt_steps(x: float) -> str:
+    return "not reached" if math.isnan(x) else f"{x / 1e6:.2f}M"
+
+
+def report(suite: Suite, out: str) -> int:
+    from cdp_tools.plot import plot_groups
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = collect(suite)
+    if not runs:
+        print(f"[suite] no results under runs/suite-{suite.name} yet", file=sys.stderr)
+        return 1
+    os.makedirs(out, exist_ok=True)
+    lines = [f"# Suite `{suite.name}`: results on this machine", "",
+             "Produced by `scripts/bench.sh suite run --suite NAME` then "
+             "`scripts/bench.sh suite report --suite NAME`.", ""]
+    table1 = ["| task | method | seeds | epochs | best test success | final test success "
+              "| training wall time (h) |", "|---|---|---|---|---|---|---|"]
+    eff = ["| task | method | steps to 50% | steps to 90% | steps to 99% |", "|---|---|---|---|---|"]
+    ratios = []
+    for task in suite.tasks:
+        groups = OrderedDict((METHOD_LABELS[m], runs[(task, m)]) for m in suite.methods
+                             if (task, m) in runs)
+        if not groups:
+            continue
+        for path in plot_groups(groups, os.path.join(out, f"{task}_curves"), title=task):
+            lines.append(f"![{task}]({os.path.basename(path)})")
+        reach = {}
+        for method in suite.methods:
+            if (task, method) not in runs:
+                continue
+            rs = runs[(task, method)]
+            best = [np.nanmax([r["test_success_rate"] for r in run]) for run in rs]
+            final = [run[-1]["test_success_rate"] for run in rs]
+            hours = [run[-1]["wall_time_s"] / 3600 for run in rs]
+            table1.append(f"| {task} | {METHOD_LABELS[method]} | {len(rs)} | "
+                          f"{min(len(r) for r in rs)} | {fmt_pm(best)} | {fmt_pm(final)} | "
+                          f"{fmt_pm(hours)} |")
+            reach[method] = [first_reach(rs, level) for level in (0.5, 0.9, 0.99)]
+            eff.append(f"| {task} | {METHOD_LABELS[method]} | "
+                       + " | ".join(fmt_steps(x) for x in reach[method]) + " |")
+        if "her" in reach and "cdp" in reach:
+            ratios.append((task, [h / c if c > 0 and not math.isnan(h) and not math.isnan(c)
+                                  else math.nan for h, c in zip(reach["her"], reach["cdp"])]))
+        if (task, "cdp") in runs:
+            fig, ax = plt.subplots(figsize=(6.4, 3.6))
+            for k, run in enumerate(runs[(task, "cdp")]):
+                ax.plot([r["epoch"] for r in run], [r.get("density_td_correlation", math.nan)
+                                                    for r in run], marker=".", label=f"seed {k}")
+            ax.axhline(0, color="grey", lw=0.5)
+            ax.set_xlabel("epoch")
+            ax.set_ylabel("Pearson r (complementary density, |TD|)")
+            ax.set_title(f"{task}: density vs TD error of trained trajectories")
+            ax.legend()
+            fig.tight_layout()
+            path = os.path.join(out, f"{task}_correlation.png")
+            fig.savefig(path, dpi=120)
+            plt.close(fig)
+            corr = [r.get("density_td_correlation", math.nan) for run in runs[(task, "cdp")]
+                    for r in run]
+            lines.append(f"![{task} correlation]({os.path.basename(path)})")
+            lines.append(f"\nMean correlation over all CDP epochs: {np.nanmean(corr):.3f} "
+                         "(the paper's Figure 4 reports about 0.7).\n")
+    lines += ["", "## Table 1 layout", "", *table1, "", "## Sample efficiency", "", *eff, ""]
+    if ratios:
+        lines += ["HER's environment steps over CDP's (above 1: CDP is more sample-efficient):", ""]
+        for task, r in ratios:
+            lines.append(f"- {task}: 50% {r[0]:.2f}, 90% {r[1]:.2f}, 99% {r[2]:.2f}")
+    with open(os.path.join(out, "results.md"), "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print(os.path.join(out, "results.md"))
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="experiment suite runner and report")
+    ap.add_argument("action", choices=("run", "report", "list"))
+    ap.add_argument("--suite", default="push", choices=sorted(SUITES))
+    ap.add_argument("--only", action="append", default=[], help="a method or task to run")
+    ap.add_argument("--max-runs", type=int, default=None, help="start at most N runs now")
+    ap.add_argument("--out", default=None, help="report folder (default docs/results/NAME)")
+    args = ap.parse_args(argv)
+    suite = SUITES[args.suite]
+    if args.action == "list":
+        for task in suite.tasks:
+            for method in suite.methods:
+                epochs = planned_epochs(suite, suite.config(task, method))
+                for seed in suite.seeds:
+                    print(f"{task} {method} seed {seed}: {epochs} epochs -> "
+                          f"{run_dir(suite, task, method, seed)}")
+        return 0
+    if args.action == "run":
+        return run_suite(suite, args.only, args.max_runs)
+    return report(suite, args.out or os.path.join(ROOT, "docs", "results", suite.name))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
