@@ -64,8 +64,21 @@ SUITES = {
 }
 
 
+RUNS_ROOT = os.path.join(ROOT, "runs")
+
+
 def run_dir(suite: Suite, task: str, method: str, seed: int) -> str:
-    return os.path.join(ROOT, "runs", f"suite-{suite.name}", task, method, f"seed{seed}")
+    return os.path.join(RUNS_ROOT, f"suite-{suite.name}", task, method, f"seed{seed}")
+
+
+def planned_runs(suite: Suite, only: list[str] = ()):
+    """(task, method, seed) in run order. Seed-major: a suite run in parts has every method
+    at seed 0 before any seed 1, so partial results already compare the methods."""
+    for seed in suite.seeds:
+        for task in suite.tasks:
+            for method in suite.methods:
+                if not only or method in only or task in only:
+                    yield task, method, seed
 
 
 def steps_per_epoch(config_path: str) -> tuple[int, int]:
@@ -91,36 +104,30 @@ def planned_epochs(suite: Suite, config_path: str) -> int:
 
 def run_suite(suite: Suite, only: list[str], max_runs: int | None) -> int:
     done_now = 0
-    # Seed-major order: a suite run in parts has every method at seed 0 before any seed 1.
-    for seed in suite.seeds:
-        for task in suite.tasks:
-            for method in suite.methods:
-                if only and method not in only and task not in only:
-                    continue
-                config = suite.config(task, method)
-                epochs = planned_epochs(suite, config)
-                folder = run_dir(suite, task, method, seed)
-                csv_path = os.path.join(folder, "progress.csv")
-                finished = os.path.exists(csv_path) and len(read_csv(csv_path)) >= epochs
-                if finished:
-                    print(f"[suite] {task} {method} seed {seed}: done ({epochs} epochs)")
-                    continue
-                if max_runs is not None and done_now >= max_runs:
-                    print("[suite] --max-runs reached; run again to continue")
-                    return 0
-                resume = os.path.exists(os.path.join(folder, "checkpoints", "latest.pt"))
-                print(f"[suite] {task} {method} seed {seed}: {'resuming' if resume else 'starting'}"
-                      f" ({epochs} epochs) in {folder}", flush=True)
-                cmd = [os.path.join(ROOT, "scripts", "run.sh"), config, "--run-dir", folder,
-                       "--set", f"all.seed={seed}", "--set", f"learner_node.n_epochs={epochs}"]
-                if resume:
-                    cmd.append("--resume")
-                code = subprocess.call(cmd)
-                if code != 0:
-                    print(f"[suite] run failed (exit {code}); rerun the suite to retry it",
-                          file=sys.stderr)
-                    return code
-                done_now += 1
+    for task, method, seed in planned_runs(suite, only):
+        config = suite.config(task, method)
+        epochs = planned_epochs(suite, config)
+        folder = run_dir(suite, task, method, seed)
+        csv_path = os.path.join(folder, "progress.csv")
+        if os.path.exists(csv_path) and len(read_csv(csv_path)) >= epochs:
+            print(f"[suite] {task} {method} seed {seed}: done ({epochs} epochs)")
+            continue
+        if max_runs is not None and done_now >= max_runs:
+            print("[suite] --max-runs reached; run again to continue")
+            return 0
+        resume = os.path.exists(os.path.join(folder, "checkpoints", "latest.pt"))
+        print(f"[suite] {task} {method} seed {seed}: {'resuming' if resume else 'starting'}"
+              f" ({epochs} epochs) in {folder}", flush=True)
+        cmd = [os.path.join(ROOT, "scripts", "run.sh"), config, "--run-dir", folder,
+               "--set", f"all.seed={seed}", "--set", f"learner_node.n_epochs={epochs}"]
+        if resume:
+            cmd.append("--resume")
+        code = subprocess.call(cmd)
+        if code != 0:
+            print(f"[suite] run failed (exit {code}); rerun the suite to retry it",
+                  file=sys.stderr)
+            return code
+        done_now += 1
     print("[suite] all runs done")
     return 0
 
@@ -165,7 +172,7 @@ def report(suite: Suite, out: str) -> int:
 
     runs = collect(suite)
     if not runs:
-        print(f"[suite] no results under runs/suite-{suite.name} yet", file=sys.stderr)
+        print(f"[suite] no results under {RUNS_ROOT}/suite-{suite.name} yet", file=sys.stderr)
         return 1
     os.makedirs(out, exist_ok=True)
     lines = [f"# Suite `{suite.name}`: results on this machine", "",
@@ -230,21 +237,23 @@ def report(suite: Suite, out: str) -> int:
 
 
 def main(argv=None) -> int:
+    global RUNS_ROOT
     ap = argparse.ArgumentParser(description="experiment suite runner and report")
     ap.add_argument("action", choices=("run", "report", "list"))
     ap.add_argument("--suite", default="push", choices=sorted(SUITES))
     ap.add_argument("--only", action="append", default=[], help="a method or task to run")
     ap.add_argument("--max-runs", type=int, default=None, help="start at most N runs now")
     ap.add_argument("--out", default=None, help="report folder (default docs/results/NAME)")
+    ap.add_argument("--runs-root", default=RUNS_ROOT,
+                    help="folder holding suite-NAME/ run folders (default runs/)")
     args = ap.parse_args(argv)
+    RUNS_ROOT = os.path.abspath(args.runs_root)
     suite = SUITES[args.suite]
     if args.action == "list":
-        for task in suite.tasks:
-            for method in suite.methods:
-                epochs = planned_epochs(suite, suite.config(task, method))
-                for seed in suite.seeds:
-                    print(f"{task} {method} seed {seed}: {epochs} epochs -> "
-                          f"{run_dir(suite, task, method, seed)}")
+        for task, method, seed in planned_runs(suite, args.only):
+            epochs = planned_epochs(suite, suite.config(task, method))
+            print(f"{task} {method} seed {seed}: {epochs} epochs -> "
+                  f"{run_dir(suite, task, method, seed)}")
         return 0
     if args.action == "run":
         return run_suite(suite, args.only, args.max_runs)

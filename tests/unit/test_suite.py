@@ -1,0 +1,112 @@
+"""bench/suite.py: run order, resumability decisions and the report, on synthetic run folders."""
+import importlib.util
+import math
+import os
+import sys
+
+import pytest
+
+from cdp_core.training import CsvLog, EpochRecord
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+@pytest.fixture()
+def suite_module(tmp_path, monkeypatch):
+    spec = importlib.util.spec_from_file_location("suite", os.path.join(ROOT, "bench", "suite.py"))
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "suite", module)  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    monkeypatch.setattr(module, "RUNS_ROOT", str(tmp_path / "runs"))
+    return module
+
+
+def write_run(folder, success, steps_per_epoch=40_000, correlation=math.nan, epoch_s=100.0):
+    log = CsvLog(os.path.join(folder, "progress.csv"))
+    for epoch, rate in enumerate(success):
+        log.append(EpochRecord(epoch=epoch, test_success_rate=rate, test_episodes=10,
+                               critic_loss=0.1, actor_loss=-1.0, mean_q=-2.0,
+                               episodes=800 * (epoch + 1), env_steps=steps_per_epoch * (epoch + 1),
+                               updates=2000 * (epoch + 1), epoch_time_s=epoch_s,
+                               wall_time_s=epoch_s * (epoch + 1), buffer_episodes=800 * (epoch + 1),
+                               policy_version=50 * (epoch + 1), density_td_correlation=correlation))
+
+
+def test_push_suite_is_capped_at_0_6m_steps_and_runs_seed_major(suite_module):
+    suite = suite_module.SUITES["push"]
+    config = suite.config("FetchPush-v4", "cdp")
+    assert os.path.exists(config)
+    # 2 workers x 8 envs x 50 cycles x 50 steps = 40k steps an epoch: 15 epochs in 0.6M
+    assert suite_module.steps_per_epoch(config) == (40_000, 15)
+    assert suite_module.planned_epochs(suite, config) == 15
+    order = list(suite_module.planned_runs(suite))
+    assert len(order) == 9 and len(suite.seeds) >= 3
+    assert order[:3] == [("FetchPush-v4", m, 0) for m in ("her", "cdp", "per")]
+    assert list(suite_module.planned_runs(suite, ["per"])) == [
+        ("FetchPush-v4", "per", s) for s in suite.seeds]
+
+
+def test_paper_suite_has_a_config_for_every_task_and_method(suite_module):
+    suite = suite_module.SUITES["paper"]
+    assert len(suite.tasks) == 6
+    for task, method, _ in suite_module.planned_runs(suite):
+        config = suite.config(task, method)
+        assert os.path.exists(config), config
+        assert suite_module.planned_epochs(suite, config) == 200
+
+
+def test_run_skips_finished_runs_and_resumes_stopped_ones(suite_module, monkeypatch):
+    suite = suite_module.Suite("t", ("FetchPush-v4",), ("her", "cdp"), (0,), 80_000)
+    finished = suite_module.run_dir(suite, "FetchPush-v4", "her", 0)
+    write_run(finished, [0.1, 0.2])
+    stopped = suite_module.run_dir(suite, "FetchPush-v4", "cdp", 0)
+    write_run(stopped, [0.1])
+    os.makedirs(os.path.join(stopped, "checkpoints"))
+    open(os.path.join(stopped, "checkpoints", "latest.pt"), "w").close()
+    calls = []
+    monkeypatch.setattr(suite_module.subprocess, "call", lambda cmd: calls.append(cmd) or 0)
+    assert suite_module.run_suite(suite, [], None) == 0
+    assert len(calls) == 1  # the finished run is not started again
+    cmd = calls[0]
+    assert cmd[1].endswith("FetchPush-v4_cdp.yaml") and "--resume" in cmd
+    assert cmd[cmd.index("--run-dir") + 1] == stopped
+    assert "learner_node.n_epochs=2" in cmd and "all.seed=0" in cmd
+
+
+def test_run_stops_at_the_first_failure(suite_module, monkeypatch):
+    suite = suite_module.Suite("t", ("FetchPush-v4",), ("her", "cdp"), (0,), 80_000)
+    calls = []
+    monkeypatch.setattr(suite_module.subprocess, "call", lambda cmd: calls.append(cmd) or 3)
+    assert suite_module.run_suite(suite, [], None) == 3
+    assert len(calls) == 1 and "--resume" not in calls[0]
+
+
+def test_report_tables_and_plots(suite_module, tmp_path):
+    suite = suite_module.Suite("t", ("FetchPush-v4",), ("her", "cdp"), (0, 1), 160_000)
+    task = "FetchPush-v4"
+    write_run(suite_module.run_dir(suite, task, "her", 0), [0.0, 0.4, 0.6, 0.9], epoch_s=100)
+    write_run(suite_module.run_dir(suite, task, "her", 1), [0.2, 0.4, 0.8, 0.7], epoch_s=110)
+    write_run(suite_module.run_dir(suite, task, "cdp", 0), [0.3, 0.9, 1.0, 1.0],
+              correlation=0.5, epoch_s=105)
+    write_run(suite_module.run_dir(suite, task, "cdp", 1), [0.5, 0.9, 0.9, 1.0],
+              correlation=0.7, epoch_s=105)
+    out = tmp_path / "results"
+    assert suite_module.report(suite, str(out)) == 0
+    for name in ("FetchPush-v4_curves_steps.png", "FetchPush-v4_curves_epochs.png",
+                 "FetchPush-v4_correlation.png", "results.md"):
+        assert (out / name).stat().st_size > 0, name
+    page = (out / "results.md").read_text()
+    # HER: best per seed 0.9, 0.8 -> 0.85 +- 0.05; final 0.9, 0.7 -> 0.8 +- 0.1; 400 s and 440 s of wall time
+    assert "| FetchPush-v4 | DDPG+HER | 2 | 4 | 0.850 ± 0.050 | 0.800 ± 0.100 | 0.117 ± 0.006 |" in page
+    # mean success HER: 0.1, 0.4, 0.7, 0.8 -> 50% at 120k, 90% and 99% never
+    assert "| FetchPush-v4 | DDPG+HER | 0.12M | not reached | not reached |" in page
+    # mean success CDP: 0.4, 0.9, 0.95, 1.0 -> 50% and 90% at 80k, 99% at 160k
+    assert "| FetchPush-v4 | DDPG+HER+CDP | 0.08M | 0.08M | 0.16M |" in page
+    assert "- FetchPush-v4: 50% 1.50, 90% nan, 99% nan" in page
+    assert "Mean correlation over all CDP epochs: 0.600" in page
+
+
+def test_report_without_results_says_so(suite_module, tmp_path, capsys):
+    suite = suite_module.Suite("t", ("FetchPush-v4",), ("her",), (0,), 1)
+    assert suite_module.report(suite, str(tmp_path / "out")) == 1
+    assert "no results" in capsys.readouterr().err
