@@ -20,6 +20,13 @@ case ":${AMENT_PREFIX_PATH:-}:" in
   *":$_cdp_root/.venv:"*) ;;
   *) export AMENT_PREFIX_PATH="${AMENT_PREFIX_PATH:+$AMENT_PREFIX_PATH:}$_cdp_root/.venv" ;;
 esac
+# OSMesa unpacked by setup.sh when the system has none (software rendering, MUJOCO_GL=osmesa).
+if [[ -d "$_cdp_root/.venv/lib/osmesa" ]]; then
+  case ":${LD_LIBRARY_PATH:-}:" in
+    *":$_cdp_root/.venv/lib/osmesa:"*) ;;
+    *) export LD_LIBRARY_PATH="$_cdp_root/.venv/lib/osmesa${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}" ;;
+  esac
+fi
 # Core (ROS-free) modules importable from the source tree as well as from install/.
 export PYTHONUNBUFFERED=1
 unset _cdp_root _cdp_install

@@ -64,4 +64,25 @@ exec "$VENV/bin/python" -m cdp_tools.ros2cli "\$@"
 WRAP
   chmod +x "$VENV/bin/ros2"
 fi
+# 5. OSMesa (software offscreen GL) for rendering videos with MUJOCO_GL=osmesa. Debian ships it
+# as libosmesa6; when the system lacks it, its .deb is fetched with `apt-get download` (no root
+# needed) and unpacked into the venv, which env.sh puts on LD_LIBRARY_PATH. Optional: without
+# it, rendering falls back to EGL.
+OSMESA_DIR="$VENV/lib/osmesa"
+if [[ ! -e "$OSMESA_DIR/libOSMesa.so.8" ]] && ! /sbin/ldconfig -p 2>/dev/null | grep -q libOSMesa.so.8; then
+  if command -v apt-get >/dev/null && command -v dpkg-deb >/dev/null; then
+    log "fetching Debian's libosmesa6 for offscreen rendering"
+    tmp="$(mktemp -d)"
+    if (cd "$tmp" && apt-get download libosmesa6 >/dev/null 2>&1) \
+        && dpkg-deb -x "$tmp"/libosmesa6_*.deb "$tmp/x"; then
+      mkdir -p "$OSMESA_DIR"
+      cp -P "$tmp"/x/usr/lib/*/libOSMesa.so* "$OSMESA_DIR/"
+    else
+      log "could not fetch libosmesa6 (no apt lists or network?); videos will render with EGL"
+    fi
+    rm -rf "$tmp"
+  else
+    log "no apt-get: install OSMesa (libosmesa6) for MUJOCO_GL=osmesa; videos use EGL meanwhile"
+  fi
+fi
 log "ready"

@@ -1,4 +1,5 @@
 """The evaluate executable: a checkpoint in, a success rate and a rendered video out."""
+import ctypes
 import os
 import subprocess
 
@@ -22,10 +23,17 @@ def test_evaluate_renders_a_video_from_a_checkpoint(tmp_path):
                                           version=7, best_success=0.5,
                                           totals={"episodes": 1, "env_steps": 50}), path)
     video = tmp_path / "eval.mp4"
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
     out = subprocess.run(["ros2", "run", "cdp_learner_node", "evaluate", path, "--episodes", "2",
                           "--video", str(video), "--size", "96", "96"],
-                         capture_output=True, text=True, timeout=300, cwd=ROOT)
+                         capture_output=True, text=True, timeout=300, cwd=ROOT, env=env)
     assert out.returncode == 0, out.stdout + out.stderr
+    # scripts/setup.sh provides OSMesa where apt-get can fetch Debian's libosmesa6
+    try:
+        ctypes.CDLL("libOSMesa.so.8")
+        assert "MUJOCO_GL=osmesa" in out.stdout
+    except OSError:
+        assert "MUJOCO_GL=egl" in out.stdout
     assert "success rate" in out.stdout and "over 2 episodes" in out.stdout
     reader = imageio.get_reader(str(video), format="ffmpeg")
     frames = [frame for _, frame in zip(range(1000), reader)]

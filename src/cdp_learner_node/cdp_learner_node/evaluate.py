@@ -6,14 +6,26 @@
 Loads a learner checkpoint (checkpoints/latest.pt or best.pt; torch.load with
 weights_only=True), acts with the same numpy actor the env nodes use, and prints the
 success rate. With --video the first K episodes are rendered offscreen by MuJoCo and
-written as mp4 (or .gif). Rendering needs an offscreen GL: EGL (Mesa) by default, or OSMesa
-with MUJOCO_GL=osmesa (Debian: libosmesa6); no display is needed.
+written as mp4 (or .gif). Rendering is offscreen and needs no display or GPU: OSMesa (Mesa's
+software renderer; scripts/setup.sh provides Debian's libosmesa6) where it loads, else EGL;
+an exported MUJOCO_GL overrides the choice.
 """
 from __future__ import annotations
 
 import argparse
 import os
 import sys
+
+
+def offscreen_backend() -> str:
+    """osmesa (software, needs no GPU or display) where libOSMesa loads, else egl."""
+    import ctypes
+
+    try:
+        ctypes.CDLL("libOSMesa.so.8")
+        return "osmesa"
+    except OSError:
+        return "egl"
 
 
 def main(argv=None) -> int:
@@ -30,7 +42,7 @@ def main(argv=None) -> int:
         print("evaluate: --episodes must be >= 1", file=sys.stderr)
         return 2
     if args.video and "MUJOCO_GL" not in os.environ and "DISPLAY" not in os.environ:
-        os.environ["MUJOCO_GL"] = "egl"  # offscreen, before mujoco is imported
+        os.environ["MUJOCO_GL"] = offscreen_backend()  # before mujoco is imported
 
     import numpy as np
     import torch
@@ -83,7 +95,7 @@ def main(argv=None) -> int:
             imageio.mimsave(args.video, frames, duration=1.0 / args.fps)
         else:
             imageio.mimsave(args.video, frames, fps=args.fps, macro_block_size=1)
-        print(f"wrote {len(frames)} frames to {args.video}")
+        print(f"wrote {len(frames)} frames to {args.video} (MUJOCO_GL={os.environ.get('MUJOCO_GL', 'default')})")
     return 0
 
 
