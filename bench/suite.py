@@ -145,6 +145,30 @@ def collect(suite: Suite) -> "OrderedDict[tuple[str, str], list[list[dict]]]":
     return runs
 
 
+def run_status(suite: Suite) -> list[str]:
+    """What of the suite has run: finished, stopped part-way (epochs so far) or not started."""
+    finished, partial, missing = [], [], []
+    for task, method, seed in planned_runs(suite):
+        name = f"{task} {METHOD_LABELS[method]} seed {seed}"
+        path = os.path.join(run_dir(suite, task, method, seed), "progress.csv")
+        rows = read_csv(path) if os.path.exists(path) else []
+        epochs = planned_epochs(suite, suite.config(task, method))
+        if len(rows) >= epochs:
+            finished.append(name)
+        elif rows:
+            partial.append(f"{name} ({len(rows)} of {epochs} epochs)")
+        else:
+            missing.append(name)
+    total = len(finished) + len(partial) + len(missing)
+    lines = [f"Runs finished: {len(finished)} of {total} planned."]
+    if partial:
+        lines.append("Stopped part-way (included in the tables with the epochs they have): "
+                     + "; ".join(partial) + ".")
+    if missing:
+        lines.append("Not run yet: " + "; ".join(missing) + ".")
+    return lines
+
+
 def first_reach(runs: list[list[dict]], level: float) -> float:
     """Environment steps at which the mean test success over seeds first reaches level."""
     n = min(len(r) for r in runs)
@@ -176,8 +200,9 @@ def report(suite: Suite, out: str) -> int:
         return 1
     os.makedirs(out, exist_ok=True)
     lines = [f"# Suite `{suite.name}`: results on this machine", "",
-             "Produced by `scripts/bench.sh suite run --suite NAME` then "
-             "`scripts/bench.sh suite report --suite NAME`.", ""]
+             f"Produced by `scripts/bench.sh suite run --suite {suite.name}` then "
+             f"`scripts/bench.sh suite report --suite {suite.name}`.", "",
+             *run_status(suite), ""]
     table1 = ["| task | method | seeds | epochs | best test success | final test success "
               "| training wall time (h) |", "|---|---|---|---|---|---|---|"]
     eff = ["| task | method | steps to 50% | steps to 90% | steps to 99% |", "|---|---|---|---|---|"]
@@ -223,7 +248,9 @@ def report(suite: Suite, out: str) -> int:
             corr = [r.get("density_td_correlation", math.nan) for run in runs[(task, "cdp")]
                     for r in run]
             lines.append(f"![{task} correlation]({os.path.basename(path)})")
-            lines.append(f"\nMean correlation over all CDP epochs: {np.nanmean(corr):.3f} "
+            finite = [c for c in corr if math.isfinite(c)]
+            mean = f"{np.mean(finite):.3f}" if finite else "n/a (no finite values)"
+            lines.append(f"\nMean correlation over all CDP epochs: {mean} "
                          "(the paper's Figure 4 reports about 0.7).\n")
     lines += ["", "## Table 1 layout", "", *table1, "", "## Sample efficiency", "", *eff, ""]
     if ratios:

@@ -104,6 +104,18 @@ def test_report_tables_and_plots(suite_module, tmp_path):
     assert "| FetchPush-v4 | DDPG+HER+CDP | 0.08M | 0.08M | 0.16M |" in page
     assert "- FetchPush-v4: 50% 1.50, 90% nan, 99% nan" in page
     assert "Mean correlation over all CDP epochs: 0.600" in page
+    assert "Runs finished: 4 of 4 planned." in page
+
+
+def test_report_says_what_has_not_run(suite_module, tmp_path):
+    suite = suite_module.Suite("t", ("FetchPush-v4",), ("her", "cdp"), (0, 1), 160_000)
+    write_run(suite_module.run_dir(suite, "FetchPush-v4", "her", 0), [0.1, 0.2, 0.3, 0.4])
+    write_run(suite_module.run_dir(suite, "FetchPush-v4", "cdp", 0), [0.1, 0.2])
+    assert suite_module.report(suite, str(tmp_path / "out")) == 0
+    page = (tmp_path / "out" / "results.md").read_text()
+    assert "Runs finished: 1 of 4 planned." in page
+    assert "DDPG+HER+CDP seed 0 (2 of 4 epochs)" in page
+    assert "Not run yet: FetchPush-v4 DDPG+HER seed 1; FetchPush-v4 DDPG+HER+CDP seed 1." in page
 
 
 def test_report_without_results_says_so(suite_module, tmp_path, capsys):
