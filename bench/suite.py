@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 import subprocess
 import sys
 from collections import OrderedDict
@@ -180,6 +181,8 @@ def first_reach(runs: list[list[dict]], level: float) -> float:
 
 def fmt_pm(values) -> str:
     values = np.asarray(values, float)
+    if values.size == 1:
+        return f"{values[0]:.3f}"
     return f"{np.nanmean(values):.3f} ± {np.nanstd(values):.3f}" if values.size else "n/a"
 
 
@@ -187,7 +190,41 @@ def fmt_steps(x: float) -> str:
     return "not reached" if math.isnan(x) else f"{x / 1e6:.2f}M"
 
 
-def report(suite: Suite, out: str) -> int:
+def fmt_ratio(pair: tuple[float, float]) -> str:
+    her, cdp = pair
+    if math.isnan(cdp):
+        return "CDP did not reach it" + (" (nor HER)" if math.isnan(her) else "")
+    if math.isnan(her):
+        return "HER did not reach it"
+    return f"{her / cdp:.2f}"
+
+
+def evaluate_final(folder: str, episodes: int, video: str | None = None) -> float:
+    """Success rate of a run's last checkpoint over `episodes` test episodes (the learner's
+    per-epoch test uses 10, too few to rank methods), through the evaluate executable. Cached
+    in the run folder until the checkpoint changes; nan when there is no checkpoint."""
+    checkpoint = os.path.join(folder, "checkpoints", "latest.pt")
+    if episodes < 1 or not os.path.exists(checkpoint):
+        return math.nan
+    cache = os.path.join(folder, f"final_eval_{episodes}.txt")
+    fresh = os.path.exists(cache) and os.path.getmtime(cache) >= os.path.getmtime(checkpoint)
+    if fresh and (video is None or os.path.exists(video)):
+        with open(cache) as f:
+            return float(f.read())
+    cmd = ["ros2", "run", "cdp_learner_node", "evaluate", checkpoint, "--episodes", str(episodes)]
+    if video:
+        cmd += ["--video", video, "--video-episodes", "2", "--size", "320", "320"]
+    out = subprocess.run(cmd, capture_output=True, text=True)
+    found = re.search(r"success rate ([0-9.]+) over (\d+) episodes", out.stdout)
+    if out.returncode != 0 or not found:
+        print(f"[suite] evaluate failed for {checkpoint}: {out.stderr[-500:]}", file=sys.stderr)
+        return math.nan
+    with open(cache, "w") as f:
+        f.write(found.group(1))
+    return float(found.group(1))
+
+
+def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True) -> int:
     from cdp_tools.plot import plot_groups
     import matplotlib
 
@@ -204,7 +241,9 @@ def report(suite: Suite, out: str) -> int:
              f"`scripts/bench.sh suite report --suite {suite.name}`.", "",
              *run_status(suite), ""]
     table1 = ["| task | method | seeds | epochs | best test success | final test success "
-              "| training wall time (h) |", "|---|---|---|---|---|---|---|"]
+              f"| final policy, {eval_episodes} episodes | training wall time (h) |",
+              "|---|---|---|---|---|---|---|---|"]
+    clips = []
     eff = ["| task | method | steps to 50% | steps to 90% | steps to 99% |", "|---|---|---|---|---|"]
     ratios = []
     for task in suite.tasks:
@@ -222,15 +261,23 @@ def report(suite: Suite, out: str) -> int:
             best = [np.nanmax([r["test_success_rate"] for r in run]) for run in rs]
             final = [run[-1]["test_success_rate"] for run in rs]
             hours = [run[-1]["wall_time_s"] / 3600 for run in rs]
+            folders = [run_dir(suite, task, method, seed) for seed in suite.seeds]
+            folders = [f for f in folders if os.path.exists(os.path.join(f, "progress.csv"))]
+            clip = os.path.join(out, f"{task}_{method}.mp4") if videos else None
+            evaluated = [evaluate_final(f, eval_episodes, clip if k == 0 else None)
+                         for k, f in enumerate(folders)]
+            if clip and os.path.exists(clip):
+                clips.append(f"[{task} {METHOD_LABELS[method]}, seed {suite.seeds[0]}]"
+                             f"({os.path.basename(clip)})")
             table1.append(f"| {task} | {METHOD_LABELS[method]} | {len(rs)} | "
                           f"{min(len(r) for r in rs)} | {fmt_pm(best)} | {fmt_pm(final)} | "
+                          f"{fmt_pm([e for e in evaluated if math.isfinite(e)])} | "
                           f"{fmt_pm(hours)} |")
             reach[method] = [first_reach(rs, level) for level in (0.5, 0.9, 0.99)]
             eff.append(f"| {task} | {METHOD_LABELS[method]} | "
                        + " | ".join(fmt_steps(x) for x in reach[method]) + " |")
         if "her" in reach and "cdp" in reach:
-            ratios.append((task, [h / c if c > 0 and not math.isnan(h) and not math.isnan(c)
-                                  else math.nan for h, c in zip(reach["her"], reach["cdp"])]))
+            ratios.append((task, list(zip(reach["her"], reach["cdp"]))))
         if (task, "cdp") in runs:
             fig, ax = plt.subplots(figsize=(6.4, 3.6))
             for k, run in enumerate(runs[(task, "cdp")]):
@@ -252,11 +299,21 @@ def report(suite: Suite, out: str) -> int:
             mean = f"{np.mean(finite):.3f}" if finite else "n/a (no finite values)"
             lines.append(f"\nMean correlation over all CDP epochs: {mean} "
                          "(the paper's Figure 4 reports about 0.7).\n")
-    lines += ["", "## Table 1 layout", "", *table1, "", "## Sample efficiency", "", *eff, ""]
+    lines += ["", "## Table 1 layout", "",
+              "Best and final test success are the learner's per-epoch tests (10 episodes); the "
+              f"final policy column evaluates each run's last checkpoint on {eval_episodes} "
+              "episodes (`ros2 run cdp_learner_node evaluate`). Mean ± standard deviation over "
+              "seeds.", "", *table1, ""]
+    if clips:
+        lines += ["Videos of final policies (2 test episodes each): " + ", ".join(clips) + ".", ""]
+    lines += ["## Sample efficiency", "",
+              "Environment steps at which the mean test success over seeds first reaches a level.",
+              "", *eff, ""]
     if ratios:
         lines += ["HER's environment steps over CDP's (above 1: CDP is more sample-efficient):", ""]
         for task, r in ratios:
-            lines.append(f"- {task}: 50% {r[0]:.2f}, 90% {r[1]:.2f}, 99% {r[2]:.2f}")
+            lines.append(f"- {task}: " + ", ".join(
+                f"{level} {fmt_ratio(x)}" for level, x in zip(("50%", "90%", "99%"), r)))
     with open(os.path.join(out, "results.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
     print(os.path.join(out, "results.md"))
@@ -271,6 +328,9 @@ def main(argv=None) -> int:
     ap.add_argument("--only", action="append", default=[], help="a method or task to run")
     ap.add_argument("--max-runs", type=int, default=None, help="start at most N runs now")
     ap.add_argument("--out", default=None, help="report folder (default docs/results/NAME)")
+    ap.add_argument("--eval-episodes", type=int, default=100,
+                    help="report: evaluate each run's last checkpoint on N episodes (0: skip)")
+    ap.add_argument("--no-videos", action="store_true", help="report: render no videos")
     ap.add_argument("--runs-root", default=RUNS_ROOT,
                     help="folder holding suite-NAME/ run folders (default runs/)")
     args = ap.parse_args(argv)
@@ -284,7 +344,8 @@ def main(argv=None) -> int:
         return 0
     if args.action == "run":
         return run_suite(suite, args.only, args.max_runs)
-    return report(suite, args.out or os.path.join(ROOT, "docs", "results", suite.name))
+    return report(suite, args.out or os.path.join(ROOT, "docs", "results", suite.name),
+                  args.eval_episodes, not args.no_videos)
 
 
 if __name__ == "__main__":

@@ -97,12 +97,15 @@ def test_report_tables_and_plots(suite_module, tmp_path):
         assert (out / name).stat().st_size > 0, name
     page = (out / "results.md").read_text()
     # HER: best per seed 0.9, 0.8 -> 0.85 +- 0.05; final 0.9, 0.7 -> 0.8 +- 0.1; 400 s and 440 s of wall time
-    assert "| FetchPush-v4 | DDPG+HER | 2 | 4 | 0.850 ± 0.050 | 0.800 ± 0.100 | 0.117 ± 0.006 |" in page
+    # no checkpoints in these synthetic runs: the final-policy column has nothing to evaluate
+    assert ("| FetchPush-v4 | DDPG+HER | 2 | 4 | 0.850 ± 0.050 | 0.800 ± 0.100 | n/a | "
+            "0.117 ± 0.006 |") in page
     # mean success HER: 0.1, 0.4, 0.7, 0.8 -> 50% at 120k, 90% and 99% never
     assert "| FetchPush-v4 | DDPG+HER | 0.12M | not reached | not reached |" in page
     # mean success CDP: 0.4, 0.9, 0.95, 1.0 -> 50% and 90% at 80k, 99% at 160k
     assert "| FetchPush-v4 | DDPG+HER+CDP | 0.08M | 0.08M | 0.16M |" in page
-    assert "- FetchPush-v4: 50% 1.50, 90% nan, 99% nan" in page
+    assert ("- FetchPush-v4: 50% 1.50, 90% HER did not reach it, 99% HER did not reach it"
+            in page)
     assert "Mean correlation over all CDP epochs: 0.600" in page
     assert "Runs finished: 4 of 4 planned." in page
 
@@ -122,3 +125,22 @@ def test_report_without_results_says_so(suite_module, tmp_path, capsys):
     suite = suite_module.Suite("t", ("FetchPush-v4",), ("her",), (0,), 1)
     assert suite_module.report(suite, str(tmp_path / "out")) == 1
     assert "no results" in capsys.readouterr().err
+
+
+def test_final_evaluation_is_parsed_and_cached(suite_module, tmp_path, monkeypatch):
+    folder = tmp_path / "run"
+    (folder / "checkpoints").mkdir(parents=True)
+    (folder / "checkpoints" / "latest.pt").write_bytes(b"x")
+    calls = []
+
+    class Done:
+        returncode = 0
+        stdout = "FetchPush-v4: checkpoint epoch 14: success rate 0.930 over 100 episodes\n"
+        stderr = ""
+
+    monkeypatch.setattr(suite_module.subprocess, "run",
+                        lambda cmd, **kw: calls.append(cmd) or Done())
+    assert suite_module.evaluate_final(str(folder), 100) == pytest.approx(0.93)
+    assert suite_module.evaluate_final(str(folder), 100) == pytest.approx(0.93)
+    assert len(calls) == 1 and calls[0][-2:] == ["--episodes", "100"]
+    assert math.isnan(suite_module.evaluate_final(str(tmp_path / "none"), 100))

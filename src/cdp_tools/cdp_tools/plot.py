@@ -46,7 +46,7 @@ def plot_groups(groups: "OrderedDict[str, list[list[dict]]]", out_prefix: str,
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
         for label, runs in groups.items():
             xs, mean, low, high = mean_curve(runs, x)
-            line, = ax.plot(xs, mean, label=f"{label} ({len(runs)} run{'s' * (len(runs) > 1)})")
+            line, = ax.plot(xs, mean, marker=".", label=f"{label} ({len(runs)} run{'s' * (len(runs) > 1)})")
             if len(runs) > 1:
                 ax.fill_between(xs, low, high, color=line.get_color(), alpha=0.2)
         ax.set_xlabel(xlabel)
