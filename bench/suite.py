@@ -21,6 +21,7 @@ import argparse
 import math
 import os
 import re
+import shutil
 import subprocess
 import sys
 from collections import OrderedDict
@@ -204,9 +205,14 @@ def evaluate_final(folder: str, episodes: int, video: str | None = None) -> floa
     per-epoch test uses 10, too few to rank methods), through the evaluate executable. Cached
     in the run folder until the checkpoint changes; nan when there is no checkpoint."""
     checkpoint = os.path.join(folder, "checkpoints", "latest.pt")
-    if episodes < 1 or not os.path.exists(checkpoint):
-        return math.nan
     cache = os.path.join(folder, f"final_eval_{episodes}.txt")
+    if episodes < 1:
+        return math.nan
+    if not os.path.exists(checkpoint):  # a run restored from an archive keeps its figure
+        if os.path.exists(cache) and video is None:
+            with open(cache) as f:
+                return float(f.read())
+        return math.nan
     fresh = os.path.exists(cache) and os.path.getmtime(cache) >= os.path.getmtime(checkpoint)
     if fresh and (video is None or os.path.exists(video)):
         with open(cache) as f:
@@ -222,6 +228,25 @@ def evaluate_final(folder: str, episodes: int, video: str | None = None) -> floa
     with open(cache, "w") as f:
         f.write(found.group(1))
     return float(found.group(1))
+
+
+ARCHIVED = ("progress.csv", "config.yaml")
+
+
+def archive_runs(suite: Suite, out: str) -> None:
+    """Copy each run's small raw files (CSV, config, final evaluation) next to the report, so
+    the figures can be re-plotted and a fresh checkout can continue the suite: copying
+    out/runs/* back into runs/suite-NAME/ makes `run` skip the archived runs."""
+    for task, method, seed in planned_runs(suite):
+        folder = run_dir(suite, task, method, seed)
+        names = [n for n in os.listdir(folder) if n in ARCHIVED or n.startswith("final_eval_")] \
+            if os.path.isdir(folder) else []
+        if "progress.csv" not in names:
+            continue
+        target = os.path.join(out, "runs", task, method, f"seed{seed}")
+        os.makedirs(target, exist_ok=True)
+        for name in names:
+            shutil.copy2(os.path.join(folder, name), os.path.join(target, name))
 
 
 def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True) -> int:
@@ -314,6 +339,10 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
         for task, r in ratios:
             lines.append(f"- {task}: " + ", ".join(
                 f"{level} {fmt_ratio(x)}" for level, x in zip(("50%", "90%", "99%"), r)))
+    archive_runs(suite, out)
+    lines += ["", f"Raw per-run files (CSV, config, final evaluation): [runs/](runs). To continue "
+              f"this suite in a fresh checkout, copy them back: `mkdir -p runs/suite-{suite.name} "
+              f"&& cp -r {os.path.relpath(out, ROOT)}/runs/* runs/suite-{suite.name}/`."]
     with open(os.path.join(out, "results.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
     print(os.path.join(out, "results.md"))

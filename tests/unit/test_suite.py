@@ -108,6 +108,9 @@ def test_report_tables_and_plots(suite_module, tmp_path):
             in page)
     assert "Mean correlation over all CDP epochs: 0.600" in page
     assert "Runs finished: 4 of 4 planned." in page
+    archived = out / "runs" / task / "cdp" / "seed1" / "progress.csv"
+    assert archived.read_text() == open(os.path.join(
+        suite_module.run_dir(suite, task, "cdp", 1), "progress.csv")).read()
 
 
 def test_report_says_what_has_not_run(suite_module, tmp_path):
@@ -144,3 +147,7 @@ def test_final_evaluation_is_parsed_and_cached(suite_module, tmp_path, monkeypat
     assert suite_module.evaluate_final(str(folder), 100) == pytest.approx(0.93)
     assert len(calls) == 1 and calls[0][-2:] == ["--episodes", "100"]
     assert math.isnan(suite_module.evaluate_final(str(tmp_path / "none"), 100))
+    # restored from an archive (no checkpoint): the cached figure stands, nothing is run
+    (folder / "checkpoints" / "latest.pt").unlink()
+    assert suite_module.evaluate_final(str(folder), 100) == pytest.approx(0.93)
+    assert len(calls) == 1
