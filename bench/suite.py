@@ -142,8 +142,9 @@ def collect(suite: Suite) -> "OrderedDict[tuple[str, str], list[list[dict]]]":
         for method in suite.methods:
             for seed in suite.seeds:
                 path = os.path.join(run_dir(suite, task, method, seed), "progress.csv")
-                if os.path.exists(path) and read_csv(path):
-                    runs.setdefault((task, method), []).append(read_csv(path))
+                rows = read_csv(path) if os.path.exists(path) else []
+                if rows:
+                    runs.setdefault((task, method), []).append(rows)
     return runs
 
 
