@@ -6,7 +6,7 @@
    with the paper's settings and with the documented bounds (max_fit_samples, max_iter);
 3. sampling cost per batch for each method at a full Fetch buffer (and PER's priority update).
 
-Usage: scripts/bench.sh replay [--quick] [--skip-stack]
+Usage: scripts/bench.sh replay [--quick] [--skip-stack] [--rounds N]
 Prints tables and writes bench/results/replay.json.
 """
 from __future__ import annotations
@@ -50,18 +50,46 @@ def synthetic_achieved_goals(spec: EpisodeSpec, n: int, rng: np.random.Generator
     return ag.astype(np.float32)
 
 
-def stack_epoch_times(tmp: str, method: str, quick: bool) -> list[float]:
-    run_dir = os.path.join(tmp, method)
+STACK_METHODS = ("uniform", "cdp", "per")
+
+
+def stack_epoch_times(tmp: str, method: str, round_index: int, quick: bool) -> list[float]:
+    run_dir = os.path.join(tmp, f"{method}-{round_index}")
     config = os.path.join(ROOT, "config", "FetchPush-v4.yaml" if method == "uniform"
                           else f"FetchPush-v4_{method}.yaml")
     cmd = [os.path.join(ROOT, "scripts", "run.sh"), config, "--run-dir", run_dir,
            "--set", f"learner_node.n_cycles={4 if quick else 15}",
-           "--set", f"learner_node.n_epochs={3 if quick else 4}"]
+           "--set", f"learner_node.n_epochs={3 if quick else 5}"]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
     if out.returncode != 0:
         raise RuntimeError(out.stdout + out.stderr)
     rows = read_csv(os.path.join(run_dir, "progress.csv"))
     return [r["epoch_time_s"] for r in rows[1:]]  # epoch 0 includes start-up
+
+
+def stack_ratios(rounds: int, quick: bool) -> dict:
+    """Epoch times of each method over `rounds` rounds, the method order rotated each round
+    so that slow drifts of the machine fall on every method alike."""
+    epochs: dict[str, list[float]] = {m: [] for m in STACK_METHODS}
+    per_round: list[dict[str, float]] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(rounds):
+            order = STACK_METHODS[r % 3:] + STACK_METHODS[: r % 3]
+            means = {}
+            for m in order:
+                times = stack_epoch_times(tmp, m, r, quick)
+                epochs[m] += times
+                means[m] = float(np.mean(times))
+                print(f"  round {r} {m:<8} {means[m]:6.1f} s/epoch "
+                      f"({', '.join(f'{t:.1f}' for t in times)})", flush=True)
+            per_round.append({m: means[m] / means["uniform"] for m in STACK_METHODS})
+    base = float(np.mean(epochs["uniform"]))
+    return {
+        "epoch_times_s": epochs,
+        "epoch_s": {m: float(np.mean(t)) for m, t in epochs.items()},
+        "epoch_ratio": {m: float(np.mean(t)) / base for m, t in epochs.items()},
+        "epoch_ratio_per_round": per_round,
+    }
 
 
 def refit_times(spec: EpisodeSpec, sizes: list[int], settings: dict[str, DensityConfig],
@@ -129,6 +157,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--skip-stack", action="store_true", help="skip the full-stack epoch ratios")
+    ap.add_argument("--rounds", type=int, default=2,
+                    help="full-stack rounds (each runs every method once, order rotated)")
     args = ap.parse_args()
     results: dict = {"machine": f"{os.cpu_count()} cores"}
 
@@ -148,15 +178,13 @@ def main() -> int:
     }, rng)
 
     if not args.skip_stack:
-        print("full-stack epoch time (FetchPush shape):", flush=True)
-        with tempfile.TemporaryDirectory() as tmp:
-            epochs = {m: stack_epoch_times(tmp, m, args.quick) for m in ("uniform", "cdp", "per")}
-        base = float(np.mean(epochs["uniform"]))
-        results["epoch_s"] = {m: float(np.mean(t)) for m, t in epochs.items()}
-        results["epoch_ratio"] = {m: float(np.mean(t)) / base for m, t in epochs.items()}
-        for m in epochs:
-            print(f"  {m:<8} {results['epoch_s'][m]:7.1f} s/epoch  ratio to uniform "
-                  f"{results['epoch_ratio'][m]:.3f}", flush=True)
+        print(f"full-stack epoch time (FetchPush shape, {args.rounds} rounds):", flush=True)
+        results.update(stack_ratios(args.rounds, args.quick))
+        for m in STACK_METHODS:
+            rounds = ", ".join(f"{r[m]:.3f}" for r in results["epoch_ratio_per_round"])
+            print(f"  {m:<8} {results['epoch_s'][m]:7.1f} s/epoch over "
+                  f"{len(results['epoch_times_s'][m])} epochs: ratio to uniform "
+                  f"{results['epoch_ratio'][m]:.3f} (per round: {rounds})", flush=True)
     os.makedirs(os.path.join(ROOT, "bench", "results"), exist_ok=True)
     with open(os.path.join(ROOT, "bench", "results", "replay.json"), "w") as f:
         json.dump(results, f, indent=2)

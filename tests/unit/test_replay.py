@@ -97,7 +97,10 @@ def test_cdp_scores_episodes_stored_between_refits():
     rng = np.random.default_rng(9)
     slot_common = memory.add_episode(trajectory(rng, False))
     slot_rare = memory.add_episode(trajectory(rng, True))
-    probs = memory.prioritizer.probabilities()
+    # Scored together before the next draw.
+    assert list(np.flatnonzero(memory.unscored)) == sorted([slot_common, slot_rare])
+    probs = memory.probabilities()
+    assert not memory.unscored.any()
     assert probs[slot_rare] > probs[slot_common]
     assert np.isfinite(memory.complementary[[slot_common, slot_rare]]).all()
 

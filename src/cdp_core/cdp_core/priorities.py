@@ -106,6 +106,9 @@ class SamplingSnapshot:
         if self.cdf is None:
             return rng.integers(0, self.size, size=n)
         u = rng.random(n) * self.cdf[-1]
+        # Sorted keys search about twice as fast (cache locality) and the slots come out in
+        # buffer order, which also speeds the batch gather; a batch is an unordered sample.
+        u.sort()
         # side='right' skips zero-width bins; the clip covers u rounding up to the total.
         pos = np.searchsorted(self.cdf, u, side="right")
         np.minimum(pos, self.cdf.size - 1, out=pos)

@@ -107,6 +107,11 @@ class ReplayMemory:
             self.prioritizer = RankPrioritizer(capacity, config.rank_exponent)
             self.complementary = np.full(capacity, np.nan, np.float32)
             self.log_normalizer: float | None = None
+            # Slots stored since the last refit and not yet scored: they are scored together
+            # before the next draw (one model call and one re-rank per burst of episodes
+            # instead of one per episode; each re-rank is O(N log N)).
+            self.unscored = np.zeros(capacity, bool)
+            self.any_unscored = False
         if self.method == "per":
             self.per = PrioritizedTransitionSampler(
                 capacity * spec.horizon, config.per_alpha, config.per_beta0,
@@ -118,16 +123,31 @@ class ReplayMemory:
             if self.method == "cdp":
                 self.prioritizer.set_size(self.buffer.size)
                 if self.log_normalizer is not None:
-                    # Scored by the current model, on the scale of the last refit.
-                    log_density = self.density.log_density(
-                        self.buffer.trajectory_features(np.array([slot])))
-                    comp = complementary_density(log_density, self.log_normalizer)
-                    self.prioritizer.assign(np.array([slot]), comp, log_density)
-                    self.complementary[slot] = comp[0]
+                    self.unscored[slot] = self.any_unscored = True
             elif self.method == "per":
                 T = self.spec.horizon
                 self.per.add(slot * T + np.arange(T))
             return slot
+
+    def _score_unscored_locked(self) -> None:
+        """CDP: score the episodes stored since the last refit by the current model, on the
+        scale of that refit. Call with self.lock held."""
+        if not self.any_unscored:
+            return
+        slots = np.flatnonzero(self.unscored)
+        self.unscored[slots] = self.any_unscored = False
+        log_density = self.density.log_density(self.buffer.trajectory_features(slots))
+        comp = complementary_density(log_density, self.log_normalizer)
+        self.prioritizer.assign(slots, comp, log_density)
+        self.complementary[slots] = comp
+
+    def probabilities(self) -> np.ndarray:
+        """CDP: (capacity,) replay probability of each slot, as the next draw will use it."""
+        if self.method != "cdp":
+            raise RequestRefused(f"replay_method {self.method!r} keeps no trajectory priorities")
+        with self.lock:
+            self._score_unscored_locked()
+            return self.prioritizer.probabilities()
 
     def check_batch_size(self, batch_size: int) -> None:
         if batch_size <= 0:
@@ -146,6 +166,7 @@ class ReplayMemory:
             weights = complementary = None
             if self.method == "cdp":
                 # Trajectories by rank of complementary density; the time step as in HER.
+                self._score_unscored_locked()
                 slots = self.prioritizer.sample(batch_size, self.rng)
                 t = self.rng.integers(0, T, batch_size)
                 if self.log_normalizer is not None:
@@ -217,6 +238,7 @@ class ReplayMemory:
                 changed = np.unique((stored_before + np.arange(stored_since)) % b.capacity)
                 full[changed] = self.density.log_density(b.trajectory_features(changed))
             comp = complementary_density(full)
+            self.unscored[:] = self.any_unscored = False  # every filled slot is scored above
             self.prioritizer.set_size(b.size)
             snapshot = self.prioritizer.refresh(np.arange(b.size), comp, full)
             self.complementary[: b.size] = comp
