@@ -28,12 +28,13 @@ from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
-import yaml
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path[:0] = [os.path.join(ROOT, "src", "cdp_core"), os.path.join(ROOT, "src", "cdp_tools")]
+sys.path[:0] = [os.path.join(ROOT, "src", "cdp_core"), os.path.join(ROOT, "src", "cdp_tools"),
+                os.path.join(ROOT, "scripts")]
 
 from cdp_core.training import read_csv  # noqa: E402
+from run_params import load_config  # noqa: E402  (the run script's own config reader)
 
 METHOD_LABELS = {"her": "DDPG+HER", "cdp": "DDPG+HER+CDP", "per": "DDPG+HER+PER",
                  "ddpg": "DDPG"}
@@ -85,18 +86,8 @@ def planned_runs(suite: Suite, only: list[str] = ()):
 
 def steps_per_epoch(config_path: str) -> tuple[int, int]:
     """(environment steps per epoch, epochs in the config) from a stack config."""
-    with open(config_path) as f:
-        config = yaml.safe_load(f)
-
-    def params(name):
-        return (config.get(name) or {}).get("ros__parameters") or {}
-
-    workers = int(params("run").get("workers", 1))
-    n_envs = int(params("env_node").get("n_envs", 2))
-    learner = params("learner_node")
-    task = params("/**")["env_id"]
-    horizon = 100 if task.startswith("Hand") else 50
-    return int(learner.get("n_cycles", 50)) * workers * n_envs * horizon, int(learner.get("n_epochs", 50))
+    cfg = load_config(config_path)
+    return cfg.env_steps_per_epoch(), int(cfg.learner("n_epochs", 50))
 
 
 def planned_epochs(suite: Suite, config_path: str) -> int:

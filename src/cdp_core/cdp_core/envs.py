@@ -35,6 +35,12 @@ def make_env(env_id: str, seed: int | None = None, render_mode: str | None = Non
     return env
 
 
+def horizon_of(env_id: str) -> int:
+    """Episode length T of a supported task, from its registration (no env is built)."""
+    check_env_id(env_id)
+    return int(gym.spec(env_id).max_episode_steps)
+
+
 def spec_of(env, env_id: str) -> EpisodeSpec:
     """Episode shapes of an env made by make_env."""
     space = env.observation_space
