@@ -35,7 +35,7 @@ RUN_DIR="${RUN_DIR:-$ROOT/runs/$name-$(date +%Y%m%d-%H%M%S)}"
 mkdir -p "$RUN_DIR/logs"
 RUN_DIR="$(cd "$RUN_DIR" && pwd)"
 cp "$CONFIG" "$RUN_DIR/config.yaml"
-[[ $RESUME == 1 ]] && EXTRA+=(--set learner_node.resume=true)
+[[ $RESUME == 1 ]] && EXTRA+=(--set learner_node.resume=true --set replay_node.resume=true)
 mapfile -t NODES < <(python "$ROOT/scripts/run_params.py" "$CONFIG" "$RUN_DIR" "${EXTRA[@]}")
 export ROS_LOG_DIR="$RUN_DIR/logs/ros"
 

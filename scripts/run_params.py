@@ -5,7 +5,7 @@ learner_node, and /** for shared values) plus a `run` section read only here (wo
 number of env nodes). Env node i is started as env_node_<i>, so its section is re-keyed, and
 the values that follow from the worker count are derived here, in one place:
   episodes_per_cycle = workers x n_envs,  test_rollouts = ceil(test_episodes / workers),
-  env seeds = seed + 1000 i.
+  env seeds = seed + 1000 i,  the replay checkpoint = RUN_DIR/checkpoints/replay.npz.
 Prints the node names, one per line.
 Usage: python run_params.py CONFIG RUN_DIR [--workers K] [--set node.param=value ...]
 """
@@ -105,7 +105,10 @@ def main(argv=None) -> int:
                            sort_keys=True)
         print(name)
 
-    write("replay_node", cfg.nodes["replay_node"])
+    replay = dict(cfg.nodes["replay_node"])
+    replay.setdefault("checkpoint_path",
+                      os.path.join(os.path.abspath(args.run_dir), "checkpoints", "replay.npz"))
+    write("replay_node", replay)
     learner = dict(cfg.nodes["learner_node"])
     learner["episodes_per_cycle"] = cfg.episodes_per_cycle
     learner["run_dir"] = os.path.abspath(args.run_dir)

@@ -1,5 +1,6 @@
 """The whole stack as users run it: real node processes started by scripts/run.sh."""
 import os
+import re
 import signal
 import subprocess
 
@@ -47,11 +48,21 @@ def test_fetch_reach_trains_to_90_percent_and_resumes(tmp_path):
     assert rows[-1]["env_steps"] == 2 * 10 * 2 * 50  # epochs x cycles x episodes x T
     assert all(not alive(pid) for pid in pids_of(run_dir).values())
 
-    # Resume: continues at epoch 2 with the saved networks, until 90% test success.
+    replay_checkpoint = run_dir / "checkpoints" / "replay.npz"
+    assert replay_checkpoint.exists()
+    saved = rows[-1]["buffer_episodes"]
+
+    # Resume: continues at epoch 2 with the saved networks and replay buffer, until 90%.
     second = run_script(run_dir, "--resume", "--set", "learner_node.n_epochs=10",
                         "--set", "learner_node.stop_success=0.9")
     assert second.returncode == 0, second.stdout + second.stderr
+    replay_log = (run_dir / "logs" / "replay_node.log").read_text()
+    restored = re.search(r"resume: (\d+) episodes from .*replay.npz \(saved at epoch 1\)",
+                         replay_log)
+    assert restored, replay_log[-2000:]
+    assert int(restored.group(1)) >= saved  # saved at the epoch-1 refit, after that row's count
     rows = read_csv(run_dir / "progress.csv")
+    assert rows[2]["buffer_episodes"] > int(restored.group(1))  # kept, then grew
     assert [r["epoch"] for r in rows] == list(range(len(rows)))
     assert len(rows) >= 3 and rows[2]["env_steps"] > rows[1]["env_steps"]
     assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]

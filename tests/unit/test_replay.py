@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from cdp_core.episode import EpisodeArrays
-from cdp_core.replay import ReplayConfig, ReplayMemory, RequestRefused
+from cdp_core.replay import CheckpointMismatch, ReplayConfig, ReplayMemory, RequestRefused
 from cdp_core.spec import EpisodeSpec
 
 SPEC = EpisodeSpec("FetchPush-v4", horizon=10, obs_dim=4, goal_dim=3, action_dim=2)
@@ -185,3 +185,64 @@ def test_no_her_strategy_keeps_the_desired_goals():
     memory, _ = filled("uniform", n_common=5, n_rare=0, replay_strategy="none")
     batch = memory.sample(500)
     assert np.all(batch.g == 0)
+
+
+@pytest.mark.parametrize("method", ["uniform", "cdp", "per"])
+def test_checkpoint_round_trip_restores_the_buffer_and_sampler(tmp_path, method):
+    # A small buffer that has wrapped: the ring position must survive too.
+    memory, _ = filled(method, n_common=60, n_rare=20, seed=3, capacity_transitions=50 * 10)
+    if method == "per":
+        batch = memory.sample(64)
+        memory.update_priorities(batch.slots, batch.t, np.linspace(0.1, 5, 64))
+    if method == "cdp":
+        memory.refit(0)
+    path = str(tmp_path / "replay.npz")
+    assert memory.save(path, epoch=4) == 50
+    restored = ReplayMemory(SPEC, reward_fn, memory.config)
+    meta = restored.load(path)
+    assert meta["epoch"] == 4
+    for key in ("o", "ag", "g", "u", "success"):
+        np.testing.assert_array_equal(getattr(restored.buffer, key), getattr(memory.buffer, key))
+    assert restored.buffer.next_slot == memory.buffer.next_slot
+    if method == "per":
+        index = np.arange(500)
+        np.testing.assert_array_equal(restored.per.tree.get(index), memory.per.tree.get(index))
+        assert restored.per.beta == memory.per.beta
+    if method == "cdp":
+        restored.refit(5)  # the node refits after loading: same buffer, same model settings
+        np.testing.assert_allclose(restored.probabilities(), memory.probabilities())
+    # Same stored data and sampler state: the next batch is the same batch.
+    a, b = memory.sample(32), restored.sample(32)
+    np.testing.assert_array_equal(a.slots, b.slots)
+    np.testing.assert_array_equal(a.o, b.o)
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_checkpoint_for_another_method_or_size_is_refused(tmp_path):
+    memory, _ = filled("per", n_common=30, n_rare=5)
+    path = str(tmp_path / "replay.npz")
+    memory.save(path, epoch=0)
+    for config in (ReplayConfig(replay_method="cdp"),
+                   ReplayConfig(replay_method="per", capacity_transitions=20_000)):
+        other = ReplayMemory(SPEC, reward_fn, config)
+        with pytest.raises(CheckpointMismatch):
+            other.load(path)
+        assert other.buffer.size == 0
+    other_task = ReplayMemory(EpisodeSpec("FetchSlide-v4", 10, 4, 3, 2), reward_fn,
+                              ReplayConfig(replay_method="per"))
+    with pytest.raises(CheckpointMismatch, match="env_id"):
+        other_task.load(path)
+
+
+def test_truncated_checkpoint_arrays_are_refused(tmp_path):
+    memory, _ = filled("uniform", n_common=30, n_rare=5)
+    path = str(tmp_path / "replay.npz")
+    memory.save(path, epoch=0)
+    with np.load(path) as f:
+        parts = {k: f[k] for k in f.files}
+    parts["u"] = parts["u"][:-1]
+    np.savez(path, **parts)
+    fresh = ReplayMemory(SPEC, reward_fn, memory.config)
+    with pytest.raises(CheckpointMismatch, match="u is"):
+        fresh.load(path)
+    assert fresh.buffer.size == 0

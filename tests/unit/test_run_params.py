@@ -44,4 +44,7 @@ def test_param_files_follow_the_worker_count(tmp_path):
     assert params["episodes_per_cycle"] == 3 * 8 and params["seed"] == 5
     env2 = yaml.safe_load((tmp_path / "params" / "env_node_2.yaml").read_text())
     assert env2["env_node_2"]["ros__parameters"]["seed"] == 5 + 3000
+    replay = yaml.safe_load((tmp_path / "params" / "replay_node.yaml").read_text())
+    assert replay["replay_node"]["ros__parameters"]["checkpoint_path"] == str(
+        tmp_path / "checkpoints" / "replay.npz")
     assert main([PUSH, str(tmp_path), "--workers", "0"]) == 2

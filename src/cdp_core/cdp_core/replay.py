@@ -1,6 +1,8 @@
 """The replay memory served by the replay node: storage, sampling methods, request checks."""
 from __future__ import annotations
 
+import json
+import os
 import threading
 from dataclasses import dataclass, field
 
@@ -21,6 +23,13 @@ REPLAY_STRATEGIES = ("future", "none")
 
 class RequestRefused(ValueError):
     """A sampling or refit request that cannot be served; the message says why."""
+
+
+class CheckpointMismatch(ValueError):
+    """A replay checkpoint written for another task, buffer size or replay method."""
+
+
+CHECKPOINT_FORMAT = 1
 
 
 @dataclass
@@ -254,3 +263,85 @@ class ReplayMemory:
                 message=(f"epoch {epoch}: fitted on {fit.fit_samples} trajectories in "
                          f"{fit.fit_time_s:.2f} s, {fit.iterations} iterations"
                          + ("" if fit.converged else " (not converged)")))
+
+    # ---- checkpoint -----------------------------------------------------------------------
+
+    def _checkpoint_meta(self) -> dict:
+        s = self.spec
+        return {"format": CHECKPOINT_FORMAT, "env_id": s.env_id, "horizon": s.horizon,
+                "obs_dim": s.obs_dim, "goal_dim": s.goal_dim, "action_dim": s.action_dim,
+                "capacity_episodes": self.buffer.capacity, "replay_method": self.method}
+
+    def save(self, path: str, epoch: int) -> int:
+        """Write the stored episodes and the sampler state to `path` (.npz), atomically
+        (a crash mid-write leaves the previous file). The copy is taken under the lock
+        (a memcpy, tenths of a second for a full 1e6-transition buffer); the write is not.
+        CDP keeps no fitted model here: `load` is followed by a refit on the restored
+        buffer. Returns the number of episodes saved."""
+        with self.lock:
+            b, n = self.buffer, self.buffer.size
+            arrays = {"o": b.o[:n].copy(), "ag": b.ag[:n].copy(), "g": b.g[:n].copy(),
+                      "u": b.u[:n].copy(), "success": b.success[:n].copy()}
+            meta = {**self._checkpoint_meta(), "epoch": int(epoch), "size": n,
+                    "stored_total": b.stored_total, "batches_served": self.batches_served,
+                    "rng": self.rng.bit_generator.state}
+            if self.method == "per":
+                index = np.arange(n * self.spec.horizon)
+                arrays["per_priorities"] = self.per.tree.get(index)
+                meta["per_max_priority"] = self.per.max_priority
+                meta["per_steps"] = self.per.steps
+        directory = os.path.dirname(os.path.abspath(path))
+        os.makedirs(directory, exist_ok=True)
+        tmp = os.path.join(directory, f".{os.path.basename(path)}.tmp")
+        with open(tmp, "wb") as f:
+            np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
+        os.replace(tmp, path)
+        return n
+
+    def load(self, path: str) -> dict:
+        """Restore a `save`d buffer into this (empty) memory; returns the file's metadata.
+
+        Raises CheckpointMismatch (and changes nothing) if the file is for another task,
+        capacity or replay method, or its arrays do not have the shapes it claims."""
+        with np.load(path, allow_pickle=False) as f:
+            meta = json.loads(str(f["meta"]))
+            expected = self._checkpoint_meta()
+            wrong = {k: (meta.get(k), v) for k, v in expected.items() if meta.get(k) != v}
+            if wrong:
+                raise CheckpointMismatch(
+                    f"replay checkpoint {path} does not fit this replay node: " + ", ".join(
+                        f"{k} is {got!r}, here {want!r}" for k, (got, want) in wrong.items()))
+            n, T = int(meta["size"]), self.spec.horizon
+            arrays = {k: f[k] for k in f.files if k != "meta"}
+        b = self.buffer
+        shapes = {"o": (n, T + 1, self.spec.obs_dim), "ag": (n, T + 1, self.spec.goal_dim),
+                  "g": (n, T, self.spec.goal_dim), "u": (n, T, self.spec.action_dim),
+                  "success": (n, T)}
+        if self.method == "per":
+            shapes["per_priorities"] = (n * T,)
+        for key, shape in shapes.items():
+            if key not in arrays or arrays[key].shape != shape:
+                got = arrays[key].shape if key in arrays else "missing"
+                raise CheckpointMismatch(f"replay checkpoint {path}: {key} is {got}, "
+                                         f"expected {shape}")
+        if self.method == "per" and not (np.isfinite(arrays["per_priorities"]).all()
+                                         and (arrays["per_priorities"] > 0).all()):
+            raise CheckpointMismatch(f"replay checkpoint {path}: PER priorities must be "
+                                     "finite and positive")
+        with self.lock:
+            if b.size:
+                raise RuntimeError("load into a replay memory that already holds episodes")
+            for key in ("o", "ag", "g", "u", "success"):
+                getattr(b, key)[:n] = arrays[key]
+            b.size, b.stored_total = n, int(meta["stored_total"])
+            self.batches_served = int(meta["batches_served"])
+            self.rng.bit_generator.state = meta["rng"]
+            if self.method == "cdp":
+                self.prioritizer.set_size(n)
+            elif self.method == "per":
+                index = np.arange(n * T)
+                self.per.add(index)
+                self.per.tree.update(index, arrays["per_priorities"])
+                self.per.max_priority = float(meta["per_max_priority"])
+                self.per.steps = int(meta["per_steps"])
+        return meta

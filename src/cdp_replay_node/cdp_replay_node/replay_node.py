@@ -5,6 +5,9 @@ ReplayStats, answered with success=false, and never touches the buffer.
 """
 from __future__ import annotations
 
+import os
+import threading
+
 import numpy as np
 import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
@@ -79,10 +82,18 @@ class ReplayNode(Node):
             per_eps=declare(self, "per_eps", ReplayConfig.per_eps, "PER: added to |TD|"),
         )
         stats_period = declare(self, "stats_period_s", 5.0, "Period of ReplayStats messages")
+        self.checkpoint_path = declare(
+            self, "checkpoint_path", "",
+            "Save the stored episodes and sampler state here (.npz) at every RefitDensity "
+            "call, i.e. each epoch end; empty: never (the run script sets run_dir/checkpoints)")
+        resume = declare(self, "resume", False,
+                         "Start from checkpoint_path's episodes (a resumed run) if it exists")
         env = make_env(env_id)
         self.spec = spec_of(env, env_id)
         self.memory = ReplayMemory(self.spec, GoalReward.from_env(env), config)
         env.close()
+        if resume:
+            self.restore()
         self.accepted = 0
         self.rejected = 0
         self.rejected_requests = 0
@@ -106,6 +117,36 @@ class ReplayNode(Node):
             f"{env_id}: capacity {self.memory.buffer.capacity} episodes "
             f"({config.capacity_transitions} transitions), method {config.replay_method}, "
             f"strategy {config.replay_strategy}, replay_k {config.replay_k}")
+
+    def restore(self) -> None:
+        """Resume: load the last saved buffer; CDP refits on it in the background (sampling
+        is uniform for those seconds) since the fitted model is not saved."""
+        path = self.checkpoint_path
+        if not path or not os.path.exists(path):
+            self.get_logger().warn(f"resume: no replay checkpoint at {path!r}; "
+                                   "starting with an empty buffer")
+            return
+        meta = self.memory.load(path)  # a mismatch (CheckpointMismatch) stops the node
+        self.get_logger().info(f"resume: {meta['size']} episodes from {path} "
+                               f"(saved at epoch {meta['epoch']})")
+        if self.memory.method == "cdp":
+            threading.Thread(target=self.refit_restored, args=(int(meta["epoch"]),),
+                             daemon=True).start()
+
+    def refit_restored(self, epoch: int) -> None:
+        try:
+            self.get_logger().info(f"resume: {self.memory.refit(epoch).message}")
+        except (RequestRefused, ValueError) as err:
+            self.get_logger().warn(f"resume: refit of the restored buffer failed: {err}")
+
+    def save_checkpoint(self, epoch: int) -> None:
+        if not self.checkpoint_path:
+            return
+        try:
+            n = self.memory.save(self.checkpoint_path, epoch)
+            self.get_logger().info(f"epoch {epoch}: saved {n} episodes to {self.checkpoint_path}")
+        except OSError as err:  # a full disk must not stop training
+            self.get_logger().error(f"could not save the replay checkpoint: {err}")
 
     def reject(self, what: str, reason: str) -> None:
         self.last_rejection = f"{what}: {reason}"
@@ -164,6 +205,7 @@ class ReplayNode(Node):
         return response
 
     def on_refit(self, request, response):
+        self.save_checkpoint(int(request.epoch))
         try:
             report = self.memory.refit(int(request.epoch))
         except (RequestRefused, ValueError) as err:
