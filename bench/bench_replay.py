@@ -53,7 +53,10 @@ def synthetic_achieved_goals(spec: EpisodeSpec, n: int, rng: np.random.Generator
 STACK_METHODS = ("uniform", "cdp", "per")
 
 
-def stack_epoch_times(tmp: str, method: str, round_index: int, quick: bool) -> list[float]:
+BREAKDOWN = ("train_s", "wait_batches_s", "wait_episodes_s", "refit_time_s")
+
+
+def stack_epochs(tmp: str, method: str, round_index: int, quick: bool) -> list[dict]:
     run_dir = os.path.join(tmp, f"{method}-{round_index}")
     config = os.path.join(ROOT, "config", "FetchPush-v4.yaml" if method == "uniform"
                           else f"FetchPush-v4_{method}.yaml")
@@ -64,21 +67,26 @@ def stack_epoch_times(tmp: str, method: str, round_index: int, quick: bool) -> l
     if out.returncode != 0:
         raise RuntimeError(out.stdout + out.stderr)
     rows = read_csv(os.path.join(run_dir, "progress.csv"))
-    return [r["epoch_time_s"] for r in rows[1:]]  # epoch 0 includes start-up
+    return rows[1:]  # epoch 0 includes start-up
 
 
 def stack_ratios(rounds: int, quick: bool) -> dict:
     """Epoch times of each method over `rounds` rounds, the method order rotated each round
     so that slow drifts of the machine fall on every method alike."""
     epochs: dict[str, list[float]] = {m: [] for m in STACK_METHODS}
+    parts: dict[str, dict[str, list[float]]] = {m: {k: [] for k in BREAKDOWN}
+                                                for m in STACK_METHODS}
     per_round: list[dict[str, float]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(rounds):
             order = STACK_METHODS[r % 3:] + STACK_METHODS[: r % 3]
             means = {}
             for m in order:
-                times = stack_epoch_times(tmp, m, r, quick)
+                rows = stack_epochs(tmp, m, r, quick)
+                times = [row["epoch_time_s"] for row in rows]
                 epochs[m] += times
+                for k in BREAKDOWN:
+                    parts[m][k] += [row[k] for row in rows]
                 means[m] = float(np.mean(times))
                 print(f"  round {r} {m:<8} {means[m]:6.1f} s/epoch "
                       f"({', '.join(f'{t:.1f}' for t in times)})", flush=True)
@@ -89,6 +97,10 @@ def stack_ratios(rounds: int, quick: bool) -> dict:
         "epoch_s": {m: float(np.mean(t)) for m, t in epochs.items()},
         "epoch_ratio": {m: float(np.mean(t)) / base for m, t in epochs.items()},
         "epoch_ratio_per_round": per_round,
+        # Where the learner's epoch went (means): its own updates, waiting for SampleBatch
+        # answers, waiting for episodes; and the replay node's refit (beside training).
+        "epoch_breakdown_s": {m: {k: float(np.mean(v)) for k, v in parts[m].items()}
+                              for m in STACK_METHODS},
     }
 
 
@@ -185,6 +197,11 @@ def main() -> int:
             print(f"  {m:<8} {results['epoch_s'][m]:7.1f} s/epoch over "
                   f"{len(results['epoch_times_s'][m])} epochs: ratio to uniform "
                   f"{results['epoch_ratio'][m]:.3f} (per round: {rounds})", flush=True)
+        for m in STACK_METHODS:
+            b = results["epoch_breakdown_s"][m]
+            print(f"  {m:<8} per epoch: learner updates {b['train_s']:.1f} s, waiting for "
+                  f"batches {b['wait_batches_s']:.1f} s, for episodes {b['wait_episodes_s']:.1f}"
+                  f" s; refit {b['refit_time_s']:.2f} s", flush=True)
     os.makedirs(os.path.join(ROOT, "bench", "results"), exist_ok=True)
     with open(os.path.join(ROOT, "bench", "results", "replay.json"), "w") as f:
         json.dump(results, f, indent=2)

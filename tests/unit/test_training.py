@@ -44,6 +44,13 @@ def test_density_td_correlation_per_trajectory():
         corr.add(slots, 2.0 * comp[slots] + 0.01 * rng.normal(size=64), comp[slots])
     corr.add(np.array([120]), np.array([1.0]), np.array([0.5]))  # grows the arrays
     assert corr.pearson() > 0.95
+    # Exact per-trajectory means with repeated slots, against a plain loop.
+    exact = DensityTdCorrelation()
+    slots, td = np.array([3, 1, 3, 3, 0, 1]), np.array([1.0, -2.0, 3.0, -5.0, 4.0, 6.0])
+    exact.add(slots, td, np.array([0.3, 0.1, 0.3, 0.3, 0.0, 0.1]))
+    means = {k: np.mean([abs(t) for s, t in zip(slots, td) if s == k]) for k in (0, 1, 3)}
+    np.testing.assert_allclose(exact.td_sum[[0, 1, 3]] / exact.count[[0, 1, 3]],
+                               [means[0], means[1], means[3]])
     anti = DensityTdCorrelation()
     anti.add(np.arange(10), np.arange(10.0)[::-1], np.arange(10.0))
     assert anti.pearson() == pytest.approx(-1.0)

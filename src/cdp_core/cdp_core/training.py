@@ -103,8 +103,9 @@ class DensityTdCorrelation:
             self.td_sum = np.concatenate([self.td_sum, np.zeros(pad)])
             self.count = np.concatenate([self.count, np.zeros(pad)])
             self.complementary = np.concatenate([self.complementary, np.zeros(pad)])
-        np.add.at(self.td_sum, slots, np.abs(td_errors))
-        np.add.at(self.count, slots, 1)
+        n = self.td_sum.size  # bincount: several times faster than np.add.at per batch
+        self.td_sum += np.bincount(slots, np.abs(np.asarray(td_errors, np.float64)), n)
+        self.count += np.bincount(slots, minlength=n)
         self.complementary[slots] = complementary
 
     def pearson(self) -> float:
