@@ -127,7 +127,8 @@ def run_suite(suite: Suite, only: list[str], max_runs: int | None) -> int:
 
 # ---- report -----------------------------------------------------------------------------
 
-def collect(suite: Suite) -> "OrderedDict[tuple[str, str], list[list[dict]]]":
+def collect(suite: Suite) -> "OrderedDict[tuple[str, str], OrderedDict[int, list[dict]]]":
+    """{(task, method): {seed: CSV rows}} for every run with at least one epoch."""
     runs: OrderedDict = OrderedDict()
     for task in suite.tasks:
         for method in suite.methods:
@@ -135,7 +136,7 @@ def collect(suite: Suite) -> "OrderedDict[tuple[str, str], list[list[dict]]]":
                 path = os.path.join(run_dir(suite, task, method, seed), "progress.csv")
                 rows = read_csv(path) if os.path.exists(path) else []
                 if rows:
-                    runs.setdefault((task, method), []).append(rows)
+                    runs.setdefault((task, method), OrderedDict())[seed] = rows
     return runs
 
 
@@ -262,10 +263,13 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
               "|---|---|---|---|---|---|---|---|"]
     clips = []
     eff = ["| task | method | steps to 50% | steps to 90% | steps to 99% |", "|---|---|---|---|---|"]
+    per_run = ["| task | method | seed | epochs | steps to 50% | steps to 90% | best | final "
+               f"| final policy, {eval_episodes} episodes | s/epoch (mean) | wall time (h) |",
+               "|---|---|---|---|---|---|---|---|---|---|---|"]
     ratios = []
     for task in suite.tasks:
-        groups = OrderedDict((METHOD_LABELS[m], runs[(task, m)]) for m in suite.methods
-                             if (task, m) in runs)
+        groups = OrderedDict((METHOD_LABELS[m], list(runs[(task, m)].values()))
+                             for m in suite.methods if (task, m) in runs)
         if not groups:
             continue
         for path in plot_groups(groups, os.path.join(out, f"{task}_curves"), title=task):
@@ -274,17 +278,25 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
         for method in suite.methods:
             if (task, method) not in runs:
                 continue
-            rs = runs[(task, method)]
+            seeds, rs = list(runs[(task, method)]), list(runs[(task, method)].values())
             best = [np.nanmax([r["test_success_rate"] for r in run]) for run in rs]
             final = [run[-1]["test_success_rate"] for run in rs]
             hours = [run[-1]["wall_time_s"] / 3600 for run in rs]
-            folders = [run_dir(suite, task, method, seed) for seed in suite.seeds]
-            folders = [f for f in folders if os.path.exists(os.path.join(f, "progress.csv"))]
+            folders = [run_dir(suite, task, method, seed) for seed in seeds]
             clip = os.path.join(out, f"{task}_{method}.mp4") if videos else None
             evaluated = [evaluate_final(f, eval_episodes, clip if k == 0 else None)
                          for k, f in enumerate(folders)]
+            for seed, run, score in zip(seeds, rs, evaluated):
+                per_run.append(
+                    f"| {task} | {METHOD_LABELS[method]} | {seed} | {len(run)} | "
+                    f"{fmt_steps(first_reach([run], 0.5))} | {fmt_steps(first_reach([run], 0.9))}"
+                    f" | {np.nanmax([r['test_success_rate'] for r in run]):.1f} | "
+                    f"{run[-1]['test_success_rate']:.1f} | "
+                    + (f"{score:.2f}" if math.isfinite(score) else "n/a")
+                    + f" | {np.mean([r['epoch_time_s'] for r in run]):.1f} | "
+                    f"{run[-1]['wall_time_s'] / 3600:.2f} |")
             if clip and os.path.exists(clip):
-                clips.append(f"[{task} {METHOD_LABELS[method]}, seed {suite.seeds[0]}]"
+                clips.append(f"[{task} {METHOD_LABELS[method]}, seed {seeds[0]}]"
                              f"({os.path.basename(clip)})")
             table1.append(f"| {task} | {METHOD_LABELS[method]} | {len(rs)} | "
                           f"{min(len(r) for r in rs)} | {fmt_pm(best)} | {fmt_pm(final)} | "
@@ -297,7 +309,7 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
             ratios.append((task, list(zip(reach["her"], reach["cdp"]))))
         if (task, "cdp") in runs:
             fig, ax = plt.subplots(figsize=(6.4, 3.6))
-            for k, run in enumerate(runs[(task, "cdp")]):
+            for k, run in runs[(task, "cdp")].items():
                 ax.plot([r["epoch"] for r in run], [r.get("density_td_correlation", math.nan)
                                                     for r in run], marker=".", label=f"seed {k}")
             ax.axhline(0, color="grey", lw=0.5)
@@ -309,8 +321,8 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
             path = os.path.join(out, f"{task}_correlation.png")
             fig.savefig(path, dpi=120)
             plt.close(fig)
-            corr = [r.get("density_td_correlation", math.nan) for run in runs[(task, "cdp")]
-                    for r in run]
+            corr = [r.get("density_td_correlation", math.nan)
+                    for run in runs[(task, "cdp")].values() for r in run]
             lines.append(f"![{task} correlation]({os.path.basename(path)})")
             finite = [c for c in corr if math.isfinite(c)]
             mean = f"{np.mean(finite):.3f}" if finite else "n/a (no finite values)"
@@ -331,6 +343,10 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
         for task, r in ratios:
             lines.append(f"- {task}: " + ", ".join(
                 f"{level} {fmt_ratio(x)}" for level, x in zip(("50%", "90%", "99%"), r)))
+    lines += ["", "## Each run", "",
+              "Seeds differ in their environment and network seeds only; wall times depend on "
+              "what else the machine was doing (see the results page's notes).", "",
+              *per_run]
     archive_runs(suite, out)
     lines += ["", f"Raw per-run files (CSV, config, final evaluation): [runs/](runs). To continue "
               f"this suite in a fresh checkout, copy them back: `mkdir -p runs/suite-{suite.name} "

@@ -108,6 +108,9 @@ def test_report_tables_and_plots(suite_module, tmp_path):
             in page)
     assert "Mean correlation over all CDP epochs: 0.600" in page
     assert "Runs finished: 4 of 4 planned." in page
+    # Each run on its own row: HER seed 1 reaches 50% at epoch 2 (120k), best 0.8, 110 s/epoch
+    assert ("| FetchPush-v4 | DDPG+HER | 1 | 4 | 0.12M | not reached | 0.8 | 0.7 | n/a | 110.0 "
+            "| 0.12 |") in page
     archived = out / "runs" / task / "cdp" / "seed1" / "progress.csv"
     assert archived.read_text() == open(os.path.join(
         suite_module.run_dir(suite, task, "cdp", 1), "progress.csv")).read()
