@@ -227,15 +227,17 @@ ARCHIVED = ("progress.csv", "config.yaml")
 
 
 def archive_runs(suite: Suite, out: str) -> None:
-    """Copy each run's small raw files (CSV, config, final evaluation) next to the report, so
-    the figures can be re-plotted and a fresh checkout can continue the suite: copying
-    out/runs/* back into runs/suite-NAME/ makes `run` skip the archived runs."""
+    """Copy each finished run's small raw files (CSV, config, final evaluation) next to the
+    report, so the figures can be re-plotted and a fresh checkout can continue the suite:
+    copying out/runs/* back into runs/suite-NAME/ makes `run` skip the archived runs. Runs
+    still going are left out: without their checkpoints they could not be continued."""
     for task, method, seed in planned_runs(suite):
         folder = run_dir(suite, task, method, seed)
-        names = [n for n in os.listdir(folder) if n in ARCHIVED or n.startswith("final_eval_")] \
-            if os.path.isdir(folder) else []
-        if "progress.csv" not in names:
+        csv_path = os.path.join(folder, "progress.csv")
+        epochs = planned_epochs(suite, suite.config(task, method))
+        if not os.path.exists(csv_path) or len(read_csv(csv_path)) < epochs:
             continue
+        names = [n for n in os.listdir(folder) if n in ARCHIVED or n.startswith("final_eval_")]
         target = os.path.join(out, "runs", task, method, f"seed{seed}")
         os.makedirs(target, exist_ok=True)
         for name in names:

@@ -26,6 +26,10 @@ while [[ $# -gt 0 ]]; do
 done
 [[ -f "$CONFIG" ]] || { echo "no config file $CONFIG" >&2; exit 2; }
 CONFIG="$(cd "$(dirname "$CONFIG")" && pwd)/$(basename "$CONFIG")"
+if [[ $RESUME == 0 && -n "$RUN_DIR" && -f "$RUN_DIR/progress.csv" && $(wc -l < "$RUN_DIR/progress.csv") -gt 1 ]]; then
+  echo "$RUN_DIR already holds a run's epochs: add --resume to continue it, or choose another --run-dir" >&2
+  exit 2
+fi
 "$ROOT/scripts/setup.sh"
 # shellcheck disable=SC1091
 set +u; source "$ROOT/scripts/env.sh"; set -u

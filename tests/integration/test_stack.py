@@ -87,3 +87,13 @@ def test_run_script_stops_every_node_when_one_dies(tmp_path):
         wait_until(lambda: not any(alive(p) for p in pids.values()), 15, what="all nodes gone")
     finally:
         stop_process(proc)
+
+
+def test_run_script_refuses_a_used_run_folder_without_resume(tmp_path):
+    run_dir = tmp_path / "used"
+    run_dir.mkdir()
+    (run_dir / "progress.csv").write_text("epoch,test_success_rate\n0,0.5\n")
+    out = run_script(run_dir, timeout=60)
+    assert out.returncode == 2
+    assert "add --resume" in out.stderr
+    assert (run_dir / "progress.csv").read_text() == "epoch,test_success_rate\n0,0.5\n"

@@ -125,6 +125,9 @@ def test_report_says_what_has_not_run(suite_module, tmp_path):
     assert "Runs finished: 1 of 4 planned." in page
     assert "DDPG+HER+CDP seed 0 (2 of 4 epochs)" in page
     assert "Not run yet: FetchPush-v4 DDPG+HER seed 1; FetchPush-v4 DDPG+HER+CDP seed 1." in page
+    archive = tmp_path / "out" / "runs" / "FetchPush-v4"
+    assert (archive / "her" / "seed0" / "progress.csv").exists()
+    assert not (archive / "cdp").exists()  # unfinished: not continuable from an archive
 
 
 def test_report_without_results_says_so(suite_module, tmp_path, capsys):

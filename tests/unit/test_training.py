@@ -23,11 +23,34 @@ def record(epoch, success):
 def test_csv_appends_and_resumes(tmp_path):
     path = str(tmp_path / "run" / "progress.csv")
     CsvLog(path).append(record(0, 0.5))
-    CsvLog(path).append(record(1, math.nan))  # a resumed run appends without a second header
+    CsvLog(path, start_epoch=1).append(record(1, math.nan))  # resumed: no second header
     rows = read_csv(path)
     assert [r["epoch"] for r in rows] == [0, 1]
     assert rows[0]["test_success_rate"] == 0.5 and math.isnan(rows[1]["test_success_rate"])
     assert "n/a" in record(1, math.nan).progress_line()
+
+
+def test_csv_resume_drops_epochs_after_the_checkpoint(tmp_path):
+    path = str(tmp_path / "progress.csv")
+    log = CsvLog(path)
+    for epoch in range(4):
+        log.append(record(epoch, 0.1 * epoch))
+    # The checkpoint was of epoch 1 (a crash came after epochs 2 and 3 were logged).
+    CsvLog(path, start_epoch=2).append(record(2, 0.9))
+    rows = read_csv(path)
+    assert [r["epoch"] for r in rows] == [0, 1, 2]
+    assert rows[2]["test_success_rate"] == 0.9
+
+
+def test_csv_of_a_fresh_run_refuses_an_existing_run(tmp_path):
+    path = str(tmp_path / "progress.csv")
+    CsvLog(path).append(record(0, 0.5))
+    before = open(path).read()
+    with pytest.raises(FileExistsError, match="1 epochs"):
+        CsvLog(path)
+    assert open(path).read() == before
+    CsvLog(str(tmp_path / "empty.csv"))
+    CsvLog(str(tmp_path / "empty.csv"))  # a header alone is no run: fine
 
 
 def test_density_td_correlation_per_trajectory():

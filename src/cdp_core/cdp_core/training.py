@@ -66,14 +66,31 @@ class EpochRecord:
 
 
 class CsvLog:
-    """Appends EpochRecords to a CSV file, writing the header once (resumed runs append)."""
+    """Appends EpochRecords to a CSV file, writing the header once.
 
-    def __init__(self, path: str):
+    A resumed run continues the file from its checkpoint's epoch: rows at or after
+    `start_epoch` (written after the checkpoint it resumes from, before a crash) are
+    dropped so no epoch appears twice. A fresh run (start_epoch None) refuses a file that
+    already holds epochs rather than mixing two runs in one CSV.
+    """
+
+    def __init__(self, path: str, start_epoch: int | None = None):
         self.path = path
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        if not os.path.exists(path) or os.path.getsize(path) == 0:
+        rows = read_csv(path) if os.path.exists(path) and os.path.getsize(path) else []
+        if rows and start_epoch is None:
+            raise FileExistsError(
+                f"{path} already holds {len(rows)} epochs of another run: resume it or use "
+                "another run folder")
+        kept = [r for r in rows if start_epoch is not None and r["epoch"] < start_epoch]
+        if not rows:
             with open(path, "w", newline="") as f:
                 csv.writer(f).writerow(EpochRecord.columns())
+        elif len(kept) < len(rows):
+            with open(path, newline="") as f:
+                lines = f.read().splitlines(keepends=True)
+            with open(path, "w", newline="") as f:  # the header and the kept rows, as they were
+                f.writelines(lines[: 1 + len(kept)])
 
     def append(self, record: EpochRecord) -> None:
         with open(self.path, "a", newline="") as f:

@@ -109,7 +109,8 @@ class LearnerNode(Node):
         self.checkpoint_dir = os.path.join(self.run_dir, "checkpoints")
         if resume:
             self.load_checkpoint(os.path.join(self.checkpoint_dir, "latest.pt"))
-        self.csv = CsvLog(os.path.join(self.run_dir, "progress.csv"))
+        self.csv = CsvLog(os.path.join(self.run_dir, "progress.csv"),
+                          self.start_epoch if resume else None)
         self.tensorboard = None
         if declare(self, "tensorboard", True,
                    "Also write each epoch's figures as TensorBoard events in run_dir/tensorboard"):
