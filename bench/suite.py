@@ -264,7 +264,8 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
               f"| final policy, {eval_episodes} episodes | training wall time (h) |",
               "|---|---|---|---|---|---|---|---|"]
     clips = []
-    eff = ["| task | method | steps to 50% | steps to 90% | steps to 99% |", "|---|---|---|---|---|"]
+    eff = ["| task | method | seeds | steps to 50% | steps to 90% | steps to 99% |",
+           "|---|---|---|---|---|---|"]
     per_run = ["| task | method | seed | epochs | steps to 50% | steps to 90% | best | final "
                f"| final policy, {eval_episodes} episodes | s/epoch (mean) | wall time (h) |",
                "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -276,6 +277,12 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
             continue
         for path in plot_groups(groups, os.path.join(out, f"{task}_curves"), title=task):
             lines.append(f"![{task}]({os.path.basename(path)})")
+        # Sample efficiency compares mean curves, so every method gets the same seeds: those
+        # finished by all of the task's methods (all seeds so far if none is common yet).
+        done = [{seed for seed, rows in runs[(task, m)].items()
+                 if len(rows) >= planned_epochs(suite, suite.config(task, m))}
+                for m in suite.methods if (task, m) in runs]
+        common = sorted(set.intersection(*done)) if done else []
         reach = {}
         for method in suite.methods:
             if (task, method) not in runs:
@@ -304,8 +311,10 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
                           f"{min(len(r) for r in rs)} | {fmt_pm(best)} | {fmt_pm(final)} | "
                           f"{fmt_pm([e for e in evaluated if math.isfinite(e)])} | "
                           f"{fmt_pm(hours)} |")
-            reach[method] = [first_reach(rs, level) for level in (0.5, 0.9, 0.99)]
+            compared = [runs[(task, method)][k] for k in common] or rs
+            reach[method] = [first_reach(compared, level) for level in (0.5, 0.9, 0.99)]
             eff.append(f"| {task} | {METHOD_LABELS[method]} | "
+                       + (", ".join(map(str, common)) if common else "all so far") + " | "
                        + " | ".join(fmt_steps(x) for x in reach[method]) + " |")
         if "her" in reach and "cdp" in reach:
             ratios.append((task, list(zip(reach["her"], reach["cdp"]))))
@@ -338,7 +347,9 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
     if clips:
         lines += ["Videos of final policies (2 test episodes each): " + ", ".join(clips) + ".", ""]
     lines += ["## Sample efficiency", "",
-              "Environment steps at which the mean test success over seeds first reaches a level.",
+              "Environment steps at which the mean test success over seeds first reaches a "
+              "level; each method over the same seeds, those every method of the task has "
+              "finished.",
               "", *eff, ""]
     if ratios:
         lines += ["HER's environment steps over CDP's (above 1: CDP is more sample-efficient):", ""]

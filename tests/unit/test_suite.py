@@ -101,9 +101,9 @@ def test_report_tables_and_plots(suite_module, tmp_path):
     assert ("| FetchPush-v4 | DDPG+HER | 2 | 4 | 0.850 ± 0.050 | 0.800 ± 0.100 | n/a | "
             "0.117 ± 0.006 |") in page
     # mean success HER: 0.1, 0.4, 0.7, 0.8 -> 50% at 120k, 90% and 99% never
-    assert "| FetchPush-v4 | DDPG+HER | 0.12M | not reached | not reached |" in page
+    assert "| FetchPush-v4 | DDPG+HER | 0, 1 | 0.12M | not reached | not reached |" in page
     # mean success CDP: 0.4, 0.9, 0.95, 1.0 -> 50% and 90% at 80k, 99% at 160k
-    assert "| FetchPush-v4 | DDPG+HER+CDP | 0.08M | 0.08M | 0.16M |" in page
+    assert "| FetchPush-v4 | DDPG+HER+CDP | 0, 1 | 0.08M | 0.08M | 0.16M |" in page
     assert ("- FetchPush-v4: 50% 1.50, 90% HER did not reach it, 99% HER did not reach it"
             in page)
     assert "Mean correlation over all CDP epochs: 0.600" in page
@@ -125,6 +125,8 @@ def test_report_says_what_has_not_run(suite_module, tmp_path):
     assert "Runs finished: 1 of 4 planned." in page
     assert "DDPG+HER+CDP seed 0 (2 of 4 epochs)" in page
     assert "Not run yet: FetchPush-v4 DDPG+HER seed 1; FetchPush-v4 DDPG+HER+CDP seed 1." in page
+    # CDP has no finished seed yet: no common seeds, each method over what it has
+    assert "| FetchPush-v4 | DDPG+HER | all so far | not reached |" in page
     archive = tmp_path / "out" / "runs" / "FetchPush-v4"
     assert (archive / "her" / "seed0" / "progress.csv").exists()
     assert not (archive / "cdp").exists()  # unfinished: not continuable from an archive
