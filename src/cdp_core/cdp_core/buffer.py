@@ -14,6 +14,8 @@ class EpisodeBuffer:
     u (slots, T, act), success (slots, T). Slots 0..size-1 hold data.
     """
 
+    ARRAYS = ("o", "ag", "g", "u", "success")
+
     def __init__(self, spec: EpisodeSpec, capacity_transitions: int = 1_000_000):
         if capacity_transitions < spec.horizon:
             raise ValueError(
@@ -53,3 +55,24 @@ class EpisodeBuffer:
         """Achieved goals flattened over all T+1 steps, one row per slot (CDP's density input)."""
         ag = self.ag[: self.size] if slots is None else self.ag[slots]
         return ag.reshape(ag.shape[0], -1)
+
+    def filled_copy(self) -> dict[str, np.ndarray]:
+        """Copies of the filled part of every array (for a checkpoint)."""
+        return {k: getattr(self, k)[: self.size].copy() for k in self.ARRAYS}
+
+    def check_restorable(self, arrays: dict[str, np.ndarray], size: int) -> str:
+        """Why `arrays` cannot be restored as `size` filled slots ('' if they can)."""
+        if not 0 <= size <= self.capacity:
+            return f"size {size} outside 0..{self.capacity}"
+        for k in self.ARRAYS:
+            want = (size, *getattr(self, k).shape[1:])
+            got = arrays[k].shape if k in arrays else "missing"
+            if got != want:
+                return f"{k} is {got}, expected {want}"
+        return ""
+
+    def restore(self, arrays: dict[str, np.ndarray], size: int, stored_total: int) -> None:
+        """Fill slots 0..size-1 from checked arrays and set the ring position."""
+        for k in self.ARRAYS:
+            getattr(self, k)[:size] = arrays[k]
+        self.size, self.stored_total = size, stored_total

@@ -120,7 +120,6 @@ class ReplayMemory:
             # before the next draw (one model call and one re-rank per burst of episodes
             # instead of one per episode; each re-rank is O(N log N)).
             self.unscored = np.zeros(capacity, bool)
-            self.any_unscored = False
         if self.method == "per":
             self.per = PrioritizedTransitionSampler(
                 capacity * spec.horizon, config.per_alpha, config.per_beta0,
@@ -132,7 +131,7 @@ class ReplayMemory:
             if self.method == "cdp":
                 self.prioritizer.set_size(self.buffer.size)
                 if self.log_normalizer is not None:
-                    self.unscored[slot] = self.any_unscored = True
+                    self.unscored[slot] = True
             elif self.method == "per":
                 T = self.spec.horizon
                 self.per.add(slot * T + np.arange(T))
@@ -141,10 +140,10 @@ class ReplayMemory:
     def _score_unscored_locked(self) -> None:
         """CDP: score the episodes stored since the last refit by the current model, on the
         scale of that refit. Call with self.lock held."""
-        if not self.any_unscored:
-            return
         slots = np.flatnonzero(self.unscored)
-        self.unscored[slots] = self.any_unscored = False
+        if not slots.size:
+            return
+        self.unscored[slots] = False
         log_density = self.density.log_density(self.buffer.trajectory_features(slots))
         comp = complementary_density(log_density, self.log_normalizer)
         self.prioritizer.assign(slots, comp, log_density)
@@ -247,7 +246,7 @@ class ReplayMemory:
                 changed = np.unique((stored_before + np.arange(stored_since)) % b.capacity)
                 full[changed] = self.density.log_density(b.trajectory_features(changed))
             comp = complementary_density(full)
-            self.unscored[:] = self.any_unscored = False  # every filled slot is scored above
+            self.unscored[:] = False  # every filled slot is scored above
             self.prioritizer.set_size(b.size)
             snapshot = self.prioritizer.refresh(np.arange(b.size), comp, full)
             self.complementary[: b.size] = comp
@@ -280,8 +279,7 @@ class ReplayMemory:
         buffer. Returns the number of episodes saved."""
         with self.lock:
             b, n = self.buffer, self.buffer.size
-            arrays = {"o": b.o[:n].copy(), "ag": b.ag[:n].copy(), "g": b.g[:n].copy(),
-                      "u": b.u[:n].copy(), "success": b.success[:n].copy()}
+            arrays = b.filled_copy()
             meta = {**self._checkpoint_meta(), "epoch": int(epoch), "size": n,
                     "stored_total": b.stored_total, "batches_served": self.batches_served,
                     "rng": self.rng.bit_generator.state}
@@ -314,34 +312,25 @@ class ReplayMemory:
             n, T = int(meta["size"]), self.spec.horizon
             arrays = {k: f[k] for k in f.files if k != "meta"}
         b = self.buffer
-        shapes = {"o": (n, T + 1, self.spec.obs_dim), "ag": (n, T + 1, self.spec.goal_dim),
-                  "g": (n, T, self.spec.goal_dim), "u": (n, T, self.spec.action_dim),
-                  "success": (n, T)}
-        if self.method == "per":
-            shapes["per_priorities"] = (n * T,)
-        for key, shape in shapes.items():
-            if key not in arrays or arrays[key].shape != shape:
-                got = arrays[key].shape if key in arrays else "missing"
-                raise CheckpointMismatch(f"replay checkpoint {path}: {key} is {got}, "
-                                         f"expected {shape}")
-        if self.method == "per" and not (np.isfinite(arrays["per_priorities"]).all()
-                                         and (arrays["per_priorities"] > 0).all()):
-            raise CheckpointMismatch(f"replay checkpoint {path}: PER priorities must be "
-                                     "finite and positive")
+        problem = b.check_restorable(arrays, n)
+        if not problem and self.method == "per":
+            pri = arrays.get("per_priorities")
+            if pri is None or pri.shape != (n * T,):
+                got = "missing" if pri is None else pri.shape
+                problem = f"per_priorities is {got}, expected {(n * T,)}"
+            elif not (np.isfinite(pri).all() and (pri > 0).all()):
+                problem = "PER priorities must be finite and positive"
+        if problem:
+            raise CheckpointMismatch(f"replay checkpoint {path}: {problem}")
         with self.lock:
             if b.size:
                 raise RuntimeError("load into a replay memory that already holds episodes")
-            for key in ("o", "ag", "g", "u", "success"):
-                getattr(b, key)[:n] = arrays[key]
-            b.size, b.stored_total = n, int(meta["stored_total"])
+            b.restore(arrays, n, int(meta["stored_total"]))
             self.batches_served = int(meta["batches_served"])
             self.rng.bit_generator.state = meta["rng"]
             if self.method == "cdp":
                 self.prioritizer.set_size(n)
             elif self.method == "per":
-                index = np.arange(n * T)
-                self.per.add(index)
-                self.per.tree.update(index, arrays["per_priorities"])
-                self.per.max_priority = float(meta["per_max_priority"])
-                self.per.steps = int(meta["per_steps"])
+                self.per.restore(arrays["per_priorities"], meta["per_max_priority"],
+                                 meta["per_steps"])
         return meta

@@ -208,3 +208,12 @@ class PrioritizedTransitionSampler:
         self.tree.update(idx, pri)
         if pri.size:
             self.max_priority = max(self.max_priority, float(pri.max()))
+
+    def restore(self, priorities: np.ndarray, max_priority: float, steps: int) -> None:
+        """Checkpoint restore: transitions 0..len(priorities)-1 stored with these priorities
+        (already (|td| + eps) ** alpha), the max priority and the beta schedule's position."""
+        index = np.arange(len(priorities))
+        self.tree.update(index, np.asarray(priorities, np.float64))
+        self._stored[index] = True
+        self.max_priority = float(max_priority)
+        self.steps = int(steps)
