@@ -18,6 +18,7 @@ and the density/TD-error correlation over training, plus a results page (results
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import os
 import re
@@ -90,19 +91,28 @@ def steps_per_epoch(config_path: str) -> tuple[int, int]:
     return cfg.env_steps_per_epoch(), int(cfg.learner("n_epochs", 50))
 
 
+@functools.lru_cache(maxsize=None)
 def planned_epochs(suite: Suite, config_path: str) -> int:
+    """Epochs a run of this config gets: the config's own, capped by the suite's env steps.
+    Cached: a report asks for every run, and each answer reads YAML and the task registry."""
     per_epoch, configured = steps_per_epoch(config_path)
     return max(1, min(configured, suite.max_env_steps // per_epoch))
+
+
+def run_progress(suite: Suite, task: str, method: str, seed: int) -> tuple[list[dict], int]:
+    """(the run's CSV rows so far, the epochs it is planned to have); finished when equal."""
+    path = os.path.join(run_dir(suite, task, method, seed), "progress.csv")
+    rows = read_csv(path) if os.path.exists(path) else []
+    return rows, planned_epochs(suite, suite.config(task, method))
 
 
 def run_suite(suite: Suite, only: list[str], max_runs: int | None) -> int:
     done_now = 0
     for task, method, seed in planned_runs(suite, only):
         config = suite.config(task, method)
-        epochs = planned_epochs(suite, config)
+        rows, epochs = run_progress(suite, task, method, seed)
         folder = run_dir(suite, task, method, seed)
-        csv_path = os.path.join(folder, "progress.csv")
-        if os.path.exists(csv_path) and len(read_csv(csv_path)) >= epochs:
+        if len(rows) >= epochs:
             print(f"[suite] {task} {method} seed {seed}: done ({epochs} epochs)")
             continue
         if max_runs is not None and done_now >= max_runs:
@@ -145,9 +155,7 @@ def run_status(suite: Suite) -> list[str]:
     finished, partial, missing = [], [], []
     for task, method, seed in planned_runs(suite):
         name = f"{task} {METHOD_LABELS[method]} seed {seed}"
-        path = os.path.join(run_dir(suite, task, method, seed), "progress.csv")
-        rows = read_csv(path) if os.path.exists(path) else []
-        epochs = planned_epochs(suite, suite.config(task, method))
+        rows, epochs = run_progress(suite, task, method, seed)
         if len(rows) >= epochs:
             finished.append(name)
         elif rows:
@@ -232,11 +240,10 @@ def archive_runs(suite: Suite, out: str) -> None:
     copying out/runs/* back into runs/suite-NAME/ makes `run` skip the archived runs. Runs
     still going are left out: without their checkpoints they could not be continued."""
     for task, method, seed in planned_runs(suite):
-        folder = run_dir(suite, task, method, seed)
-        csv_path = os.path.join(folder, "progress.csv")
-        epochs = planned_epochs(suite, suite.config(task, method))
-        if not os.path.exists(csv_path) or len(read_csv(csv_path)) < epochs:
+        rows, epochs = run_progress(suite, task, method, seed)
+        if len(rows) < epochs:
             continue
+        folder = run_dir(suite, task, method, seed)
         names = [n for n in os.listdir(folder) if n in ARCHIVED or n.startswith("final_eval_")]
         target = os.path.join(out, "runs", task, method, f"seed{seed}")
         os.makedirs(target, exist_ok=True)
@@ -388,7 +395,7 @@ def main(argv=None) -> int:
     suite = SUITES[args.suite]
     if args.action == "list":
         for task, method, seed in planned_runs(suite, args.only):
-            epochs = planned_epochs(suite, suite.config(task, method))
+            _, epochs = run_progress(suite, task, method, seed)
             print(f"{task} {method} seed {seed}: {epochs} epochs -> "
                   f"{run_dir(suite, task, method, seed)}")
         return 0
