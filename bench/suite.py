@@ -210,7 +210,7 @@ def evaluate_final(folder: str, episodes: int, video: str | None = None) -> floa
     if episodes < 1:
         return math.nan
     if not os.path.exists(checkpoint):  # a run restored from an archive keeps its figure
-        if os.path.exists(cache) and video is None:
+        if os.path.exists(cache):
             with open(cache) as f:
                 return float(f.read())
         return math.nan
@@ -232,6 +232,22 @@ def evaluate_final(folder: str, episodes: int, video: str | None = None) -> floa
 
 
 ARCHIVED = ("progress.csv", "config.yaml")
+
+
+def clip_for(out: str, task: str, method: str, seeds: list[int],
+             folders: list[str]) -> tuple[int, str, bool] | None:
+    """(seed, video path, whether to render it) for a method's video of its final policy:
+    the first seed with a video still as new as its checkpoint, else the first seed with a
+    checkpoint. Runs restored from an archive have no checkpoint, so their video is kept."""
+    for seed, folder in zip(seeds, folders):
+        checkpoint = os.path.join(folder, "checkpoints", "latest.pt")
+        clip = os.path.join(out, f"{task}_{method}_seed{seed}.mp4")
+        if os.path.exists(clip) and (not os.path.exists(checkpoint)
+                                     or os.path.getmtime(clip) >= os.path.getmtime(checkpoint)):
+            return seed, clip, False
+        if os.path.exists(checkpoint):
+            return seed, clip, True
+    return None
 
 
 def archive_runs(suite: Suite, out: str) -> None:
@@ -299,9 +315,11 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
             final = [run[-1]["test_success_rate"] for run in rs]
             hours = [run[-1]["wall_time_s"] / 3600 for run in rs]
             folders = [run_dir(suite, task, method, seed) for seed in seeds]
-            clip = os.path.join(out, f"{task}_{method}.mp4") if videos else None
-            evaluated = [evaluate_final(f, eval_episodes, clip if k == 0 else None)
-                         for k, f in enumerate(folders)]
+            chosen = clip_for(out, task, method, seeds, folders) if videos else None
+            evaluated = [evaluate_final(f, eval_episodes,
+                                        chosen[1] if chosen and chosen[2] and s == chosen[0]
+                                        else None)
+                         for s, f in zip(seeds, folders)]
             for seed, run, score in zip(seeds, rs, evaluated):
                 per_run.append(
                     f"| {task} | {METHOD_LABELS[method]} | {seed} | {len(run)} | "
@@ -311,9 +329,9 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
                     + (f"{score:.2f}" if math.isfinite(score) else "n/a")
                     + f" | {np.mean([r['epoch_time_s'] for r in run]):.1f} | "
                     f"{run[-1]['wall_time_s'] / 3600:.2f} |")
-            if clip and os.path.exists(clip):
-                clips.append(f"[{task} {METHOD_LABELS[method]}, seed {seeds[0]}]"
-                             f"({os.path.basename(clip)})")
+            if chosen and os.path.exists(chosen[1]):
+                clips.append(f"[{task} {METHOD_LABELS[method]}, seed {chosen[0]}]"
+                             f"({os.path.basename(chosen[1])})")
             table1.append(f"| {task} | {METHOD_LABELS[method]} | {len(rs)} | "
                           f"{min(len(r) for r in rs)} | {fmt_pm(best)} | {fmt_pm(final)} | "
                           f"{fmt_pm([e for e in evaluated if math.isfinite(e)])} | "

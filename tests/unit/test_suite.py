@@ -158,4 +158,22 @@ def test_final_evaluation_is_parsed_and_cached(suite_module, tmp_path, monkeypat
     # restored from an archive (no checkpoint): the cached figure stands, nothing is run
     (folder / "checkpoints" / "latest.pt").unlink()
     assert suite_module.evaluate_final(str(folder), 100) == pytest.approx(0.93)
+    assert suite_module.evaluate_final(str(folder), 100, video=str(tmp_path / "v.mp4")) \
+        == pytest.approx(0.93)
     assert len(calls) == 1
+
+
+def test_video_comes_from_the_first_seed_that_has_one_or_a_checkpoint(suite_module, tmp_path):
+    out, runs = tmp_path / "out", [tmp_path / f"seed{k}" for k in range(3)]
+    out.mkdir()
+    for run in runs:
+        (run / "checkpoints").mkdir(parents=True)
+    pick = lambda: suite_module.clip_for(str(out), "T", "cdp", [0, 1, 2], [str(r) for r in runs])
+    assert pick() is None  # no checkpoint and no video: nothing to show
+    (runs[2] / "checkpoints" / "latest.pt").write_bytes(b"x")
+    assert pick() == (2, str(out / "T_cdp_seed2.mp4"), True)  # archived seeds 0, 1 skipped
+    (out / "T_cdp_seed1.mp4").write_bytes(b"v")  # an archived run's video is kept
+    assert pick() == (1, str(out / "T_cdp_seed1.mp4"), False)
+    (runs[1] / "checkpoints" / "latest.pt").write_bytes(b"x")
+    os.utime(out / "T_cdp_seed1.mp4", (0, 0))  # older than the run's new checkpoint: redo it
+    assert pick() == (1, str(out / "T_cdp_seed1.mp4"), True)
