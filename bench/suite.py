@@ -1,5 +1,6 @@
 """Experiment suite: method x task x seed through the real stack, and the paper's tables/plots.
 
+    scripts/bench.sh suite all    [--suite NAME]   # run what is left, then report
     scripts/bench.sh suite run    [--suite NAME] [--only METHOD|TASK ...] [--max-runs N]
     scripts/bench.sh suite report [--suite NAME] [--out docs/results]
 
@@ -280,8 +281,8 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
         return 1
     os.makedirs(out, exist_ok=True)
     lines = [f"# Suite `{suite.name}`: results on this machine", "",
-             f"Produced by `scripts/bench.sh suite run --suite {suite.name}` then "
-             f"`scripts/bench.sh suite report --suite {suite.name}`.", "",
+             f"Produced by `scripts/bench.sh suite all --suite {suite.name}` (`suite run`, "
+             "then `suite report`).", "",
              *run_status(suite), ""]
     table1 = ["| task | method | seeds | epochs | best test success | final test success "
               f"| final policy, {eval_episodes} episodes | training wall time (h) |",
@@ -398,7 +399,8 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
 def main(argv=None) -> int:
     global RUNS_ROOT
     ap = argparse.ArgumentParser(description="experiment suite runner and report")
-    ap.add_argument("action", choices=("run", "report", "list"))
+    ap.add_argument("action", choices=("all", "run", "report", "list"),
+                    help="all: run what is left of the suite, then report")
     ap.add_argument("--suite", default="push", choices=sorted(SUITES))
     ap.add_argument("--only", action="append", default=[], help="a method or task to run")
     ap.add_argument("--max-runs", type=int, default=None, help="start at most N runs now")
@@ -417,8 +419,10 @@ def main(argv=None) -> int:
             print(f"{task} {method} seed {seed}: {epochs} epochs -> "
                   f"{run_dir(suite, task, method, seed)}")
         return 0
-    if args.action == "run":
-        return run_suite(suite, args.only, args.max_runs)
+    if args.action in ("run", "all"):
+        code = run_suite(suite, args.only, args.max_runs)
+        if args.action == "run" or code != 0:
+            return code
     return report(suite, args.out or os.path.join(ROOT, "docs", "results", suite.name),
                   args.eval_episodes, not args.no_videos)
 

@@ -81,6 +81,29 @@ def test_run_stops_at_the_first_failure(suite_module, monkeypatch):
     assert len(calls) == 1 and "--resume" not in calls[0]
 
 
+def test_all_runs_what_is_left_then_reports_unless_a_run_fails(suite_module, tmp_path,
+                                                                monkeypatch):
+    suite = suite_module.Suite("t", ("FetchPush-v4",), ("her",), (0, 1), 80_000)
+    monkeypatch.setitem(suite_module.SUITES, "t", suite)
+    write_run(suite_module.run_dir(suite, "FetchPush-v4", "her", 0), [0.1, 0.2])
+
+    def train(cmd):  # what scripts/run.sh leaves behind: the run's CSV
+        write_run(cmd[cmd.index("--run-dir") + 1], [0.3, 0.6])
+        return 0
+
+    monkeypatch.setattr(suite_module.subprocess, "call", train)
+    args = ["all", "--suite", "t", "--runs-root", suite_module.RUNS_ROOT, "--no-videos",
+            "--eval-episodes", "0", "--out", str(tmp_path / "out")]
+    assert suite_module.main(args) == 0
+    assert "Runs finished: 2 of 2 planned." in (tmp_path / "out" / "results.md").read_text()
+    monkeypatch.setattr(suite_module.subprocess, "call", lambda cmd: 5)
+    args[args.index("--out") + 1] = str(tmp_path / "failed")
+    suite_module.SUITES["t"] = suite_module.Suite("t", ("FetchPush-v4",), ("her",), (0, 1, 2),
+                                                  80_000)
+    assert suite_module.main(args) == 5
+    assert not (tmp_path / "failed").exists()
+
+
 def test_report_tables_and_plots(suite_module, tmp_path):
     suite = suite_module.Suite("t", ("FetchPush-v4",), ("her", "cdp"), (0, 1), 160_000)
     task = "FetchPush-v4"
