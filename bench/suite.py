@@ -316,11 +316,11 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
             final = [run[-1]["test_success_rate"] for run in rs]
             hours = [run[-1]["wall_time_s"] / 3600 for run in rs]
             folders = [run_dir(suite, task, method, seed) for seed in seeds]
-            chosen = clip_for(out, task, method, seeds, folders) if videos else None
+            video_seed, video, render = ((videos and clip_for(out, task, method, seeds, folders))
+                                         or (None, None, False))
             evaluated = [evaluate_final(f, eval_episodes,
-                                        chosen[1] if chosen and chosen[2] and s == chosen[0]
-                                        else None)
-                         for s, f in zip(seeds, folders)]
+                                        video if render and seed == video_seed else None)
+                         for seed, f in zip(seeds, folders)]
             for seed, run, score in zip(seeds, rs, evaluated):
                 per_run.append(
                     f"| {task} | {METHOD_LABELS[method]} | {seed} | {len(run)} | "
@@ -330,9 +330,9 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
                     + (f"{score:.2f}" if math.isfinite(score) else "n/a")
                     + f" | {np.mean([r['epoch_time_s'] for r in run]):.1f} | "
                     f"{run[-1]['wall_time_s'] / 3600:.2f} |")
-            if chosen and os.path.exists(chosen[1]):
-                clips.append(f"[{task} {METHOD_LABELS[method]}, seed {chosen[0]}]"
-                             f"({os.path.basename(chosen[1])})")
+            if video and os.path.exists(video):
+                clips.append(f"[{task} {METHOD_LABELS[method]}, seed {video_seed}]"
+                             f"({os.path.basename(video)})")
             table1.append(f"| {task} | {METHOD_LABELS[method]} | {len(rs)} | "
                           f"{min(len(r) for r in rs)} | {fmt_pm(best)} | {fmt_pm(final)} | "
                           f"{fmt_pm([e for e in evaluated if math.isfinite(e)])} | "

@@ -98,8 +98,8 @@ def test_all_runs_what_is_left_then_reports_unless_a_run_fails(suite_module, tmp
     assert "Runs finished: 2 of 2 planned." in (tmp_path / "out" / "results.md").read_text()
     monkeypatch.setattr(suite_module.subprocess, "call", lambda cmd: 5)
     args[args.index("--out") + 1] = str(tmp_path / "failed")
-    suite_module.SUITES["t"] = suite_module.Suite("t", ("FetchPush-v4",), ("her",), (0, 1, 2),
-                                                  80_000)
+    three_seeds = suite_module.Suite("t", ("FetchPush-v4",), ("her",), (0, 1, 2), 80_000)
+    monkeypatch.setitem(suite_module.SUITES, "t", three_seeds)
     assert suite_module.main(args) == 5
     assert not (tmp_path / "failed").exists()
 
