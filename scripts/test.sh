@@ -9,4 +9,6 @@ set +u
 source "$ROOT/scripts/env.sh"
 set -u
 cd "$ROOT"
+# tests/conftest.py: fail at once, rather than skip, when the ROS environment is missing.
+export CDP_REQUIRE_ROS=1
 exec python -m pytest "$@"

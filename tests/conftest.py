@@ -1,33 +1,180 @@
-"""Shared test fixtures: a private ROS domain per test session, and process helpers."""
+"""Shared test fixtures: private ROS domains, process groups that are always cleaned up.
+
+Every test that starts processes gets a ROS domain id of its own (claimed with a lock file,
+so concurrent test runs on one machine never share one) and starts its processes through
+`Processes`, which puts each in its own process group, marks it with a token in its
+environment, stops whole groups at teardown and fails the test if any marked process
+outlives it.
+"""
+import fcntl
 import os
 import signal
 import subprocess
+import threading
 import time
+import uuid
 
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# ROS documents domain ids 0-101 as safe on Linux (higher ones can collide with ephemeral
+# ports). 0 is the default of every other ROS user, 42 the stack's own default.
+SAFE_DOMAINS = [d for d in range(1, 102) if d != 42]
+LOCK_DIR = "/tmp/cdp-test-domains"
+_held_locks: list = []
+
+
+def pytest_sessionstart(session):
+    """CI (scripts/test.sh sets CDP_REQUIRE_ROS) fails at once without the ROS environment,
+    instead of turning a missing set-up into skipped or green tests."""
+    if os.environ.get("CDP_REQUIRE_ROS") == "1":
+        try:
+            import cdp_msgs.msg  # noqa: F401  (built by colcon into install/)
+            import rclpy  # noqa: F401
+        except ImportError as err:
+            pytest.exit(f"the ROS environment is missing ({err}); run scripts/test.sh, "
+                        "which sets it up", returncode=3)
+
+
+def claim_domain() -> int:
+    """A safe ROS domain id no other test process on this machine holds (until it exits)."""
+    os.makedirs(LOCK_DIR, exist_ok=True)
+    start = os.getpid() % len(SAFE_DOMAINS)
+    for i in range(len(SAFE_DOMAINS)):
+        domain = SAFE_DOMAINS[(start + i) % len(SAFE_DOMAINS)]
+        f = open(os.path.join(LOCK_DIR, f"{domain}.lock"), "w")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.close()
+            continue
+        _held_locks.append(f)
+        return domain
+    raise RuntimeError("every safe ROS domain id is held by another test process")
+
+
+def release_domain(domain: int) -> None:
+    for f in list(_held_locks):
+        if f.name.endswith(f"/{domain}.lock"):
+            fcntl.flock(f, fcntl.LOCK_UN)
+            f.close()
+            _held_locks.remove(f)
 
 
 @pytest.fixture(scope="session", autouse=True)
 def private_ros_domain():
     """Keep test traffic on loopback and away from any run on the default domain (42)."""
-    domain = 100 + os.getpid() % 100
+    domain = claim_domain()
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     yield domain
 
 
-def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> int:
-    """SIGINT, then SIGKILL after timeout; only the given process (and its group if a leader)."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
+@pytest.fixture
+def ros_domain(private_ros_domain):
+    """A fresh domain for one test: nothing left from an earlier test can talk to it."""
+    domain = claim_domain()
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    yield domain
+    os.environ["ROS_DOMAIN_ID"] = str(private_ros_domain)
+    release_domain(domain)
+
+
+def marked_pids(token: str) -> list[int]:
+    """Live processes whose environment carries CDP_TEST_TOKEN=token."""
+    needle = f"CDP_TEST_TOKEN={token}".encode()
+    found = []
+    for name in os.listdir("/proc"):
+        if not name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{name}/environ", "rb") as f:
+                if needle not in f.read().split(b"\0"):
+                    continue
+            with open(f"/proc/{name}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] == "Z":
+                    continue
+        except OSError:
+            continue
+        found.append(int(name))
+    return found
+
+
+def stop_group(proc: subprocess.Popen, timeout: float = 10.0) -> int | None:
+    """SIGINT to the process's whole group (Ctrl-C), SIGKILL to the group after timeout."""
+    try:
+        pgid = os.getpgid(proc.pid)
+    except ProcessLookupError:
+        pgid = None
+    if proc.poll() is None and pgid is not None:
+        os.killpg(pgid, signal.SIGINT)
         try:
             proc.wait(timeout)
         except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+            pass
+    if pgid is not None:
+        try:
+            os.killpg(pgid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    proc.wait()
     return proc.returncode
+
+
+class Processes:
+    """Starts test processes in their own groups, marked so that orphans can be found."""
+
+    def __init__(self):
+        self.token = uuid.uuid4().hex
+        self.started: list[subprocess.Popen] = []
+
+    def env(self, extra: dict | None = None) -> dict:
+        return {**os.environ, "CDP_TEST_TOKEN": self.token, **(extra or {})}
+
+    def popen(self, args, env: dict | None = None, **kwargs) -> subprocess.Popen:
+        proc = subprocess.Popen(args, env=self.env(env), start_new_session=True, **kwargs)
+        self.started.append(proc)
+        return proc
+
+    def run(self, args, timeout: float, env: dict | None = None, **kwargs):
+        """subprocess.run in its own group; on timeout the whole group is stopped."""
+        proc = self.popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          text=True, **kwargs)
+        try:
+            out, err = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            stop_group(proc)
+            out, err = proc.communicate()
+            raise AssertionError(f"{args[0]} ran past {timeout} s\n{out[-3000:]}\n{err[-3000:]}")
+        return subprocess.CompletedProcess(args, proc.returncode, out, err)
+
+    def stop_all(self) -> None:
+        for proc in self.started:
+            stop_group(proc)
+
+    def orphans(self, timeout: float = 10.0) -> list[int]:
+        """Marked processes still alive after stop_all (they escaped their group)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            left = marked_pids(self.token)
+            if not left or time.monotonic() > deadline:
+                return left
+            time.sleep(0.1)
+
+
+@pytest.fixture
+def processes(ros_domain):
+    """Processes of one test, on the test's own ROS domain."""
+    procs = Processes()
+    yield procs
+    procs.stop_all()
+    left = procs.orphans()
+    for pid in left:  # never leave them running, then fail the test
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    assert not left, f"processes outlived the test: {left}"
 
 
 def wait_until(predicate, timeout: float, interval: float = 0.05, what: str = "condition"):
@@ -37,3 +184,59 @@ def wait_until(predicate, timeout: float, interval: float = 0.05, what: str = "c
             return
         time.sleep(interval)
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+class RosClient:
+    """An rclpy node in the test process, on its own context and domain, spun in a thread:
+    subscriptions collect messages, calls wait on futures (no fixed sleeps or spins)."""
+
+    def __init__(self, name: str, domain: int):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.messages: dict[str, list] = {}
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self):
+        from rclpy.executors import ExternalShutdownException
+
+        try:
+            self.executor.spin()
+        except ExternalShutdownException:
+            pass
+
+    def subscribe(self, msg_type, topic: str, qos=None) -> list:
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+        qos = qos or QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.VOLATILE)
+        received = self.messages.setdefault(topic, [])
+        self.node.create_subscription(msg_type, topic, received.append, qos)
+        return received
+
+    def call(self, client, request, timeout: float = 30.0):
+        assert client.wait_for_service(timeout_sec=timeout), f"{client.srv_name} not available"
+        future = client.call_async(request)
+        done = threading.Event()
+        future.add_done_callback(lambda _: done.set())
+        assert done.wait(timeout), f"{client.srv_name} did not answer within {timeout} s"
+        return future.result()
+
+    def close(self):
+        self.executor.shutdown(timeout_sec=2.0)
+        self.node.destroy_node()
+        self.context.try_shutdown()
+        self.thread.join(timeout=5)
+
+
+@pytest.fixture
+def ros_client(ros_domain):
+    client = RosClient("cdp_test_client", ros_domain)
+    yield client
+    client.close()

@@ -1,17 +1,16 @@
-"""A live replay node rejects bad episodes and requests with reasons, and keeps serving."""
+"""A live replay node: rejects bad episodes and requests with reasons and keeps serving;
+serves PER's priorities and CDP's refits through its services; refuses another run's buffer."""
 import math
-import os
-import subprocess
 
 import numpy as np
 import pytest
+from cdp_msgs.msg import DensityStats, Episode, ReplayStats
+from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-rclpy = pytest.importorskip("rclpy")
-from cdp_msgs.msg import Episode, ReplayStats  # noqa: E402
-from cdp_msgs.srv import RefitDensity, SampleBatch  # noqa: E402
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
-
-from conftest import ROOT, stop_process, wait_until  # noqa: E402
+from cdp_core.replay import ReplayConfig, ReplayMemory
+from cdp_core.spec import EpisodeSpec
+from conftest import ROOT, wait_until
 
 pytestmark = pytest.mark.integration
 T, OBS, GOAL, ACT = 50, 10, 3, 4  # FetchReach-v4
@@ -30,79 +29,183 @@ def episode(**override):
     return msg
 
 
+def start_replay_node(processes, tmp_path, *params, name="replay"):
+    args = ["ros2", "run", "cdp_replay_node", "replay_node", "--ros-args",
+            "-p", "env_id:=FetchReach-v4", "-p", "max_batch_size:=1000",
+            "-p", "stats_period_s:=0.5"]
+    for p in params:
+        args += ["-p", p]
+    log = tmp_path / f"{name}.log"
+    proc = processes.popen(args, stdout=open(log, "w"), stderr=-2, cwd=ROOT)  # -2: STDOUT
+    return proc, log
+
+
 @pytest.fixture
-def replay_node(tmp_path):
-    proc = subprocess.Popen(["ros2", "run", "cdp_replay_node", "replay_node", "--ros-args",
-                             "-p", "env_id:=FetchReach-v4", "-p", "max_batch_size:=1000",
-                             "-p", "stats_period_s:=0.5"],
-                            stdout=open(tmp_path / "replay.log", "w"), stderr=subprocess.STDOUT,
-                            cwd=ROOT)
-    yield proc
-    stop_process(proc)
+def replay_node(processes, tmp_path):
+    proc, _ = start_replay_node(processes, tmp_path)
+    return proc
 
 
-def call(node, client, request, timeout=10.0):
-    future = client.call_async(request)
-    rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
-    assert future.done(), "service did not answer"
-    return future.result()
+def episode_publisher(client):
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+    pub = client.node.create_publisher(Episode, "episodes", qos)
+    wait_until(lambda: pub.get_subscription_count() > 0, 60, what="episode subscription matched")
+    return pub
 
 
-def test_bad_input_is_rejected_and_the_node_keeps_serving(replay_node, tmp_path):
-    rclpy.init()
-    node = rclpy.create_node("replay_validation_test")
-    try:
-        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
-        pub = node.create_publisher(Episode, "episodes", qos)
-        stats = []
-        node.create_subscription(ReplayStats, "replay_stats", stats.append, qos)
-        sample = node.create_client(SampleBatch, "sample_batch")
-        refit = node.create_client(RefitDensity, "refit_density")
-        assert sample.wait_for_service(timeout_sec=60), "replay node did not come up"
-        wait_until(lambda: (rclpy.spin_once(node, timeout_sec=0.05), pub.get_subscription_count())[1] > 0,
-                   30, what="episode subscription matched")
+def publish_until_stored(client, pub, episodes, sample):
+    for msg in episodes:
+        pub.publish(msg)
 
-        empty = call(node, sample, SampleBatch.Request(batch_size=8))
-        assert not empty.success and "empty" in empty.message
-        for size in (0, 1001):
-            bad = call(node, sample, SampleBatch.Request(batch_size=size))
-            assert not bad.success and "batch_size" in bad.message and len(bad.o) == 0
+    def stored():
+        answer = client.call(sample, SampleBatch.Request(batch_size=1))
+        return answer.success and answer.episodes_stored >= len(episodes)
+    wait_until(stored, 30, interval=0.1, what=f"{len(episodes)} episodes stored")
 
-        nan_goals = np.zeros((T + 1) * GOAL, np.float32)
-        nan_goals[7] = math.nan
-        bad_episodes = [
-            episode(env_id="FetchPush-v4"),
-            episode(obs_dim=25),
-            episode(actions=[0.0] * (T * ACT - 1)),
-            episode(achieved_goals=nan_goals.tolist()),
-            episode(is_success=[True] * 3),
-        ]
-        for i, msg in enumerate(bad_episodes):
-            msg.sequence = i
-            pub.publish(msg)
-        good = episode(sequence=len(bad_episodes))
-        pub.publish(good)
 
-        def served():
-            response = call(node, sample, SampleBatch.Request(batch_size=64))
-            return response if response.success else None
-        wait_until(lambda: served() is not None, 30, what="the good episode to be stored")
-        batch = served()
-        assert batch.batch_size == 64 and len(batch.o) == 64 * OBS and len(batch.g) == 64 * GOAL
-        assert len(batch.r) == 64 and set(np.unique(batch.r)) <= {-1.0, 0.0}
-        assert max(batch.time_indices) < T and set(batch.trajectory_indices) == {0}
+def test_bad_input_is_rejected_and_the_node_keeps_serving(replay_node, ros_client, tmp_path):
+    client = ros_client
+    stats = client.subscribe(ReplayStats, "replay_stats")
+    sample = client.node.create_client(SampleBatch, "sample_batch")
+    refit = client.node.create_client(RefitDensity, "refit_density")
+    pub = episode_publisher(client)
 
-        report = call(node, refit, RefitDensity.Request(epoch=0))
-        assert report.success and report.stored_episodes == 1 and report.stored_transitions == T
-        wait_until(lambda: (rclpy.spin_once(node, timeout_sec=0.1), stats)[1]
-                   and stats[-1].rejected_episodes == len(bad_episodes), 10, what="stats")
-        # 3 bad requests, plus "empty" answers while the good episode was in flight
-        assert stats[-1].accepted_episodes == 1 and stats[-1].rejected_requests >= 3
-        assert replay_node.poll() is None, "replay node died"
-        log = open(tmp_path / "replay.log").read()
-        for reason in ("env id", "dimensions", "actions has", "NaN", "is_success", "empty"):
-            assert reason in log, reason
-    finally:
-        node.destroy_node()
-        rclpy.shutdown()
+    empty = client.call(sample, SampleBatch.Request(batch_size=8))
+    assert not empty.success and "empty" in empty.message
+    for size in (0, 1001):
+        bad = client.call(sample, SampleBatch.Request(batch_size=size))
+        assert not bad.success and "batch_size" in bad.message and len(bad.o) == 0
+
+    nan_goals = np.zeros((T + 1) * GOAL, np.float32)
+    nan_goals[7] = math.nan
+    bad_episodes = [
+        episode(env_id="FetchPush-v4"),
+        episode(obs_dim=25),
+        episode(actions=[0.0] * (T * ACT - 1)),
+        episode(achieved_goals=nan_goals.tolist()),
+        episode(is_success=[True] * 3),
+    ]
+    for i, msg in enumerate(bad_episodes):
+        msg.sequence = i
+        pub.publish(msg)
+    publish_until_stored(client, pub, [episode(sequence=len(bad_episodes))], sample)
+    batch = client.call(sample, SampleBatch.Request(batch_size=64))
+    assert batch.success and batch.episodes_stored == 1
+    assert batch.batch_size == 64 and len(batch.o) == 64 * OBS and len(batch.g) == 64 * GOAL
+    assert len(batch.r) == 64 and set(np.unique(batch.r)) <= {-1.0, 0.0}
+    assert max(batch.time_indices) < T and set(batch.trajectory_indices) == {0}
+    assert len(batch.weights) == 0 and len(batch.complementary_density) == 0  # uniform
+
+    report = client.call(refit, RefitDensity.Request(epoch=0))
+    assert report.success and report.stored_episodes == 1 and report.stored_transitions == T
+    wait_until(lambda: stats and stats[-1].rejected_episodes == len(bad_episodes), 10,
+               what="stats counting the rejected episodes")
+    # 3 bad requests, plus "empty" answers while the good episode was in flight
+    assert stats[-1].accepted_episodes == 1 and stats[-1].rejected_requests >= 3
+    assert "is_success" in stats[-1].last_rejection or "SampleBatch" in stats[-1].last_rejection
+    assert replay_node.poll() is None, "replay node died"
+    log = open(tmp_path / "replay.log").read()
+    for reason in ("env id", "dimensions", "actions has", "NaN", "is_success", "empty"):
+        assert reason in log, reason
+
+
+def moving_episodes(n, seed=0):
+    """Episodes whose achieved goals wander: a density model has something to fit."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        ag = np.cumsum(rng.normal(0, 0.01 * (1 + 5 * (i % 7 == 0)), ((T + 1), GOAL)), axis=0)
+        out.append(episode(sequence=i, achieved_goals=ag.astype(np.float32).ravel().tolist()))
+    return out
+
+
+def test_per_node_serves_weights_and_applies_priority_updates(processes, ros_client, tmp_path):
+    start_replay_node(processes, tmp_path, "replay_method:=per")
+    client = ros_client
+    sample = client.node.create_client(SampleBatch, "sample_batch")
+    update = client.node.create_client(UpdatePriorities, "update_priorities")
+    pub = episode_publisher(client)
+    publish_until_stored(client, pub, moving_episodes(20), sample)
+
+    batch = client.call(sample, SampleBatch.Request(batch_size=256))
+    assert batch.success and len(batch.weights) == 256
+    w = np.frombuffer(batch.weights, np.float32)
+    assert np.all((w > 0) & (w <= 1))
+    # Refused with reasons, nothing changed:
+    bad = client.call(update, UpdatePriorities.Request(trajectory_indices=[0, 1],
+                                                       time_indices=[0], td_errors=[1.0, 1.0]))
+    assert not bad.success and "differ in length" in bad.message and bad.updated == 0
+    bad = client.call(update, UpdatePriorities.Request(trajectory_indices=[999],
+                                                       time_indices=[0], td_errors=[1.0]))
+    assert not bad.success and "unknown transition" in bad.message
+    bad = client.call(update, UpdatePriorities.Request(trajectory_indices=[0], time_indices=[0],
+                                                       td_errors=[math.nan]))
+    assert not bad.success and "NaN" in bad.message
+    # Every stored transition gets |TD| 1e-3, one gets 100: priorities (|TD| + eps)^0.6 give
+    # it 100^0.6 / (100^0.6 + 999 * 1e-3^0.6) = 0.50 of the draws.
+    slots, steps = np.divmod(np.arange(20 * T), T)
+    td = np.full(20 * T, 1e-3, np.float32)
+    hot = 7 * T + 13
+    td[hot] = 100.0
+    ok = client.call(update, UpdatePriorities.Request(
+        trajectory_indices=slots.astype(np.uint32).tolist(),
+        time_indices=steps.astype(np.uint32).tolist(), td_errors=td.tolist()))
+    assert ok.success and ok.updated == 20 * T
+    after = client.call(sample, SampleBatch.Request(batch_size=1000))
+    hits = np.mean((np.frombuffer(after.trajectory_indices, np.uint32) == 7)
+                   & (np.frombuffer(after.time_indices, np.uint32) == 13))
+    assert 0.4 < hits < 0.6, hits  # 0.5 +- 6.3 binomial standard deviations
+    w = np.frombuffer(after.weights, np.float32)
+    assert w.min() < 0.5 * w.max()  # the hot transition is down-weighted
+
+
+def test_cdp_node_refits_publishes_density_stats_and_serves_complementary_density(
+        processes, ros_client, tmp_path):
+    start_replay_node(processes, tmp_path, "replay_method:=cdp")
+    client = ros_client
+    density = client.subscribe(DensityStats, "density_stats")
+    sample = client.node.create_client(SampleBatch, "sample_batch")
+    refit = client.node.create_client(RefitDensity, "refit_density")
+    pub = episode_publisher(client)
+
+    few = client.call(refit, RefitDensity.Request(epoch=0))  # an empty buffer: a clear reason
+    assert few.success and few.fit_samples == 0 and "too few" in few.message
+    publish_until_stored(client, pub, moving_episodes(60, seed=1), sample)
+    before = client.call(sample, SampleBatch.Request(batch_size=64))
+    assert len(before.complementary_density) == 0  # no model yet: uniform
+    report = client.call(refit, RefitDensity.Request(epoch=3))
+    assert report.success and report.fit_samples == 60 and report.fit_iterations > 0
+    assert report.effective_components >= 1
+    wait_until(lambda: density, 10, what="a DensityStats message")
+    stats = density[-1]
+    assert stats.epoch == 3 and stats.fit_samples == 60 and stats.stored_episodes == 60
+    assert stats.log_density_min <= stats.log_density_mean <= stats.log_density_max
+    assert 1.0 < stats.effective_trajectories < 60.0  # rank-based: not uniform, not one
+    counts, comp_of_slot = np.zeros(60), np.full(60, np.nan)
+    for _ in range(5):
+        after = client.call(sample, SampleBatch.Request(batch_size=1000))
+        comp = np.frombuffer(after.complementary_density, np.float32)
+        assert comp.shape == (1000,) and np.all((comp >= 0) & (comp <= 1))
+        slots = np.frombuffer(after.trajectory_indices, np.uint32)
+        counts += np.bincount(slots, minlength=60)
+        comp_of_slot[slots] = comp
+    # Replayed by rank (p proportional to rank 0..59, so p = k / 1770): the most common
+    # trajectory is never drawn, the rarest about twice as often as under uniform replay
+    # (59/1770 of 5000 = 167 draws against 83; uniform gives 83 +- 9).
+    assert counts.min() == 0 and np.sum(counts == 0) <= 3
+    assert counts.max() > 1.6 * counts.mean()
+    assert np.isfinite(comp_of_slot[counts > 0]).all()
+
+
+def test_resume_with_another_tasks_buffer_is_refused_with_its_reason(processes, tmp_path):
+    path = tmp_path / "replay.npz"
+    other = ReplayMemory(EpisodeSpec("FetchPush-v4", 50, 25, 3, 4), lambda ag, g: ag[..., 0] * 0,
+                         ReplayConfig())
+    other.save(str(path), epoch=2)
+    proc, log = start_replay_node(processes, tmp_path, "resume:=true",
+                                  f"checkpoint_path:={path}")
+    assert proc.wait(timeout=120) != 0
+    text = log.read_text()
+    assert "does not fit this replay node" in text
+    assert "env_id is 'FetchPush-v4', here 'FetchReach-v4'" in text and "obs_dim is 25" in text

@@ -2,15 +2,16 @@
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
-cdp_msgs = pytest.importorskip("cdp_msgs.msg")
+import cdp_msgs.msg as cdp_msgs
+from cdp_msgs.srv import SampleBatch
 
-from cdp_core.ddpg import DDPGAgent, DDPGConfig  # noqa: E402
-from cdp_core.episode import EpisodeArrays, EpisodeRejected  # noqa: E402
-from cdp_core.policy import NumpyActor  # noqa: E402
-from cdp_core.spec import EpisodeSpec  # noqa: E402
-from cdp_tools.convert import (episode_from_msg, fill_episode_msg, fill_policy_msg,  # noqa: E402
-                               snapshot_from_msg)
+from cdp_core.ddpg import DDPGAgent, DDPGConfig
+from cdp_core.episode import EpisodeArrays, EpisodeRejected
+from cdp_core.policy import NumpyActor, actor_for_task
+from cdp_core.replay import Batch
+from cdp_core.spec import EpisodeSpec
+from cdp_tools.convert import (batch_from_response, episode_from_msg, fill_episode_msg,
+                               fill_policy_msg, fill_sample_response, snapshot_from_msg)
 
 SPEC = EpisodeSpec("FetchPush-v4", horizon=50, obs_dim=25, goal_dim=3, action_dim=4)
 
@@ -58,3 +59,66 @@ def test_policy_message_with_wrong_weight_count_is_rejected():
     msg.weights = msg.weights[:-3]
     with pytest.raises(ValueError, match="weights"):
         snapshot_from_msg(msg)
+
+
+def test_policy_for_another_task_or_size_is_refused():
+    agent = DDPGAgent(SPEC, DDPGConfig(hidden_size=16))
+    snapshot = snapshot_from_msg(fill_policy_msg(cdp_msgs.PolicyParams(), agent.snapshot(3)))
+    assert actor_for_task(snapshot, SPEC).version == 3
+    with pytest.raises(ValueError, match="policy for 'FetchPush-v4', this node runs 'FetchSlide-v4'"):
+        actor_for_task(snapshot, EpisodeSpec("FetchSlide-v4", 50, 25, 3, 4))
+    with pytest.raises(ValueError, match="do not fit the task"):
+        actor_for_task(snapshot, EpisodeSpec("FetchPush-v4", 50, 10, 3, 4))
+
+
+def sample_batch(rng, n=32, weights=True, complementary=True):
+    return Batch(o=rng.normal(size=(n, 25)).astype(np.float32),
+                 g=rng.normal(size=(n, 3)).astype(np.float32),
+                 u=rng.uniform(-1, 1, (n, 4)).astype(np.float32),
+                 o2=rng.normal(size=(n, 25)).astype(np.float32),
+                 r=-(rng.random(n) < 0.5).astype(np.float32),
+                 slots=rng.integers(0, 1000, n).astype(np.uint32),
+                 t=rng.integers(0, 50, n).astype(np.uint32),
+                 weights=rng.random(n).astype(np.float32) if weights else None,
+                 complementary=rng.random(n).astype(np.float32) if complementary else None)
+
+
+@pytest.mark.parametrize("weights,complementary", [(True, False), (False, True), (False, False)])
+def test_sample_batch_round_trip(weights, complementary):
+    batch = sample_batch(np.random.default_rng(3), weights=weights, complementary=complementary)
+    response = fill_sample_response(SampleBatch.Response(), SPEC, batch, episodes_stored=77)
+    assert response.success and response.batch_size == 32 and response.episodes_stored == 77
+    back = batch_from_response(response, SPEC)
+    for name in ("o", "g", "u", "o2", "r", "slots", "t"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(batch, name))
+    for name in ("weights", "complementary"):
+        if getattr(batch, name) is None:
+            assert getattr(back, name) is None
+        else:
+            np.testing.assert_array_equal(getattr(back, name), getattr(batch, name))
+
+
+@pytest.mark.parametrize("field,value,reason", [
+    ("o", [0.0] * 10, "o has 10 values, expected 800"),
+    ("r", [0.0] * 31, "r has 31 values"),
+    ("weights", [1.0] * 5, "weights has 5 values, expected 0 or 32"),
+    ("obs_dim", 10, "dimensions"),
+    ("batch_size", 0, "empty batch"),
+    ("u", None, "u contains NaN"),
+    ("weights", -1.0, "negative"),
+])
+def test_unusable_sample_batch_answers_are_refused(field, value, reason):
+    response = fill_sample_response(SampleBatch.Response(), SPEC,
+                                    sample_batch(np.random.default_rng(4)), 10)
+    if value is None:
+        values = list(response.u)
+        values[5] = float("inf")
+        response.u = values
+    elif value == -1.0:
+        values = list(response.weights)
+        values[0] = -0.5
+        response.weights = values
+    else:
+        setattr(response, field, value)
+    with pytest.raises(ValueError, match=reason):
+        batch_from_response(response, SPEC)

@@ -17,14 +17,13 @@ import time
 from pathlib import Path
 
 import pytest
-
-pytest.importorskip("rclpy")
-import yaml  # noqa: E402
+import yaml
 from geometry_msgs.msg import PoseWithCovariance  # noqa: E402
 from rcl_interfaces.msg import ParameterType  # noqa: E402
 from rcl_interfaces.srv import SetParameters  # noqa: E402
 from std_msgs.msg import Float32MultiArray, Header, Int8, String  # noqa: E402
 
+from conftest import claim_domain, stop_group  # noqa: E402
 from cdp_tools import ros2cli  # noqa: E402
 from cdp_tools.ros2cli import (  # noqa: E402
     CliError,
@@ -250,11 +249,6 @@ FAST_DISCOVERY_PROFILE = textwrap.dedent("""\
 """)
 
 
-def _test_domain_id() -> int:
-    domain = 1 + os.getpid() % 100
-    return 43 if domain == 42 else domain
-
-
 @pytest.fixture(scope="module")
 def ros_env(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("ros2cli")
@@ -262,7 +256,7 @@ def ros_env(tmp_path_factory):
     profile.write_text(FAST_DISCOVERY_PROFILE)
     env = dict(os.environ)
     env.update(
-        ROS_DOMAIN_ID=str(_test_domain_id()),
+        ROS_DOMAIN_ID=str(claim_domain()),
         ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
         FASTRTPS_DEFAULT_PROFILES_FILE=str(profile),
         ROS_LOG_DIR=str(tmp / "log"),
@@ -279,19 +273,15 @@ def demo_node(ros_env, tmp_path_factory):
     log = script.with_suffix(".log")
     with open(log, "w") as stderr:
         proc = subprocess.Popen([sys.executable, str(script)], env=ros_env,
-                                stdout=subprocess.PIPE, stderr=stderr, text=True)
+                                stdout=subprocess.PIPE, stderr=stderr, text=True,
+                                start_new_session=True)
     try:
         line = proc.stdout.readline()  # blocks until the node is up (or died)
         if line.strip() != "ready":
             pytest.fail(f"demo node did not start: {log.read_text()}")
         yield proc
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_group(proc, timeout=5)
 
 
 def ros2(env, *args, timeout=20):
@@ -299,6 +289,16 @@ def ros2(env, *args, timeout=20):
     result = subprocess.run([sys.executable, "-m", "cdp_tools.ros2cli", *args], env=env,
                             capture_output=True, text=True, timeout=timeout)
     return result.returncode, result.stdout, result.stderr
+
+
+def ros2_until(env, done, *args, timeout=30):
+    """Run a discovery verb (list, info) again until done(stdout) holds: what a command
+    that listens a fixed while sees depends on discovery timing, the test must not."""
+    deadline = time.monotonic() + timeout
+    while True:
+        rc, out, err = ros2(env, *args)
+        if (rc == 0 and done(out)) or time.monotonic() > deadline:
+            return rc, out, err
 
 
 def test_topic_echo_once_infers_type(ros_env, demo_node):
@@ -325,13 +325,15 @@ def test_topic_echo_errors(ros_env, demo_node):
 
 
 def test_topic_list_and_info(ros_env, demo_node):
-    rc, out, err = ros2(ros_env, "topic", "list", "-t")
+    line = "/cli_test/chatter [std_msgs/msg/String]"
+    rc, out, err = ros2_until(ros_env, lambda o: line in o.splitlines(), "topic", "list", "-t")
     assert rc == 0, err
-    assert "/cli_test/chatter [std_msgs/msg/String]" in out.splitlines()
-    rc, out, err = ros2(ros_env, "topic", "info", "/cli_test/chatter")
+    assert line in out.splitlines()
+    expected = ["Type: std_msgs/msg/String", "Publisher count: 1", "Subscription count: 0"]
+    rc, out, err = ros2_until(ros_env, lambda o: o.splitlines() == expected,
+                              "topic", "info", "/cli_test/chatter")
     assert rc == 0, err
-    assert out.splitlines() == ["Type: std_msgs/msg/String", "Publisher count: 1",
-                                "Subscription count: 0"]
+    assert out.splitlines() == expected
 
 
 def test_topic_hz_and_ctrl_c(ros_env, demo_node):
@@ -378,9 +380,10 @@ def test_service_call_errors(ros_env, demo_node):
 
 
 def test_service_list(ros_env, demo_node):
-    rc, out, err = ros2(ros_env, "service", "list", "-t")
+    line = "/cli_test/toggle [std_srvs/srv/SetBool]"
+    rc, out, err = ros2_until(ros_env, lambda o: line in o.splitlines(), "service", "list", "-t")
     assert rc == 0, err
-    assert "/cli_test/toggle [std_srvs/srv/SetBool]" in out.splitlines()
+    assert line in out.splitlines()
 
 
 def test_param_get_set_dump(ros_env, demo_node):
@@ -404,9 +407,11 @@ def test_param_get_set_dump(ros_env, demo_node):
     assert params["sub"] == {"flag": True}
     assert out.startswith("/cli_demo:\n  ros__parameters:\n")
 
-    rc, out, err = ros2(ros_env, "param", "list", "cli_demo")
+    names = {"  gain", "  rate", "  label", "  sub.flag"}
+    rc, out, err = ros2_until(ros_env, lambda o: names <= set(o.splitlines()),
+                              "param", "list", "cli_demo")
     assert rc == 0, err
-    assert {"  gain", "  rate", "  label", "  sub.flag"} <= set(out.splitlines())
+    assert names <= set(out.splitlines())
 
 
 def test_param_unknown_node(ros_env, demo_node):
@@ -415,7 +420,7 @@ def test_param_unknown_node(ros_env, demo_node):
 
 
 def test_node_list(ros_env, demo_node):
-    rc, out, err = ros2(ros_env, "node", "list")
+    rc, out, err = ros2_until(ros_env, lambda o: "/cli_demo" in o.splitlines(), "node", "list")
     assert rc == 0, err
     names = out.splitlines()
     assert "/cli_demo" in names

@@ -54,7 +54,7 @@ class EpisodeBuffer:
     def trajectory_features(self, slots: np.ndarray | None = None) -> np.ndarray:
         """Achieved goals flattened over all T+1 steps, one row per slot (CDP's density input)."""
         ag = self.ag[: self.size] if slots is None else self.ag[slots]
-        return ag.reshape(ag.shape[0], -1)
+        return ag.reshape(ag.shape[0], ag.shape[1] * ag.shape[2])
 
     def filled_copy(self) -> dict[str, np.ndarray]:
         """Copies of the filled part of every array (for a checkpoint)."""

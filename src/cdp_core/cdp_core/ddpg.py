@@ -58,6 +58,9 @@ class UpdateInfo:
     """Mean Q(o, g, u) over the batch, before the step."""
     td_errors: np.ndarray
     """|y - Q(o, g, u)| per transition, float32 (n,), before the step (for PER / analysis)."""
+    mean_weight: float = 1.0
+    """Mean importance weight the critic loss was scaled by (1 without weights): shows, in
+    the learner's CSV, that PER's weights reached the loss."""
 
 
 def _mlp(sizes: list[int]) -> nn.Sequential:
@@ -194,6 +197,7 @@ class DDPGAgent:
 
         q = self.critic(x, u_t)
         td = y - q
+        mean_weight = 1.0
         if weights is None:
             critic_loss = td.square().mean()
         else:
@@ -201,6 +205,7 @@ class DDPGAgent:
             if w.shape != (n,):
                 raise ValueError(f"weights must have {n} entries, got {np.shape(weights)}")
             critic_loss = (w * td.square()).mean()
+            mean_weight = float(w.mean())
 
         pi = self.actor(x)
         # Critic params frozen for the actor loss: no wasted gradient and none leaks into
@@ -224,6 +229,7 @@ class DDPGAgent:
             actor_loss=float(actor_loss.detach()),
             mean_q=float(q.detach().mean()),
             td_errors=td.detach().abs().numpy(),
+            mean_weight=mean_weight,
         )
 
     def update_target(self) -> None:
@@ -315,6 +321,17 @@ class DDPGAgent:
         for key in ("obs_dim", "goal_dim", "action_dim"):
             if key in saved and saved[key] != getattr(self.spec, key):
                 raise ValueError(f"checkpoint {key}={saved[key]} != agent's {getattr(self.spec, key)}")
+        # Checked before anything is loaded, so a refused checkpoint changes nothing.
+        for net in ("actor", "critic"):
+            mine = {k: tuple(v.shape) for k, v in getattr(self, net).state_dict().items()}
+            theirs = {k: tuple(v.shape) for k, v in state[net].items()}
+            if mine != theirs:
+                saved_config = state.get("config", {})
+                raise ValueError(
+                    f"checkpoint {net} network has other layer sizes than this agent's "
+                    f"(checkpoint hidden_layers={saved_config.get('hidden_layers')}, "
+                    f"hidden_size={saved_config.get('hidden_size')}; here "
+                    f"{self.config.hidden_layers}, {self.config.hidden_size})")
         self.actor.load_state_dict(state["actor"])
         self.critic.load_state_dict(state["critic"])
         self.actor_target.load_state_dict(state["actor_target"])

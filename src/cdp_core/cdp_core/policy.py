@@ -135,6 +135,18 @@ class NumpyActor:
         return u[0] if single else u
 
 
+def actor_for_task(snapshot: PolicySnapshot, spec) -> NumpyActor:
+    """The actor of a received policy, or ValueError with the reason it cannot act in the
+    task of `spec` (another task, or networks of the wrong input or output size)."""
+    if snapshot.env_id != spec.env_id:
+        raise ValueError(f"policy for {snapshot.env_id!r}, this node runs {spec.env_id!r}")
+    sizes = list(snapshot.layer_sizes)
+    if sizes[0] != spec.obs_dim + spec.goal_dim or sizes[-1] != spec.action_dim:
+        raise ValueError(f"layer sizes {sizes} do not fit the task (input "
+                         f"{spec.obs_dim + spec.goal_dim}, output {spec.action_dim})")
+    return NumpyActor(snapshot)
+
+
 def exploration_actions(
     deterministic_actions: np.ndarray,
     rng: np.random.Generator,

@@ -230,10 +230,12 @@ class ReplayMemory:
         with self.lock:
             size = self.buffer.size
             stored_before = self.buffer.stored_total
+            if size < self.config.density.n_components:
+                return RefitReport(
+                    size, size * self.spec.horizon,
+                    message=f"epoch {epoch}: {size} stored trajectories are too few to fit a "
+                            f"{self.config.density.n_components}-component density model")
             features = self.buffer.trajectory_features().copy()
-        if size < self.config.density.n_components:
-            return RefitReport(size, size * self.spec.horizon,
-                               message=f"epoch {epoch}: {size} trajectories are too few to fit")
         fit = self.density.fit(features)
         log_density = self.density.log_density(features)
         with self.lock:

@@ -10,6 +10,44 @@ from .episode import EpisodeArrays
 from .policy import NumpyActor, exploration_actions
 
 
+class PolicyLag:
+    """How far an env node may run ahead of the learner: at most max_lag batches.
+
+    Policy versions count the learner's training cycles. Batches and versions are both
+    counted from the first policy this node sees of the learner it follows, so that a
+    learner restored from a checkpoint (which starts at the checkpoint's version) and a
+    restarted env node (which starts at batch 0) keep the configured lead; a version going
+    back means a new learner, and counting starts again. Batch b may start once
+    version - first_version >= b - max_lag; before any policy, max_lag + 1 batches may
+    (random actions). max_lag < 0: no limit.
+    """
+
+    def __init__(self, max_lag: int):
+        self.max_lag = max_lag
+        self.version = -1
+        self.first_version: int | None = None
+        self.batches = 0
+
+    def on_policy(self, version: int) -> bool:
+        """Take a new policy version; True if it reveals a restarted learner."""
+        restarted = self.first_version is not None and version < self.version
+        if self.first_version is None or restarted:
+            self.first_version = version
+            if restarted:
+                self.batches = 0
+        self.version = version
+        return restarted
+
+    def may_collect(self) -> bool:
+        if self.max_lag < 0 or self.batches <= self.max_lag:
+            return True
+        trained = -1 if self.first_version is None else self.version - self.first_version
+        return trained >= self.batches - self.max_lag
+
+    def collected(self) -> None:
+        self.batches += 1
+
+
 @dataclass
 class RolloutBatch:
     """N episodes collected together: arrays with a leading env axis."""
@@ -46,7 +84,6 @@ class RolloutWorker:
         self.random_eps = random_eps
         self.max_action = 1.0  # the tasks' action spaces are [-1, 1]
         self.rng = np.random.default_rng(seed)
-        self.steps_done = 0
 
     @property
     def n_envs(self) -> int:
@@ -81,7 +118,6 @@ class RolloutWorker:
                 o[i, t + 1], ag[i, t + 1] = obs["observation"], obs["achieved_goal"]
                 success[i, t] = bool(info.get("is_success", 0.0))
                 returns[i] += reward
-        self.steps_done += N * T
         return RolloutBatch(o, ag, g, u, success, returns)
 
     def close(self) -> None:

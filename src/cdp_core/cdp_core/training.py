@@ -50,6 +50,7 @@ class EpochRecord:
     train_s: float = 0.0          # time in DDPG updates this epoch
     density_td_correlation: float = float("nan")  # CDP: Pearson r of complementary density
     refit_time_s: float = 0.0                     # and mean |TD| per trajectory; last refit
+    mean_importance_weight: float = 1.0  # PER: mean weight in the critic loss (1 otherwise)
 
     @classmethod
     def columns(cls) -> list[str]:

@@ -3,8 +3,8 @@
 Acts uniformly at random until the first policy arrives. A policy tagged with test_epoch >= 0
 triggers test_rollouts deterministic episodes, reported on the test topic. With
 max_policy_lag >= 0 the node runs at most that many batches ahead of the learner's policy
-version (the learner's rate limiter does the rest), so that episodes are never collected with
-an arbitrarily stale policy.
+version (cdp_core.rollout.PolicyLag; the learner's rate limiter does the rest), so that
+episodes are never collected with an arbitrarily stale policy.
 """
 from __future__ import annotations
 
@@ -16,8 +16,8 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from cdp_core.policy import NumpyActor
-from cdp_core.rollout import RolloutWorker
+from cdp_core.policy import NumpyActor, actor_for_task
+from cdp_core.rollout import PolicyLag, RolloutWorker
 from cdp_msgs.msg import Episode, PolicyParams, TestResult
 from cdp_tools.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, fill_episode_msg,
                                snapshot_from_msg)
@@ -37,9 +37,9 @@ class EnvNode(Node):
                              "Probability of a uniformly random action per step")
         self.test_rollouts = declare(self, "test_rollouts", 10,
                                      "Deterministic test episodes run when a policy asks for a test")
-        self.max_policy_lag = declare(
+        self.lag = PolicyLag(declare(
             self, "max_policy_lag", 1,
-            "Batches this node may run ahead of the newest policy version (-1: no limit)")
+            "Batches this node may run ahead of the newest policy version (-1: no limit)"))
         self.max_batches = declare(self, "max_batches", 0,
                                    "Stop after this many batches of n_envs episodes (0: never)")
         self.min_subscribers = declare(
@@ -62,32 +62,22 @@ class EnvNode(Node):
         self.actor: NumpyActor | None = None
         self.version = -1
         self.pending_tests: list[tuple[int, NumpyActor, int]] = []
-        self.batches = 0          # batches collected since the newest learner (re)start
         self.sequence = 0
-        self.rejected_policies = 0
         self.get_logger().info(
             f"{self.env_id}: {n_envs} envs, T={self.spec.horizon}, publishing on "
             f"'{episodes_topic}', policy from '{policy_topic}'")
 
     def on_policy(self, msg: PolicyParams) -> None:
         try:
-            if msg.env_id != self.env_id:
-                raise ValueError(f"policy for {msg.env_id!r}, this node runs {self.env_id!r}")
-            snapshot = snapshot_from_msg(msg)
-            if snapshot.layer_sizes[0] != self.spec.obs_dim + self.spec.goal_dim or \
-                    snapshot.layer_sizes[-1] != self.spec.action_dim:
-                raise ValueError(f"layer sizes {snapshot.layer_sizes} do not fit the task")
-            actor = NumpyActor(snapshot)
+            actor = actor_for_task(snapshot_from_msg(msg), self.spec)
         except ValueError as err:
-            self.rejected_policies += 1
             self.get_logger().error(f"rejected PolicyParams version {msg.version}: {err}")
             return
         with self.lock:
-            if msg.version < self.version:
+            if self.lag.on_policy(msg.version):
                 self.get_logger().warn(
                     f"policy version went back from {self.version} to {msg.version}: "
                     "learner restarted; restarting the lag count")
-                self.batches = 0
             self.actor, self.version = actor, msg.version
             if msg.test_epoch >= 0:
                 self.pending_tests.append((msg.test_epoch, actor, msg.version))
@@ -97,10 +87,7 @@ class EnvNode(Node):
         while rclpy.ok():
             self.run_pending_tests()
             with self.lock:
-                # Batch b needs policy version >= b - max_policy_lag (version v = v cycles trained).
-                while (self.max_policy_lag >= 0 and self.batches > self.max_policy_lag
-                       and self.version < self.batches - self.max_policy_lag and rclpy.ok()
-                       and not self.pending_tests):
+                while not self.lag.may_collect() and rclpy.ok() and not self.pending_tests:
                     self.policy_changed.wait(timeout=0.5)
                 if self.pending_tests:
                     continue
@@ -113,7 +100,7 @@ class EnvNode(Node):
                 self.episode_pub.publish(msg)
                 self.sequence += 1
             with self.lock:
-                self.batches += 1
+                self.lag.collected()
             if self.max_batches and self.sequence >= self.max_batches * self.worker.n_envs:
                 self.get_logger().info(f"published {self.sequence} episodes; max_batches reached")
                 return

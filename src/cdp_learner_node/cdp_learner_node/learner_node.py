@@ -29,8 +29,8 @@ from cdp_core.training import (CsvLog, CycleGate, DensityTdCorrelation, EpochRec
                                 checkpoint_state, save_checkpoint_file)
 from cdp_msgs.msg import Episode, EpochStats, PolicyParams, TestResult
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
-from cdp_tools.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, episode_from_msg,
-                               f32, fill_policy_msg, read_f32)
+from cdp_tools.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, batch_from_response,
+                               episode_from_msg, f32, fill_policy_msg, u32)
 from cdp_tools.nodeutil import (BackgroundSpin, declare, limit_blas_threads, shutdown_quietly,
                                 wait_future)
 
@@ -129,7 +129,6 @@ class LearnerNode(Node):
         self.pending_refit = None
         self.buffer_episodes = 0
         self.last_refit_time_s = 0.0
-        self.refused_priority_updates = 0
         self.correlation = DensityTdCorrelation()
         self.get_logger().info(
             f"{self.env_id}: {self.n_epochs} epochs x {self.n_cycles} cycles x {self.n_batches} "
@@ -221,67 +220,45 @@ class LearnerNode(Node):
                 self.check_running()
                 raise RuntimeError(f"no SampleBatch answer within {self.service_timeout_s} s")
             response = future.result()
-            problem = self.check_batch(response) if response.success else response.message
-            if not problem:
+            try:
+                if not response.success:
+                    raise ValueError(response.message)
+                batch = batch_from_response(response, self.spec)
                 self.buffer_episodes = int(response.episodes_stored)
-                return response
-            # The replay node may not have stored the episodes this learner has already seen.
-            self.get_logger().warn(f"SampleBatch unusable: {problem}; retrying",
-                                   throttle_duration_sec=5.0)
+                return batch
+            except ValueError as err:
+                # The replay node may not have stored the episodes this learner has seen yet.
+                self.get_logger().warn(f"SampleBatch unusable: {err}; retrying",
+                                       throttle_duration_sec=5.0)
             self.check_running()
             time.sleep(0.05)
 
-    def check_batch(self, resp) -> str:
-        """Why a SampleBatch answer cannot be trained on ('' if it can)."""
-        s, n = self.spec, resp.batch_size
-        if n == 0:
-            return "empty batch"
-        expected = {"o": n * s.obs_dim, "o2": n * s.obs_dim, "g": n * s.goal_dim,
-                    "u": n * s.action_dim, "r": n, "trajectory_indices": n, "time_indices": n}
-        for name, length in expected.items():
-            if len(getattr(resp, name)) != length:
-                return f"{name} has {len(getattr(resp, name))} values, expected {length}"
-        for name in ("weights", "complementary_density"):
-            if len(getattr(resp, name)) not in (0, n):
-                return f"{name} has {len(getattr(resp, name))} values, expected 0 or {n}"
-        for name in ("o", "o2", "g", "u", "r", "weights"):
-            if not np.isfinite(read_f32(getattr(resp, name))).all():
-                return f"{name} contains NaN or Inf"
-        return ""
-
     def train_cycle(self, sums: dict, times: dict) -> None:
-        s = self.spec
         for _ in range(self.n_batches):
-            resp = self.next_batch(times)
+            batch = self.next_batch(times)
             start = time.monotonic()
-            n = resp.batch_size
-            weights = read_f32(resp.weights) if len(resp.weights) else None
-            info = self.agent.update(
-                read_f32(resp.o).reshape(n, s.obs_dim), read_f32(resp.g).reshape(n, s.goal_dim),
-                read_f32(resp.u).reshape(n, s.action_dim), read_f32(resp.o2).reshape(n, s.obs_dim),
-                read_f32(resp.r), weights)
+            info = self.agent.update(batch.o, batch.g, batch.u, batch.o2, batch.r, batch.weights)
             sums["critic"] += info.critic_loss
             sums["actor"] += info.actor_loss
             sums["q"] += info.mean_q
+            sums["weight"] += info.mean_weight
             sums["n"] += 1
             times["train_s"] += time.monotonic() - start
-            if weights is not None:  # PER: new priorities from this update's TD errors
-                self.send_priorities(resp, info.td_errors)
-            if len(resp.complementary_density):
-                self.correlation.add(np.frombuffer(resp.trajectory_indices, np.uint32),
-                                     info.td_errors, read_f32(resp.complementary_density))
+            if batch.weights is not None:  # PER: new priorities from this update's TD errors
+                self.send_priorities(batch, info.td_errors)
+            if batch.complementary is not None:
+                self.correlation.add(batch.slots, info.td_errors, batch.complementary)
         self.agent.update_target()
         self.totals["updates"] += self.n_batches
 
-    def send_priorities(self, resp, td_errors: np.ndarray) -> None:
-        request = UpdatePriorities.Request(trajectory_indices=resp.trajectory_indices,
-                                           time_indices=resp.time_indices, td_errors=f32(td_errors))
+    def send_priorities(self, batch, td_errors: np.ndarray) -> None:
+        request = UpdatePriorities.Request(trajectory_indices=u32(batch.slots),
+                                           time_indices=u32(batch.t), td_errors=f32(td_errors))
         self.priority_client.call_async(request).add_done_callback(self.on_priorities_done)
 
     def on_priorities_done(self, future) -> None:
         response = future.result()
         if response is not None and not response.success:
-            self.refused_priority_updates += 1
             self.get_logger().warn(f"UpdatePriorities refused: {response.message}",
                                    throttle_duration_sec=10.0)
 
@@ -338,7 +315,7 @@ class LearnerNode(Node):
         run_start = time.monotonic() - self.totals["wall_time_s"]
         for epoch in range(self.start_epoch, self.n_epochs):
             epoch_start = time.monotonic()
-            sums = {"critic": 0.0, "actor": 0.0, "q": 0.0, "n": 0}
+            sums = {"critic": 0.0, "actor": 0.0, "q": 0.0, "weight": 0.0, "n": 0}
             times = {"wait_episodes_s": 0.0, "wait_batches_s": 0.0, "train_s": 0.0}
             for cycle in range(self.n_cycles):
                 self.wait_for_cycle(cycles_done, times)
@@ -365,7 +342,8 @@ class LearnerNode(Node):
                 wall_time_s=self.totals["wall_time_s"], buffer_episodes=self.buffer_episodes,
                 policy_version=self.version, **times,
                 density_td_correlation=self.correlation.pearson(),
-                refit_time_s=self.last_refit_time_s)
+                refit_time_s=self.last_refit_time_s,
+                mean_importance_weight=sums["weight"] / n if sums["n"] else 1.0)
             self.correlation = DensityTdCorrelation()
             self.report(record)
             self.save_checkpoint(epoch, success)
@@ -406,7 +384,10 @@ class LearnerNode(Node):
         state = torch.load(path, weights_only=True)
         if state["env_id"] != self.env_id:
             raise ValueError(f"checkpoint {path} is for {state['env_id']}, not {self.env_id}")
-        self.agent.load_state_dict(state["agent"])
+        try:
+            self.agent.load_state_dict(state["agent"])
+        except ValueError as err:
+            raise ValueError(f"checkpoint {path} does not fit this learner: {err}") from None
         self.start_epoch = int(state["epoch"]) + 1
         self.version = int(state["version"])
         self.best_success = float(state["best_success"])

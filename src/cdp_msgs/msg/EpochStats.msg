@@ -33,3 +33,6 @@ float64 train_s
 float64 density_td_correlation
 # Seconds the replay node's last density refit took (0 when it fits none).
 float64 refit_time_s
+# Mean importance weight that scaled the critic loss over the epoch's updates (PER's
+# importance sampling; exactly 1 for the other replay methods).
+float64 mean_importance_weight

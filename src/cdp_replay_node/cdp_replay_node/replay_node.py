@@ -17,11 +17,12 @@ from rclpy.node import Node
 from cdp_core.density import DensityConfig
 from cdp_core.envs import make_env, spec_of
 from cdp_core.episode import EpisodeRejected
-from cdp_core.replay import ReplayConfig, ReplayMemory, RequestRefused
+from cdp_core.replay import CheckpointMismatch, ReplayConfig, ReplayMemory, RequestRefused
 from cdp_core.rewards import GoalReward
 from cdp_msgs.msg import DensityStats, Episode, ReplayStats
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
-from cdp_tools.convert import EPISODE_QOS, REPORT_QOS, episode_from_msg, f32, read_f32, u32
+from cdp_tools.convert import (EPISODE_QOS, REPORT_QOS, episode_from_msg, fill_sample_response,
+                               read_f32)
 from cdp_tools.nodeutil import declare, limit_blas_threads, shutdown_quietly
 
 
@@ -168,26 +169,15 @@ class ReplayNode(Node):
         self.accepted += 1
 
     def on_sample(self, request, response):
-        response.obs_dim, response.goal_dim = self.spec.obs_dim, self.spec.goal_dim
-        response.action_dim = self.spec.action_dim
-        response.episodes_stored = self.memory.buffer.size
         try:
             batch = self.memory.sample(int(request.batch_size))
         except RequestRefused as err:
             self.rejected_requests += 1
             self.reject("SampleBatch request", str(err))
             response.success, response.message, response.batch_size = False, str(err), 0
+            response.episodes_stored = self.memory.buffer.size
             return response
-        response.success, response.message = True, ""
-        response.batch_size = len(batch.r)
-        response.o, response.g, response.u = f32(batch.o), f32(batch.g), f32(batch.u)
-        response.o2, response.r = f32(batch.o2), f32(batch.r)
-        response.trajectory_indices, response.time_indices = u32(batch.slots), u32(batch.t)
-        if batch.weights is not None:
-            response.weights = f32(batch.weights)
-        if batch.complementary is not None:
-            response.complementary_density = f32(batch.complementary)
-        return response
+        return fill_sample_response(response, self.spec, batch, self.memory.buffer.size)
 
     def on_update_priorities(self, request, response):
         try:
@@ -254,7 +244,11 @@ def main(args=None):
     rclpy.init(args=args)
     node = None
     try:
-        node = ReplayNode()
+        try:
+            node = ReplayNode()
+        except CheckpointMismatch as err:  # resume with a buffer of another run: say why
+            rclpy.logging.get_logger("replay_node").fatal(str(err))
+            raise SystemExit(1) from None
         executor = MultiThreadedExecutor(num_threads=4)
         executor.add_node(node)
         executor.spin()

@@ -12,6 +12,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from cdp_core.episode import EpisodeArrays, episode_from_flat
 from cdp_core.policy import PolicySnapshot
+from cdp_core.replay import Batch
 from cdp_core.spec import EpisodeSpec
 
 # Episodes: reliable and deep, so a burst from many envs loses nothing.
@@ -96,3 +97,58 @@ def snapshot_from_msg(msg) -> PolicySnapshot:
         clip_obs=float(msg.clip_obs), max_action=float(msg.max_action))
     snapshot.validate()
     return snapshot
+
+
+def fill_sample_response(response, spec: EpisodeSpec, batch: Batch, episodes_stored: int):
+    """A successful SampleBatch answer from a core Batch."""
+    response.success, response.message = True, ""
+    response.obs_dim, response.goal_dim = spec.obs_dim, spec.goal_dim
+    response.action_dim = spec.action_dim
+    response.episodes_stored = int(episodes_stored)
+    response.batch_size = len(batch.r)
+    response.o, response.g, response.u = f32(batch.o), f32(batch.g), f32(batch.u)
+    response.o2, response.r = f32(batch.o2), f32(batch.r)
+    response.trajectory_indices, response.time_indices = u32(batch.slots), u32(batch.t)
+    if batch.weights is not None:
+        response.weights = f32(batch.weights)
+    if batch.complementary is not None:
+        response.complementary_density = f32(batch.complementary)
+    return response
+
+
+def batch_from_response(response, spec: EpisodeSpec) -> Batch:
+    """The core Batch of a successful SampleBatch answer (views, no copies), or ValueError
+    with the reason it cannot be trained on: wrong task dimensions, arrays of the wrong
+    length, NaN or Inf, negative importance weights."""
+    n = response.batch_size
+    if n == 0:
+        raise ValueError("empty batch")
+    dims = (response.obs_dim, response.goal_dim, response.action_dim)
+    if dims != (spec.obs_dim, spec.goal_dim, spec.action_dim):
+        raise ValueError(f"dimensions {dims} are not the task's "
+                         f"{(spec.obs_dim, spec.goal_dim, spec.action_dim)}")
+    expected = {"o": n * spec.obs_dim, "o2": n * spec.obs_dim, "g": n * spec.goal_dim,
+                "u": n * spec.action_dim, "r": n, "trajectory_indices": n, "time_indices": n}
+    for name, length in expected.items():
+        if len(getattr(response, name)) != length:
+            raise ValueError(f"{name} has {len(getattr(response, name))} values, "
+                             f"expected {length}")
+    for name in ("weights", "complementary_density"):
+        if len(getattr(response, name)) not in (0, n):
+            raise ValueError(f"{name} has {len(getattr(response, name))} values, "
+                             f"expected 0 or {n}")
+    arrays = {name: read_f32(getattr(response, name))
+              for name in ("o", "o2", "g", "u", "r", "weights", "complementary_density")}
+    for name, values in arrays.items():
+        if not np.isfinite(values).all():
+            raise ValueError(f"{name} contains NaN or Inf")
+    if (arrays["weights"] < 0).any():
+        raise ValueError("weights contains negative values")
+    return Batch(
+        o=arrays["o"].reshape(n, spec.obs_dim), g=arrays["g"].reshape(n, spec.goal_dim),
+        u=arrays["u"].reshape(n, spec.action_dim), o2=arrays["o2"].reshape(n, spec.obs_dim),
+        r=arrays["r"], slots=np.frombuffer(response.trajectory_indices, np.uint32),
+        t=np.frombuffer(response.time_indices, np.uint32),
+        weights=arrays["weights"] if len(arrays["weights"]) else None,
+        complementary=(arrays["complementary_density"]
+                       if len(arrays["complementary_density"]) else None))
