@@ -1,29 +1,36 @@
-"""The whole stack as users run it: real node processes started by scripts/run.sh."""
+"""The whole stack as users run it: real node processes started by scripts/run.sh.
+
+Each replay method is run through the nodes and checked for its own effect (uniform: plain
+HER; PER: importance weights in the loss, priorities changed on the replay node; CDP: refits
+through the service, density statistics, complementary densities, the density/TD
+correlation), and each is resumed and checked for what was restored.
+"""
+import json
+import math
 import os
 import re
 import signal
-import subprocess
 
+import numpy as np
 import pytest
+from cdp_msgs.msg import DensityStats, EpochStats
 
 from cdp_core.training import read_csv
-from conftest import ROOT, stop_process, wait_until
+from conftest import ROOT, wait_until
 
 RUN = os.path.join(ROOT, "scripts", "run.sh")
 REACH = os.path.join(ROOT, "config", "FetchReach-v4.yaml")
-pytestmark = pytest.mark.integration
+REACH_CDP = os.path.join(ROOT, "config", "FetchReach-v4_cdp.yaml")
+CYCLES = 10  # n_cycles of the FetchReach configs
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]
 
 
-def run_script(run_dir, *args, timeout=600):
-    return subprocess.run([RUN, REACH, "--run-dir", str(run_dir), *args], capture_output=True,
-                          text=True, timeout=timeout)
+def run_script(processes, run_dir, *args, config=REACH, timeout=600):
+    return processes.run([RUN, config, "--run-dir", str(run_dir), *args], timeout=timeout)
 
 
-def pids_of(run_dir):
-    path = os.path.join(run_dir, "pids")
-    if not os.path.exists(path):
-        return {}
-    with open(path) as f:
+def pids_of(run_dir) -> dict[str, int]:
+    with open(os.path.join(run_dir, "pids")) as f:
         return {name: int(pid) for name, pid in (line.split() for line in f if line.strip())}
 
 
@@ -37,63 +44,180 @@ def alive(pid):
         return f.read().split(")")[-1].split()[0] != "Z"
 
 
-def test_fetch_reach_trains_to_90_percent_and_resumes(tmp_path):
+def assert_all_stopped(run_dir, names):
+    pids = pids_of(run_dir)
+    assert sorted(pids) == sorted(names)
+    wait_until(lambda: not any(alive(p) for p in pids.values()), 15, what="every node gone")
+
+
+def episodes_per_epoch(rows):
+    totals = [0] + [int(r["episodes"]) for r in rows]
+    return [b - a for a, b in zip(totals, totals[1:])]
+
+
+def replay_meta(path):
+    with np.load(path) as f:
+        return json.loads(str(f["meta"])), (f["per_priorities"] if "per_priorities" in f.files
+                                            else None)
+
+
+def test_fetch_reach_trains_to_90_percent_and_resumes(processes, tmp_path):
     run_dir = tmp_path / "reach"
-    first = run_script(run_dir, "--set", "learner_node.n_epochs=2")
+    first = run_script(processes, run_dir, "--set", "learner_node.n_epochs=2")
     assert first.returncode == 0, first.stdout + first.stderr
     assert "training finished" in first.stdout
     rows = read_csv(run_dir / "progress.csv")
     assert [r["epoch"] for r in rows] == [0, 1]
     assert (run_dir / "checkpoints" / "latest.pt").exists()
-    assert rows[-1]["env_steps"] == 2 * 10 * 2 * 50  # epochs x cycles x episodes x T
-    assert all(not alive(pid) for pid in pids_of(run_dir).values())
-
+    assert rows[-1]["env_steps"] == 2 * CYCLES * 2 * 50  # epochs x cycles x episodes x T
+    assert all(r["mean_importance_weight"] == 1.0 for r in rows)  # uniform: no weights
+    assert all(math.isnan(r["density_td_correlation"]) for r in rows)
+    assert_all_stopped(run_dir, ["replay_node", "learner_node", "env_node_0"])
     replay_checkpoint = run_dir / "checkpoints" / "replay.npz"
-    assert replay_checkpoint.exists()
-    saved = rows[-1]["buffer_episodes"]
+    saved, _ = replay_meta(replay_checkpoint)
+    assert saved["epoch"] == 1 and saved["size"] >= rows[-1]["buffer_episodes"]
 
     # Resume: continues at epoch 2 with the saved networks and replay buffer, until 90%.
-    second = run_script(run_dir, "--resume", "--set", "learner_node.n_epochs=10",
+    second = run_script(processes, run_dir, "--resume", "--set", "learner_node.n_epochs=10",
                         "--set", "learner_node.stop_success=0.9")
     assert second.returncode == 0, second.stdout + second.stderr
     replay_log = (run_dir / "logs" / "replay_node.log").read_text()
     restored = re.search(r"resume: (\d+) episodes from .*replay.npz \(saved at epoch 1\)",
                          replay_log)
-    assert restored, replay_log[-2000:]
-    assert int(restored.group(1)) >= saved  # saved at the epoch-1 refit, after that row's count
+    assert restored and int(restored.group(1)) == saved["size"], replay_log[-2000:]
+    learner_log = (run_dir / "logs" / "learner_node.log").read_text()
+    assert f"epoch 2, policy version {int(rows[1]['policy_version'])}" in learner_log
     rows = read_csv(run_dir / "progress.csv")
-    assert rows[2]["buffer_episodes"] > int(restored.group(1))  # kept, then grew
+    assert rows[2]["buffer_episodes"] > saved["size"]  # kept, then grew
     assert [r["epoch"] for r in rows] == list(range(len(rows)))
     assert len(rows) >= 3 and rows[2]["env_steps"] > rows[1]["env_steps"]
+    # The update-to-data ratio holds after the resume: each epoch takes in its cycles'
+    # episodes, within one cycle's worth (2), not the env node running ahead.
+    assert all(abs(n - CYCLES * 2) <= 2 for n in episodes_per_epoch(rows)), rows
     assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]
     assert rows[-1]["test_episodes"] >= 10
 
 
-def test_run_script_stops_every_node_when_one_dies(tmp_path):
+def test_cdp_with_two_env_nodes_refits_reports_and_resumes(processes, ros_client, tmp_path):
+    run_dir = tmp_path / "cdp"
+    density = ros_client.subscribe(DensityStats, "density_stats")
+    epoch_stats = ros_client.subscribe(EpochStats, "epoch_stats")
+    first = run_script(processes, run_dir, "--workers", "2", "--set", "learner_node.n_epochs=2",
+                       config=REACH_CDP)
+    assert first.returncode == 0, first.stdout + first.stderr
+    assert_all_stopped(run_dir, ["replay_node", "learner_node", "env_node_0", "env_node_1"])
+    rows = read_csv(run_dir / "progress.csv")
+    assert [r["epoch"] for r in rows] == [0, 1]
+    episodes = 2 * 2  # 2 env nodes x 2 envs each
+    assert all(abs(n - CYCLES * episodes) <= episodes for n in episodes_per_epoch(rows)), rows
+    # Test episodes split over both env nodes (ceil(10 / 2) each).
+    for i in range(2):
+        log = (run_dir / "logs" / f"env_node_{i}.log").read_text()
+        assert "epoch 1 test: success" in log and "over 5" in log
+    assert all(r["test_episodes"] == 10 for r in rows)
+
+    # The epoch-end refit went through the RefitDensity service: logged, published, and
+    # the complementary densities it produced reached the learner during epoch 1.
+    replay_log = (run_dir / "logs" / "replay_node.log").read_text()
+    assert "epoch 0: fitted on" in replay_log and "epoch 1: fitted on" in replay_log
+    wait_until(lambda: len(density) >= 2, 10, what="DensityStats of both epochs")
+    assert [d.epoch for d in density] == [0, 1]
+    assert all(d.fit_samples == d.stored_episodes > 0 and d.effective_components >= 1
+               for d in density)
+    assert math.isnan(rows[0]["density_td_correlation"])  # no model during epoch 0
+    assert -1.0 <= rows[1]["density_td_correlation"] <= 1.0
+    assert rows[1]["refit_time_s"] > 0 and rows[1]["mean_importance_weight"] == 1.0
+
+    # The EpochStats topic and the TensorBoard events carry the CSV's figures.
+    wait_until(lambda: len(epoch_stats) >= 2, 10, what="EpochStats of both epochs")
+    for msg, row in zip(epoch_stats, rows):
+        assert (msg.epoch, msg.env_steps, msg.updates) == (row["epoch"], row["env_steps"],
+                                                           row["updates"])
+        assert msg.test_success_rate == pytest.approx(row["test_success_rate"])
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run_dir / "tensorboard"))
+    events.Reload()
+    scalars = events.Scalars("cdp/test_success_rate")
+    assert [(e.step, round(e.value, 6)) for e in scalars] == [
+        (int(r["env_steps"]), round(r["test_success_rate"], 6)) for r in rows]
+
+    # Resume: the buffer is restored and refitted at once, so epoch 2 trains on
+    # complementary densities from its start.
+    second = run_script(processes, run_dir, "--resume", "--workers", "2",
+                        "--set", "learner_node.n_epochs=3", config=REACH_CDP)
+    assert second.returncode == 0, second.stdout + second.stderr
+    replay_log = (run_dir / "logs" / "replay_node.log").read_text()
+    assert re.search(r"resume: \d+ episodes from .*\(saved at epoch 1\)", replay_log)
+    assert re.search(r"resume: epoch 1: fitted on \d+ trajectories", replay_log), replay_log
+    rows = read_csv(run_dir / "progress.csv")
+    assert [r["epoch"] for r in rows] == [0, 1, 2]
+    assert -1.0 <= rows[2]["density_td_correlation"] <= 1.0
+    assert all(abs(n - CYCLES * episodes) <= episodes for n in episodes_per_epoch(rows)), rows
+
+
+def test_per_weights_reach_the_loss_priorities_change_and_resume(processes, tmp_path):
+    run_dir = tmp_path / "per"
+    per = ("--set", "replay_node.replay_method=per")
+    first = run_script(processes, run_dir, *per, "--set", "learner_node.n_epochs=1")
+    assert first.returncode == 0, first.stdout + first.stderr
+    rows = read_csv(run_dir / "progress.csv")
+    # The learner scaled its critic loss by the served weights (max-normalised, so their
+    # mean is below 1 once priorities differ; exactly 1 if the weights were dropped).
+    assert 0.0 < rows[0]["mean_importance_weight"] < 0.99, rows[0]
+    meta, priorities = replay_meta(run_dir / "checkpoints" / "replay.npz")
+    # The learner's |TD| feedback reached the replay node: priorities differ per transition.
+    assert priorities.shape == (meta["size"] * 50,)
+    assert len(np.unique(priorities)) > 100 and priorities.std() > 0
+    batches = CYCLES * 40  # n_cycles x n_batches
+    assert meta["per_steps"] >= batches  # beta anneals with every batch served
+
+    second = run_script(processes, run_dir, "--resume", *per, "--set", "learner_node.n_epochs=2")
+    assert second.returncode == 0, second.stdout + second.stderr
+    resumed, _ = replay_meta(run_dir / "checkpoints" / "replay.npz")
+    # The sampler state carried over: beta's annealing continued, nothing restarted at 0.
+    assert resumed["per_steps"] >= meta["per_steps"] + batches
+    assert resumed["batches_served"] >= meta["batches_served"] + batches
+    rows = read_csv(run_dir / "progress.csv")
+    assert len(rows) == 2 and rows[1]["mean_importance_weight"] < 0.99
+
+
+def test_ctrl_c_stops_every_node(processes, tmp_path):
+    run_dir = tmp_path / "ctrl_c"
+    proc = processes.popen([RUN, REACH, "--run-dir", str(run_dir),
+                            "--set", "learner_node.n_epochs=1000"],
+                           stdout=open(tmp_path / "run.out", "w"), stderr=-2)  # -2: STDOUT
+    learner_log = run_dir / "logs" / "learner_node.log"
+    wait_until(lambda: learner_log.exists() and "cycle 4/10" in learner_log.read_text(), 240,
+               what="training under way")
+    os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole group
+    assert proc.wait(timeout=60) == 130
+    assert "interrupted; stopping all nodes" in (tmp_path / "run.out").read_text()
+    assert_all_stopped(run_dir, ["replay_node", "learner_node", "env_node_0"])
+    for name in ("replay_node", "learner_node", "env_node_0"):
+        assert "Traceback" not in (run_dir / "logs" / f"{name}.log").read_text(), name
+
+
+def test_run_script_stops_every_node_when_one_dies(processes, tmp_path):
     run_dir = tmp_path / "dies"
-    proc = subprocess.Popen([RUN, REACH, "--run-dir", str(run_dir),
-                             "--set", "learner_node.n_epochs=1000"],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        wait_until(lambda: len(pids_of(run_dir)) == 3, 120, what="three nodes started")
-        csv_path = run_dir / "progress.csv"
-        wait_until(lambda: csv_path.exists() and len(read_csv(csv_path)) >= 1, 180,
-                   what="a first epoch")
-        pids = pids_of(run_dir)
-        os.kill(pids["env_node_0"], signal.SIGKILL)
-        out, _ = proc.communicate(timeout=60)
-        assert proc.returncode != 0
-        assert "env_node_0 exited" in out
-        wait_until(lambda: not any(alive(p) for p in pids.values()), 15, what="all nodes gone")
-    finally:
-        stop_process(proc)
+    proc = processes.popen([RUN, REACH, "--run-dir", str(run_dir),
+                            "--set", "learner_node.n_epochs=1000"],
+                           stdout=open(tmp_path / "run.out", "w"), stderr=-2)
+    csv_path = run_dir / "progress.csv"
+    wait_until(lambda: csv_path.exists() and len(read_csv(csv_path)) >= 1, 240,
+               what="a first epoch")
+    pids = pids_of(run_dir)
+    os.kill(pids["env_node_0"], signal.SIGKILL)
+    assert proc.wait(timeout=60) != 0
+    assert "env_node_0 exited" in (tmp_path / "run.out").read_text()
+    assert_all_stopped(run_dir, ["replay_node", "learner_node", "env_node_0"])
 
 
-def test_run_script_refuses_a_used_run_folder_without_resume(tmp_path):
+def test_run_script_refuses_a_used_run_folder_without_resume(processes, tmp_path):
     run_dir = tmp_path / "used"
     run_dir.mkdir()
     (run_dir / "progress.csv").write_text("epoch,test_success_rate\n0,0.5\n")
-    out = run_script(run_dir, timeout=60)
+    out = run_script(processes, run_dir, timeout=60)
     assert out.returncode == 2
     assert "add --resume" in out.stderr
     assert (run_dir / "progress.csv").read_text() == "epoch,test_success_rate\n0,0.5\n"

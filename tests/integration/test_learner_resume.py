@@ -1,0 +1,111 @@
+"""A learner node started with resume:=true holds exactly what its checkpoint holds
+(networks, targets, optimizers, normalizers, policy version, totals), and refuses a
+checkpoint of another task or network size with the reason."""
+import numpy as np
+import pytest
+import rclpy
+import torch
+
+from cdp_core.ddpg import DDPGAgent, DDPGConfig
+from cdp_core.envs import make_env, spec_of
+from cdp_core.training import checkpoint_state, save_checkpoint_file
+
+pytestmark = pytest.mark.integration
+TASK = "FetchReach-v4"
+
+
+def trained_checkpoint(run_dir, env_id=TASK, hidden_size=32, epoch=4, version=123):
+    env = make_env(env_id)
+    spec = spec_of(env, env_id)
+    env.close()
+    agent = DDPGAgent(spec, DDPGConfig(hidden_size=hidden_size, seed=7))
+    rng = np.random.default_rng(0)
+    n = 64
+    agent.update_normalizers(rng.normal(2, 3, (500, spec.obs_dim)),
+                             rng.normal(-1, 1, (500, spec.goal_dim)))
+    for _ in range(5):  # moves the networks away from their initialisation, fills Adam's moments
+        agent.update(rng.normal(size=(n, spec.obs_dim)), rng.normal(size=(n, spec.goal_dim)),
+                     rng.uniform(-1, 1, (n, spec.action_dim)),
+                     rng.normal(size=(n, spec.obs_dim)), -np.ones(n))
+    agent.update_target()
+    totals = {"episodes": 400, "env_steps": 20_000, "updates": 2000, "wall_time_s": 55.5}
+    state = checkpoint_state(agent.state_dict(), env_id=env_id, epoch=epoch, version=version,
+                             best_success=0.75, totals=totals)
+    save_checkpoint_file(state, str(run_dir / "checkpoints" / "latest.pt"))
+    return torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=True)
+
+
+@pytest.fixture
+def start_learner(ros_domain):
+    nodes = []
+
+    def start(run_dir, **params):
+        from cdp_learner_node.learner_node import LearnerNode
+
+        args = ["--ros-args", "-p", f"env_id:={TASK}", "-p", "hidden_size:=32",
+                "-p", "resume:=true", "-p", f"run_dir:={run_dir}", "-p", "tensorboard:=false"]
+        for key, value in params.items():
+            args += ["-p", f"{key}:={value}"]
+        rclpy.init(args=args, domain_id=ros_domain)
+        node = LearnerNode()
+        nodes.append(node)
+        return node
+
+    yield start
+    for node in nodes:
+        node.destroy_node()
+    rclpy.try_shutdown()
+
+
+def flat_tensors(state, prefix=""):
+    """Every tensor and number in a nested state dict, keyed by its path."""
+    out = {}
+    for key, value in state.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(flat_tensors(value, path + "."))
+        elif isinstance(value, list):
+            out.update(flat_tensors(dict(enumerate(value)), path + "."))
+        elif isinstance(value, (torch.Tensor, int, float)):
+            out[path] = value
+    return out
+
+
+def test_resume_restores_every_part_of_the_learner(start_learner, tmp_path):
+    saved = trained_checkpoint(tmp_path)
+    node = start_learner(tmp_path)
+    # The agent's state, less its config and spec (those come from the node's parameters).
+    restored, expected = ({k: v for k, v in flat_tensors(state).items()
+                           if not k.startswith(("config.", "spec."))}
+                          for state in (node.agent.state_dict(), saved["agent"]))
+    assert restored.keys() == expected.keys()
+    groups = {k.split(".")[0] for k in expected}
+    assert {"actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt",
+            "obs_normalizer", "goal_normalizer"} <= groups
+    for key, value in expected.items():
+        if isinstance(value, torch.Tensor):
+            assert torch.equal(torch.as_tensor(restored[key]), value), key
+        else:
+            assert restored[key] == value, key
+    # Not vacuous: a fresh agent differs from the checkpoint in every group (a fresh
+    # optimizer has no moments at all).
+    fresh = flat_tensors(DDPGAgent(node.spec, DDPGConfig(hidden_size=32, seed=7)).state_dict())
+    differing = {k.split(".")[0] for k, v in expected.items() if isinstance(v, torch.Tensor)
+                 and (k not in fresh or not torch.equal(torch.as_tensor(fresh[k]), v))}
+    assert {"actor", "critic", "actor_opt", "critic_opt", "obs_normalizer"} <= differing
+    assert node.start_epoch == 5 and node.version == 123 and node.best_success == 0.75
+    assert node.totals == {"episodes": 400, "env_steps": 20_000, "updates": 2000,
+                           "wall_time_s": 55.5}
+
+
+def test_resume_refuses_a_checkpoint_of_another_task(start_learner, tmp_path):
+    trained_checkpoint(tmp_path, env_id="FetchPush-v4")
+    with pytest.raises(ValueError, match="is for FetchPush-v4, not FetchReach-v4"):
+        start_learner(tmp_path)
+
+
+def test_resume_refuses_a_checkpoint_of_another_network_size(start_learner, tmp_path):
+    trained_checkpoint(tmp_path, hidden_size=64)
+    with pytest.raises(ValueError, match="does not fit this learner: checkpoint actor network "
+                                         "has other layer sizes .*hidden_size=64.*here 3, 32"):
+        start_learner(tmp_path)
