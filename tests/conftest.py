@@ -240,3 +240,15 @@ def ros_client(ros_domain):
     client = RosClient("cdp_test_client", ros_domain)
     yield client
     client.close()
+
+
+C0, C1 = (31, 119, 180), (255, 127, 14)  # matplotlib's first two line colours
+
+
+def pixels_of_color(path, rgb, tol=0.02) -> int:
+    """How many pixels of a PNG have this colour (a plotted line's, e.g. matplotlib's C0)."""
+    import matplotlib.image
+    import numpy as np
+
+    image = matplotlib.image.imread(str(path))[..., :3]
+    return int((abs(image - np.array(rgb) / 255.0).max(axis=-1) < tol).sum())

@@ -1,20 +1,22 @@
 """The evaluate executable: a checkpoint in, a success rate and a rendered video out."""
 import ctypes
-import os
-import subprocess
+import re
 
 import imageio.v2 as imageio
+import numpy as np
 import pytest
 
 from cdp_core.ddpg import DDPGAgent, DDPGConfig
 from cdp_core.envs import make_env, spec_of
+from cdp_core.policy import NumpyActor
+from cdp_core.rollout import RolloutWorker
 from cdp_core.training import checkpoint_state, save_checkpoint_file
 from conftest import ROOT
 
 pytestmark = pytest.mark.integration
 
 
-def test_evaluate_renders_a_video_from_a_checkpoint(tmp_path):
+def test_evaluate_renders_a_video_from_a_checkpoint(processes, tmp_path):
     env = make_env("FetchReach-v4")
     agent = DDPGAgent(spec_of(env, "FetchReach-v4"), DDPGConfig(hidden_size=32))
     env.close()
@@ -23,10 +25,10 @@ def test_evaluate_renders_a_video_from_a_checkpoint(tmp_path):
                                           version=7, best_success=0.5,
                                           totals={"episodes": 1, "env_steps": 50}), path)
     video = tmp_path / "eval.mp4"
-    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
-    out = subprocess.run(["ros2", "run", "cdp_learner_node", "evaluate", path, "--episodes", "2",
-                          "--video", str(video), "--size", "96", "96"],
-                         capture_output=True, text=True, timeout=300, cwd=ROOT, env=env)
+    processes_env = {k: v for k, v in processes.env().items() if k not in ("MUJOCO_GL", "DISPLAY")}
+    out = processes.run(["ros2", "run", "cdp_learner_node", "evaluate", path, "--episodes", "4",
+                         "--seed", "11", "--video", str(video), "--size", "96", "96"],
+                        timeout=300, cwd=ROOT, env=processes_env)
     assert out.returncode == 0, out.stdout + out.stderr
     # scripts/setup.sh provides OSMesa where apt-get can fetch Debian's libosmesa6
     try:
@@ -34,16 +36,25 @@ def test_evaluate_renders_a_video_from_a_checkpoint(tmp_path):
         assert "MUJOCO_GL=osmesa" in out.stdout
     except OSError:
         assert "MUJOCO_GL=egl" in out.stdout
-    assert "success rate" in out.stdout and "over 2 episodes" in out.stdout
+    found = re.search(r"FetchReach-v4: checkpoint epoch 3 \(policy version 7\): success rate "
+                      r"([0-9.]+) over 4 episodes, mean return (-?[0-9.]+)", out.stdout)
+    assert found, out.stdout
+    # The same checkpoint and seed through the env node's rollout code give the same figures.
+    worker = RolloutWorker("FetchReach-v4", 1, seed=11)
+    actor = NumpyActor(agent.snapshot(7))
+    batches = [worker.collect(actor, explore=False) for _ in range(4)]
+    worker.close()
+    assert float(found.group(1)) == pytest.approx(np.mean([b.final_success[0] for b in batches]))
+    assert float(found.group(2)) == pytest.approx(np.mean([b.returns[0] for b in batches]),
+                                                  abs=0.05)
     reader = imageio.get_reader(str(video), format="ffmpeg")
     frames = [frame for _, frame in zip(range(1000), reader)]
     reader.close()
-    assert len(frames) == 50 and frames[0].shape == (96, 96, 3)
+    assert len(frames) == 50 and frames[0].shape == (96, 96, 3)  # --video-episodes 1
     assert frames[0].std() > 5  # a rendered scene, not a blank image
 
 
-def test_evaluate_reports_a_missing_checkpoint(tmp_path):
-    out = subprocess.run(["ros2", "run", "cdp_learner_node", "evaluate",
-                          str(tmp_path / "nope.pt")], capture_output=True, text=True,
-                         timeout=120, cwd=ROOT)
+def test_evaluate_reports_a_missing_checkpoint(processes, tmp_path):
+    out = processes.run(["ros2", "run", "cdp_learner_node", "evaluate",
+                         str(tmp_path / "nope.pt")], timeout=120, cwd=ROOT)
     assert out.returncode == 1 and "cannot load" in out.stderr

@@ -142,20 +142,25 @@ def test_per_node_serves_weights_and_applies_priority_updates(processes, ros_cli
     bad = client.call(update, UpdatePriorities.Request(trajectory_indices=[0], time_indices=[0],
                                                        td_errors=[math.nan]))
     assert not bad.success and "NaN" in bad.message
-    # Every stored transition gets |TD| 1e-3, one gets 100: priorities (|TD| + eps)^0.6 give
-    # it 100^0.6 / (100^0.6 + 999 * 1e-3^0.6) = 0.50 of the draws.
+    # Every stored transition gets |TD| 1e-3, one an absurd 1e30, which the node clips to the
+    # task's horizon T = 50 (per_max_td 0): priorities (|TD| + eps)^0.6 give it
+    # 50^0.6 / (50^0.6 + 999 * 1e-3^0.6) = 0.40 of the draws, not all of them.
     slots, steps = np.divmod(np.arange(20 * T), T)
     td = np.full(20 * T, 1e-3, np.float32)
-    hot = 7 * T + 13
-    td[hot] = 100.0
+    td[7 * T + 13] = 1e30
     ok = client.call(update, UpdatePriorities.Request(
         trajectory_indices=slots.astype(np.uint32).tolist(),
         time_indices=steps.astype(np.uint32).tolist(), td_errors=td.tolist()))
     assert ok.success and ok.updated == 20 * T
+    hot, rest = (50 + 1e-6) ** 0.6, 999 * (1e-3 + 1e-6) ** 0.6
+    expected = hot / (hot + rest)
     after = client.call(sample, SampleBatch.Request(batch_size=1000))
     hits = np.mean((np.frombuffer(after.trajectory_indices, np.uint32) == 7)
                    & (np.frombuffer(after.time_indices, np.uint32) == 13))
-    assert 0.4 < hits < 0.6, hits  # 0.5 +- 6.3 binomial standard deviations
+    assert abs(hits - expected) < 5 * np.sqrt(expected * (1 - expected) / 1000), (hits, expected)
+    bad = client.call(update, UpdatePriorities.Request(trajectory_indices=[0], time_indices=[0],
+                                                       td_errors=[-1.0]))
+    assert not bad.success and "negative" in bad.message
     w = np.frombuffer(after.weights, np.float32)
     assert w.min() < 0.5 * w.max()  # the hot transition is down-weighted
 

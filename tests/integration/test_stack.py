@@ -221,3 +221,37 @@ def test_run_script_refuses_a_used_run_folder_without_resume(processes, tmp_path
     assert out.returncode == 2
     assert "add --resume" in out.stderr
     assert (run_dir / "progress.csv").read_text() == "epoch,test_success_rate\n0,0.5\n"
+
+
+def test_a_poisoned_and_a_duplicated_episode_are_refused_and_training_goes_on(
+        processes, ros_client, tmp_path):
+    from cdp_msgs.msg import Episode, ReplayStats
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    run_dir = tmp_path / "poison"
+    seen = ros_client.subscribe(Episode, "episodes")
+    stats = ros_client.subscribe(ReplayStats, "replay_stats")
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+    pub = ros_client.node.create_publisher(Episode, "episodes", qos)
+    proc = processes.popen([RUN, REACH, "--run-dir", str(run_dir),
+                            "--set", "learner_node.n_epochs=4",
+                            "--set", "learner_node.stop_success=0.9"],
+                           stdout=open(tmp_path / "run.out", "w"), stderr=-2)
+    wait_until(lambda: len(seen) >= 4 and pub.get_subscription_count() >= 3, 240,
+               what="episodes flowing and the replay node and learner subscribed")
+    real = seen[1]
+    poisoned = Episode(**{f: getattr(real, f) for f in real.get_fields_and_field_types()})
+    poisoned.sequence = 10_000
+    poisoned.achieved_goals = [1e30] * len(real.achieved_goals)
+    pub.publish(poisoned)
+    pub.publish(real)  # the same (source, incarnation, sequence) once more
+    assert proc.wait(timeout=600) == 0, (tmp_path / "run.out").read_text()[-3000:]
+    replay_log = (run_dir / "logs" / "replay_node.log").read_text()
+    assert "achieved_goals holds 1e+30, outside this task's bound" in replay_log
+    assert f"duplicate: episode {real.sequence} of 'env_node_0'" in replay_log
+    learner_log = (run_dir / "logs" / "learner_node.log").read_text()
+    assert learner_log.count("ignored episode") == 2  # the same rules: normalizers never saw them
+    assert any(s.rejected_episodes == 2 for s in stats), [s.rejected_episodes for s in stats]
+    rows = read_csv(run_dir / "progress.csv")
+    assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]

@@ -4,6 +4,7 @@ import pytest
 
 from cdp_core.training import CsvLog, EpochRecord
 from cdp_tools.plot import main, mean_curve
+from conftest import C0, C1, pixels_of_color
 
 
 def write_run(path, successes):
@@ -28,12 +29,24 @@ def test_mean_curve_over_seeds_uses_common_epochs(tmp_path):
 
 
 def test_plot_command_writes_pngs(tmp_path):
-    (tmp_path / "run").mkdir()
-    write_run(tmp_path / "run", [0.1, math.nan, 0.9])
-    assert main([str(tmp_path / "run")]) == 0
+    for run, successes in (("a", [0.1, math.nan, 0.9]), ("b", [0.0, 0.5, 1.0])):
+        (tmp_path / run).mkdir()
+        write_run(tmp_path / run, successes)
+    assert main([str(tmp_path / "a"), str(tmp_path / "b"), "--label", "HER", "--label", "CDP",
+                 "--out", str(tmp_path / "curves")]) == 0
     for name in ("curves_steps.png", "curves_epochs.png"):
-        data = (tmp_path / "run" / name).read_bytes()
-        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
+        path = tmp_path / name
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        # Both runs' curves are drawn, each in its own colour.
+        assert pixels_of_color(path, C0) > 50 and pixels_of_color(path, C1) > 50, name
+
+
+def test_plot_of_one_run_draws_one_curve(tmp_path):
+    (tmp_path / "run").mkdir()
+    write_run(tmp_path / "run", [0.1, 0.4, 0.9])
+    assert main([str(tmp_path / "run")]) == 0
+    path = tmp_path / "run" / "curves_steps.png"
+    assert pixels_of_color(path, C0) > 200 and pixels_of_color(path, C1) == 0
 
 
 def test_plot_command_reports_a_missing_run(tmp_path, capsys):

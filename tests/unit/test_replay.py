@@ -111,16 +111,22 @@ def test_sampling_during_refits_never_sees_a_torn_distribution():
     errors = []
     stop = threading.Event()
 
+    draws = []
+
     def sampler():
         rng = np.random.default_rng(5)
-        while not stop.is_set():
-            batch = memory.sample(512)
-            snapshot = memory.prioritizer.snapshot
-            if batch.slots.min() < 0 or batch.slots.max() >= memory.buffer.size:
-                errors.append("index outside the buffer")
-            if not np.isclose(snapshot.probs.sum(), 1.0):
-                errors.append(f"probabilities sum to {snapshot.probs.sum()}")
-            memory.add_episode(trajectory(rng, bool(rng.random() < 0.2)))
+        try:
+            while not stop.is_set():
+                batch = memory.sample(512)
+                snapshot = memory.prioritizer.snapshot
+                if batch.slots.min() < 0 or batch.slots.max() >= memory.buffer.size:
+                    errors.append("index outside the buffer")
+                if not np.isclose(snapshot.probs.sum(), 1.0):
+                    errors.append(f"probabilities sum to {snapshot.probs.sum()}")
+                memory.add_episode(trajectory(rng, bool(rng.random() < 0.2)))
+                draws.append(len(batch.slots))
+        except Exception as err:  # an exception in the thread must fail the test
+            errors.append(repr(err))
 
     thread = threading.Thread(target=sampler)
     thread.start()
@@ -131,6 +137,7 @@ def test_sampling_during_refits_never_sees_a_torn_distribution():
         stop.set()
         thread.join()
     assert not errors, errors[:3]
+    assert len(draws) > 3  # the sampler ran beside the refits
 
 
 def test_only_one_refit_at_a_time():
@@ -144,7 +151,7 @@ def test_only_one_refit_at_a_time():
 
 
 def test_per_weights_and_priority_updates():
-    memory, _ = filled("per", n_common=50, n_rare=0)
+    memory, _ = filled("per", n_common=50, n_rare=0, per_max_td=1e4)
     batch = memory.sample(256)
     assert batch.weights is not None and batch.weights.shape == (256,)
     assert np.all((batch.weights > 0) & (batch.weights <= 1))
@@ -166,6 +173,7 @@ def test_per_weights_and_priority_updates():
     ([0, 1], [0, 1], [1.0, np.nan], "NaN"),
     ([0, 10_000], [0, 1], [1.0, 1.0], "unknown transition"),
     ([0, 1], [0, 99], [1.0, 1.0], "unknown transition"),
+    ([0, 1], [0, 1], [1.0, -0.5], "negative"),
 ])
 def test_per_bad_priority_updates_change_nothing(slots, t, td, reason):
     memory, _ = filled("per", n_common=20, n_rare=0)
@@ -191,11 +199,12 @@ def test_no_her_strategy_keeps_the_desired_goals():
 def test_checkpoint_round_trip_restores_the_buffer_and_sampler(tmp_path, method):
     # A small buffer that has wrapped: the ring position must survive too.
     memory, _ = filled(method, n_common=60, n_rare=20, seed=3, capacity_transitions=50 * 10)
+    batch = memory.sample(64)  # advances the sampler's RNG (and PER's beta) before the save
     if method == "per":
-        batch = memory.sample(64)
         memory.update_priorities(batch.slots, batch.t, np.linspace(0.1, 5, 64))
     if method == "cdp":
         memory.refit(0)
+        memory.sample(64)
     path = str(tmp_path / "replay.npz")
     assert memory.save(path, epoch=4) == 50
     restored = ReplayMemory(SPEC, reward_fn, memory.config)
@@ -222,10 +231,12 @@ def test_checkpoint_for_another_method_or_size_is_refused(tmp_path):
     memory, _ = filled("per", n_common=30, n_rare=5)
     path = str(tmp_path / "replay.npz")
     memory.save(path, epoch=0)
-    for config in (ReplayConfig(replay_method="cdp"),
-                   ReplayConfig(replay_method="per", capacity_transitions=20_000)):
+    for config, reason in (
+            (ReplayConfig(replay_method="cdp"), "replay_method is 'per', here 'cdp'"),
+            (ReplayConfig(replay_method="per", capacity_transitions=20_000),
+             "capacity_episodes is 100000, here 2000")):
         other = ReplayMemory(SPEC, reward_fn, config)
-        with pytest.raises(CheckpointMismatch):
+        with pytest.raises(CheckpointMismatch, match=reason):
             other.load(path)
         assert other.buffer.size == 0
     other_task = ReplayMemory(EpisodeSpec("FetchSlide-v4", 10, 4, 3, 2), reward_fn,
@@ -246,3 +257,14 @@ def test_truncated_checkpoint_arrays_are_refused(tmp_path):
     with pytest.raises(CheckpointMismatch, match="u is"):
         fresh.load(path)
     assert fresh.buffer.size == 0
+
+
+def test_per_clips_an_absurd_td_so_it_cannot_pin_the_maximum_priority():
+    memory, _ = filled("per", n_common=20, n_rare=0)
+    batch = memory.sample(8)
+    memory.update_priorities(batch.slots, batch.t, np.r_[1e30, np.zeros(7)])
+    bound = (SPEC.horizon + memory.config.per_eps) ** memory.config.per_alpha
+    assert memory.per.max_priority == pytest.approx(bound)  # not (1e30)^0.6 = 1e18
+    slot = memory.add_episode(trajectory(np.random.default_rng(1), False))
+    index = slot * SPEC.horizon + np.arange(SPEC.horizon)
+    assert np.all(memory.per.tree.get(index) <= bound * (1 + 1e-9))

@@ -7,6 +7,7 @@ import sys
 import pytest
 
 from cdp_core.training import CsvLog, EpochRecord
+from conftest import C0, C1, pixels_of_color
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -115,9 +116,11 @@ def test_report_tables_and_plots(suite_module, tmp_path):
               correlation=0.7, epoch_s=105)
     out = tmp_path / "results"
     assert suite_module.report(suite, str(out)) == 0
+    # Each plot draws both methods' curves (matplotlib's first two line colours); the
+    # correlation plot has a line per CDP seed.
     for name in ("FetchPush-v4_curves_steps.png", "FetchPush-v4_curves_epochs.png",
-                 "FetchPush-v4_correlation.png", "results.md"):
-        assert (out / name).stat().st_size > 0, name
+                 "FetchPush-v4_correlation.png"):
+        assert pixels_of_color(out / name, C0) > 50 and pixels_of_color(out / name, C1) > 50, name
     page = (out / "results.md").read_text()
     # HER: best per seed 0.9, 0.8 -> 0.85 +- 0.05; final 0.9, 0.7 -> 0.8 +- 0.1; 400 s and 440 s of wall time
     # no checkpoints in these synthetic runs: the final-policy column has nothing to evaluate

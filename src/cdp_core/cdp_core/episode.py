@@ -29,7 +29,9 @@ def episode_from_flat(spec: EpisodeSpec, *, env_id: str, horizon: int, obs_dim: 
     """Check an episode's declared shapes and flat arrays against `spec`, reshape without copying.
 
     Raises EpisodeRejected naming the first problem found: wrong env id, dimensions that
-    disagree with the buffer, array lengths that disagree with the dimensions, NaN or Inf.
+    disagree with the buffer, array lengths that disagree with the dimensions, NaN or Inf,
+    values outside the spec's bounds (actions outside the action space, observations or
+    goals of implausible magnitude).
     """
     if env_id != spec.env_id:
         raise EpisodeRejected(f"env id {env_id!r} differs from this buffer's {spec.env_id!r}")
@@ -47,6 +49,9 @@ def episode_from_flat(spec: EpisodeSpec, *, env_id: str, horizon: int, obs_dim: 
     }
     flat = {"observations": observations, "achieved_goals": achieved_goals,
             "desired_goals": desired_goals, "actions": actions}
+    # float32 rounding of a bound of 1.0 must not refuse an action of exactly 1.0.
+    bounds = {"observations": spec.max_abs_observation, "achieved_goals": spec.max_abs_goal,
+              "desired_goals": spec.max_abs_goal, "actions": spec.max_abs_action * (1 + 1e-6)}
     arrays = {}
     for name, shape in shapes.items():
         values = np.asarray(flat[name], dtype=np.float32)
@@ -59,8 +64,81 @@ def episode_from_flat(spec: EpisodeSpec, *, env_id: str, horizon: int, obs_dim: 
         values = values.reshape(shape)
         if not np.isfinite(values).all():
             raise EpisodeRejected(f"{name} contains NaN or Inf")
+        largest = float(np.abs(values).max())
+        if largest > bounds[name]:
+            raise EpisodeRejected(f"{name} holds {largest:.3g}, outside this task's bound "
+                                  f"|x| <= {bounds[name]:.3g}")
         arrays[name] = values
     success = np.asarray(is_success, dtype=bool).reshape(-1)
     if success.size != T:
         raise EpisodeRejected(f"is_success has {success.size} values, expected {T}")
     return EpisodeArrays(is_success=success, **arrays)
+
+
+class SeenSequences:
+    """The sequence numbers accepted from one incarnation of one source: a contiguous prefix
+    (every number below `prefix`) plus the few above it that arrived early. Episodes
+    normally arrive in order, so this stays O(1); after a permanent gap the set is cut at
+    `max_pending`, and the numbers it skips count as seen (a very late arrival is then
+    refused as a duplicate rather than kept in memory forever)."""
+
+    def __init__(self, max_pending: int = 10_000):
+        self.prefix = 0
+        self.above: set[int] = set()
+        self.max_pending = max_pending
+
+    def __contains__(self, sequence: int) -> bool:
+        return sequence < self.prefix or sequence in self.above
+
+    def add(self, sequence: int) -> None:
+        if sequence == self.prefix:
+            self.prefix += 1
+            while self.prefix in self.above:
+                self.above.remove(self.prefix)
+                self.prefix += 1
+        else:
+            self.above.add(sequence)
+            if len(self.above) > self.max_pending:
+                lowest = min(self.above)
+                self.above.remove(lowest)
+                self.prefix = lowest
+                self.add(lowest)  # folds in the run above it
+
+    @property
+    def newest(self) -> int:
+        return max(self.above) if self.above else self.prefix - 1
+
+
+class EpisodeAdmission:
+    """Which episodes a node takes in: valid for its task (episode_from_flat) and not seen
+    before. An episode is identified by (source, incarnation, sequence); the incarnation is
+    the env node process's start time, so a restarted node counting from 0 again is told
+    apart from a resend. The replay node and the learner admit by the same rules, so the
+    learner's normalizers never see an episode the replay node would refuse."""
+
+    def __init__(self, spec: EpisodeSpec):
+        self.spec = spec
+        self.seen: dict[tuple[str, int], SeenSequences] = {}
+
+    def admit(self, source: str, incarnation: int, sequence: int, **fields
+              ) -> tuple[EpisodeArrays, str]:
+        """The validated episode and a note for the log ('' when unremarkable: a new
+        incarnation, a gap before this sequence); EpisodeRejected for an invalid episode
+        or a duplicate, which changes nothing."""
+        episode = episode_from_flat(self.spec, **fields)
+        key = (source, int(incarnation))
+        seen = self.seen.get(key)
+        note = ""
+        if seen is None:
+            known = [inc for src, inc in self.seen if src == source]
+            if known:
+                note = f"new incarnation {incarnation} of {source!r} (a restarted node)"
+            seen = self.seen[key] = SeenSequences()
+        elif sequence in seen:
+            raise EpisodeRejected(f"duplicate: episode {sequence} of {source!r} "
+                                  f"(incarnation {incarnation}) was already accepted")
+        if not note and sequence > seen.newest + 1:
+            note = (f"episodes {seen.newest + 1}..{sequence - 1} of {source!r} have not "
+                    "arrived (lost, or late)")
+        seen.add(int(sequence))
+        return episode, note

@@ -51,6 +51,11 @@ class ReplayConfig:
     per_beta0: float = 0.4
     per_beta_steps: int = 100_000
     per_eps: float = 1e-6
+    # PER: |TD| above this is clipped before it becomes a priority (0: the task's horizon T,
+    # the widest TD possible when rewards lie in [-1, 0] and returns in [-1/(1-gamma), 0]
+    # with the default gamma 1 - 1/T). One absurd TD then cannot pin PER's maximum
+    # priority, which every new transition inherits, far above all others.
+    per_max_td: float = 0.0
 
 
 @dataclass
@@ -121,6 +126,7 @@ class ReplayMemory:
             # instead of one per episode; each re-rank is O(N log N)).
             self.unscored = np.zeros(capacity, bool)
         if self.method == "per":
+            self.max_td = config.per_max_td or float(spec.horizon)
             self.per = PrioritizedTransitionSampler(
                 capacity * spec.horizon, config.per_alpha, config.per_beta0,
                 config.per_beta_steps, config.per_eps)
@@ -203,12 +209,15 @@ class ReplayMemory:
                 f"{t.size} time indices, {td_errors.size} TD errors")
         if not np.isfinite(td_errors).all():
             raise RequestRefused("TD errors contain NaN or Inf")
+        if (td_errors < 0).any():
+            raise RequestRefused("TD errors must be |TD| >= 0; got negative values")
+        td_errors = np.minimum(td_errors, self.max_td)
         with self.lock:
             if slots.size and (slots.max() >= self.buffer.size or t.max() >= self.spec.horizon):
                 raise RequestRefused(
                     f"unknown transition: trajectory index < {self.buffer.size} and time "
                     f"index < {self.spec.horizon} required")
-            self.per.update_priorities(slots * self.spec.horizon + t, np.abs(td_errors))
+            self.per.update_priorities(slots * self.spec.horizon + t, td_errors)
         return int(slots.size)
 
     def refit(self, epoch: int) -> RefitReport:

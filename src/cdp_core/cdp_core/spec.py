@@ -1,6 +1,7 @@
-"""Shapes of one task's episodes, shared by every part of the stack."""
+"""Shapes and plausible value ranges of one task's episodes, shared by every part of the stack."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 
@@ -10,6 +11,11 @@ class EpisodeSpec:
 
     observations (T+1, obs_dim), achieved_goals (T+1, goal_dim), desired_goals (T, goal_dim),
     actions (T, action_dim), is_success (T,).
+
+    The bounds are what an episode may hold (cdp_core.envs.spec_of sets them per task):
+    actions within the action space, observations and goals within a plausible magnitude,
+    so that finite but absurd values (1e30) are refused before they reach a buffer or a
+    normalizer. Infinite bounds check nothing but finiteness.
     """
 
     env_id: str
@@ -17,8 +23,6 @@ class EpisodeSpec:
     obs_dim: int
     goal_dim: int
     action_dim: int
-
-    @property
-    def trajectory_feature_dim(self) -> int:
-        """Length of a trajectory's achieved goals flattened over all T+1 steps (CDP's input)."""
-        return (self.horizon + 1) * self.goal_dim
+    max_abs_action: float = math.inf
+    max_abs_observation: float = math.inf
+    max_abs_goal: float = math.inf

@@ -42,10 +42,11 @@ class EnvNode(Node):
             "Batches this node may run ahead of the newest policy version (-1: no limit)"))
         self.max_batches = declare(self, "max_batches", 0,
                                    "Stop after this many batches of n_envs episodes (0: never)")
-        self.min_subscribers = declare(
-            self, "min_subscribers", 2,
-            "Episodes are published only once this many subscribers (replay node and learner) "
-            "have matched, so that none is lost to a late starter")
+        self.episode_subscribers = declare(
+            self, "episode_subscribers", ["replay_node", "learner_node"],
+            "Episodes are published only once these nodes subscribe to the episodes topic, so "
+            "that none is lost to a late starter (other subscribers, e.g. `ros2 topic echo`, "
+            "do not count)")
         episodes_topic = declare(self, "episodes_topic", "episodes", "Topic for finished episodes")
         policy_topic = declare(self, "policy_topic", "policy", "Topic of the learner's PolicyParams")
         test_topic = declare(self, "test_topic", "test_results", "Topic for TestResult reports")
@@ -63,6 +64,9 @@ class EnvNode(Node):
         self.version = -1
         self.pending_tests: list[tuple[int, NumpyActor, int]] = []
         self.sequence = 0
+        # Tells this process's episodes apart from those of an earlier process of the same
+        # name, whose sequence numbers this one repeats.
+        self.incarnation = time.time_ns()
         self.get_logger().info(
             f"{self.env_id}: {n_envs} envs, T={self.spec.horizon}, publishing on "
             f"'{episodes_topic}', policy from '{policy_topic}'")
@@ -96,7 +100,8 @@ class EnvNode(Node):
             self.wait_for_subscribers()
             for i in range(self.worker.n_envs):
                 msg = fill_episode_msg(Episode(), self.spec, batch.episode(i), self.get_name(),
-                                       self.sequence, version if actor is not None else -1)
+                                       self.sequence, version if actor is not None else -1,
+                                       self.incarnation)
                 self.episode_pub.publish(msg)
                 self.sequence += 1
             with self.lock:
@@ -105,13 +110,17 @@ class EnvNode(Node):
                 self.get_logger().info(f"published {self.sequence} episodes; max_batches reached")
                 return
 
+    def missing_subscribers(self) -> list[str]:
+        topic = self.episode_pub.topic_name
+        present = {info.node_name for info in self.get_subscriptions_info_by_topic(topic)}
+        return [name for name in self.episode_subscribers if name not in present]
+
     def wait_for_subscribers(self) -> None:
         logged = False
-        while rclpy.ok() and self.episode_pub.get_subscription_count() < self.min_subscribers:
+        while rclpy.ok() and (missing := self.missing_subscribers()):
             if not logged:
                 self.get_logger().info(
-                    f"waiting for {self.min_subscribers} subscribers of the episodes topic "
-                    f"(have {self.episode_pub.get_subscription_count()})")
+                    f"waiting for {', '.join(missing)} to subscribe to {self.episode_pub.topic_name}")
                 logged = True
             time.sleep(0.05)
 

@@ -22,15 +22,15 @@ from rclpy.node import Node
 
 from cdp_core.ddpg import DDPGAgent, DDPGConfig
 from cdp_core.envs import make_env, spec_of
-from cdp_core.episode import EpisodeRejected
+from cdp_core.episode import EpisodeAdmission, EpisodeRejected
 from cdp_core.her import future_probability, sample_transitions
 from cdp_core.rewards import GoalReward
 from cdp_core.training import (CsvLog, CycleGate, DensityTdCorrelation, EpochRecord,
                                 checkpoint_state, save_checkpoint_file)
 from cdp_msgs.msg import Episode, EpochStats, PolicyParams, TestResult
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
-from cdp_tools.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, batch_from_response,
-                               episode_from_msg, f32, fill_policy_msg, u32)
+from cdp_tools.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, admit_episode_msg,
+                               batch_from_response, f32, fill_policy_msg, u32)
 from cdp_tools.nodeutil import (BackgroundSpin, declare, limit_blas_threads, shutdown_quietly,
                                 wait_future)
 
@@ -99,7 +99,7 @@ class LearnerNode(Node):
         self.arrived = threading.Condition(self.lock)
         self.new_episodes: collections.deque = collections.deque()
         self.episodes_received = 0
-        self.rejected_episodes = 0
+        self.admission = EpisodeAdmission(self.spec)
         self.test_results: dict[int, list[TestResult]] = collections.defaultdict(list)
 
         self.version = 0
@@ -138,10 +138,9 @@ class LearnerNode(Node):
     # ---- callbacks (executor thread) -----------------------------------------------------
 
     def on_episode(self, msg: Episode) -> None:
-        try:
-            episode = episode_from_msg(msg, self.spec)
+        try:  # the replay node's rules: what it refuses never reaches the normalizers
+            episode, _ = admit_episode_msg(self.admission, msg)
         except EpisodeRejected as err:
-            self.rejected_episodes += 1
             self.get_logger().warn(f"ignored episode {msg.sequence} from {msg.source!r}: {err}")
             return
         with self.lock:

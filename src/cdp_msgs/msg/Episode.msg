@@ -3,7 +3,11 @@
 
 # Name of the env node that produced the episode (its ROS node name).
 string source
-# Per-source sequence number, 0, 1, 2, ... in publishing order; gaps mean lost episodes.
+# Start time of the source's process (ns since the epoch): a restarted env node counts its
+# sequence from 0 again under a new incarnation.
+uint64 incarnation
+# Per-incarnation sequence number, 0, 1, 2, ... in publishing order; gaps mean lost episodes.
+# (source, incarnation, sequence) identifies an episode: a repeat of one is refused.
 uint64 sequence
 # Version of the PolicyParams the episode was collected with; -1 when acting uniformly at random.
 int64 policy_version

@@ -16,12 +16,12 @@ from rclpy.node import Node
 
 from cdp_core.density import DensityConfig
 from cdp_core.envs import make_env, spec_of
-from cdp_core.episode import EpisodeRejected
+from cdp_core.episode import EpisodeAdmission, EpisodeRejected
 from cdp_core.replay import CheckpointMismatch, ReplayConfig, ReplayMemory, RequestRefused
 from cdp_core.rewards import GoalReward
 from cdp_msgs.msg import DensityStats, Episode, ReplayStats
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
-from cdp_tools.convert import (EPISODE_QOS, REPORT_QOS, episode_from_msg, fill_sample_response,
+from cdp_tools.convert import (EPISODE_QOS, REPORT_QOS, admit_episode_msg, fill_sample_response,
                                read_f32)
 from cdp_tools.nodeutil import declare, limit_blas_threads, shutdown_quietly
 
@@ -81,6 +81,8 @@ class ReplayNode(Node):
             per_beta_steps=declare(self, "per_beta_steps", ReplayConfig.per_beta_steps,
                                    "PER: sampled batches over which beta anneals to 1"),
             per_eps=declare(self, "per_eps", ReplayConfig.per_eps, "PER: added to |TD|"),
+            per_max_td=declare(self, "per_max_td", ReplayConfig.per_max_td,
+                               "PER: larger |TD| is clipped to this (0: the task's horizon T)"),
         )
         stats_period = declare(self, "stats_period_s", 5.0, "Period of ReplayStats messages")
         self.checkpoint_path = declare(
@@ -99,7 +101,7 @@ class ReplayNode(Node):
         self.rejected = 0
         self.rejected_requests = 0
         self.last_rejection = ""
-        self.last_sequence: dict[str, int] = {}
+        self.admission = EpisodeAdmission(self.spec)
 
         # Sampling and the epoch refit in separate groups: a long refit never blocks sampling.
         self.create_subscription(Episode, declare(self, "episodes_topic", "episodes",
@@ -155,16 +157,13 @@ class ReplayNode(Node):
 
     def on_episode(self, msg: Episode) -> None:
         try:
-            episode = episode_from_msg(msg, self.spec)
+            episode, note = admit_episode_msg(self.admission, msg)
         except EpisodeRejected as err:
             self.rejected += 1
             self.reject(f"episode {msg.sequence} from {msg.source!r}", str(err))
             return
-        previous = self.last_sequence.get(msg.source)
-        if previous is not None and msg.sequence != previous + 1:
-            self.get_logger().warn(
-                f"episode sequence from {msg.source!r} jumped from {previous} to {msg.sequence}")
-        self.last_sequence[msg.source] = msg.sequence
+        if note:
+            self.get_logger().warn(note)
         self.memory.add_episode(episode)
         self.accepted += 1
 

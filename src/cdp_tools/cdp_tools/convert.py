@@ -10,7 +10,7 @@ import array
 import numpy as np
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from cdp_core.episode import EpisodeArrays, episode_from_flat
+from cdp_core.episode import EpisodeAdmission, EpisodeArrays, episode_from_flat
 from cdp_core.policy import PolicySnapshot
 from cdp_core.replay import Batch
 from cdp_core.spec import EpisodeSpec
@@ -48,8 +48,9 @@ def read_f32(field) -> np.ndarray:
 
 
 def fill_episode_msg(msg, spec: EpisodeSpec, episode: EpisodeArrays, source: str,
-                     sequence: int, policy_version: int):
+                     sequence: int, policy_version: int, incarnation: int = 0):
     msg.source = source
+    msg.incarnation = int(incarnation)
     msg.sequence = sequence
     msg.policy_version = policy_version
     msg.env_id = spec.env_id
@@ -63,14 +64,24 @@ def fill_episode_msg(msg, spec: EpisodeSpec, episode: EpisodeArrays, source: str
     return msg
 
 
-def episode_from_msg(msg, spec: EpisodeSpec) -> EpisodeArrays:
-    """Validated EpisodeArrays, or EpisodeRejected with the reason."""
-    return episode_from_flat(
-        spec, env_id=msg.env_id, horizon=msg.horizon, obs_dim=msg.obs_dim,
+def episode_fields(msg) -> dict:
+    """An Episode message's content as episode_from_flat's keyword arguments (views)."""
+    return dict(
+        env_id=msg.env_id, horizon=msg.horizon, obs_dim=msg.obs_dim,
         goal_dim=msg.goal_dim, action_dim=msg.action_dim,
         observations=read_f32(msg.observations), achieved_goals=read_f32(msg.achieved_goals),
         desired_goals=read_f32(msg.desired_goals), actions=read_f32(msg.actions),
         is_success=list(msg.is_success))
+
+
+def episode_from_msg(msg, spec: EpisodeSpec) -> EpisodeArrays:
+    """Validated EpisodeArrays, or EpisodeRejected with the reason."""
+    return episode_from_flat(spec, **episode_fields(msg))
+
+
+def admit_episode_msg(admission: EpisodeAdmission, msg) -> tuple[EpisodeArrays, str]:
+    """EpisodeAdmission.admit for an Episode message."""
+    return admission.admit(msg.source, msg.incarnation, msg.sequence, **episode_fields(msg))
 
 
 def fill_policy_msg(msg, snapshot: PolicySnapshot, test_epoch: int = -1):
