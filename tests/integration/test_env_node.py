@@ -1,0 +1,59 @@
+"""A live env node: publishes only once its named subscribers are there, acts with the
+policies it accepts, refuses policies for another task with the reason, and runs test
+rollouts when asked."""
+import numpy as np
+import pytest
+from cdp_msgs.msg import Episode, PolicyParams, TestResult
+
+from cdp_core.ddpg import DDPGAgent, DDPGConfig
+from cdp_core.envs import make_env, spec_of
+from cdp_tools.convert import POLICY_QOS, fill_policy_msg
+from conftest import ROOT, wait_until
+
+pytestmark = pytest.mark.integration
+
+
+def agent_for(task):
+    env = make_env(task)
+    agent = DDPGAgent(spec_of(env, task), DDPGConfig(hidden_size=16))
+    env.close()
+    return agent
+
+
+def test_env_node_follows_accepted_policies_and_refuses_others(processes, ros_client, tmp_path):
+    episodes = ros_client.subscribe(Episode, "episodes")
+    results = ros_client.subscribe(TestResult, "test_results")
+    policy = ros_client.node.create_publisher(PolicyParams, "policy", POLICY_QOS)
+    log = tmp_path / "env.log"
+    processes.popen(["ros2", "run", "cdp_env_node", "env_node", "--ros-args",
+                     "-p", "env_id:=FetchReach-v4", "-p", "n_envs:=1", "-p", "test_rollouts:=3",
+                     "-p", "max_policy_lag:=1", "-p", "episode_subscribers:=[cdp_test_client]"],
+                    stdout=open(log, "w"), stderr=-2, cwd=ROOT)
+    # Random actions before any policy: at most max_policy_lag + 1 = 2 batches, then it waits.
+    wait_until(lambda: len(episodes) >= 2, 120, what="the first episodes")
+    assert [e.policy_version for e in episodes[:2]] == [-1, -1]
+    assert len({e.incarnation for e in episodes}) == 1 and episodes[0].incarnation > 0
+    wait_until(lambda: policy.get_subscription_count() > 0, 30, what="policy subscription")
+
+    wrong = fill_policy_msg(PolicyParams(), agent_for("FetchPush-v4").snapshot(3))
+    policy.publish(wrong)
+    wait_until(lambda: "rejected PolicyParams version 3" in log.read_text(), 30,
+               what="the refusal in the log")
+    assert "policy for 'FetchPush-v4', this node runs 'FetchReach-v4'" in log.read_text()
+    assert len(episodes) == 2  # still waiting: a refused policy is no new version
+
+    agent = agent_for("FetchReach-v4")
+    for version in (0, 1, 2):
+        policy.publish(fill_policy_msg(PolicyParams(), agent.snapshot(version)))
+    wait_until(lambda: len(episodes) >= 4, 60, what="episodes with the accepted policy")
+    assert {e.policy_version for e in episodes[2:]} <= {0, 1, 2}
+    assert [e.sequence for e in episodes] == list(range(len(episodes)))
+
+    policy.publish(fill_policy_msg(PolicyParams(), agent.snapshot(2), test_epoch=5))
+    wait_until(lambda: results, 60, what="a TestResult")
+    # The pacing held meanwhile: versions 0..2 allow batches 0..3 (version >= batch - 1).
+    assert len(episodes) == 4
+    assert (results[0].epoch, results[0].episodes, results[0].policy_version) == (5, 3, 2)
+    assert 0.0 <= results[0].success_rate <= 1.0
+    actions = np.frombuffer(episodes[-1].actions, np.float32)
+    assert np.abs(actions).max() <= 1.0
