@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import subprocess
 import sys
@@ -29,11 +30,11 @@ import torch  # noqa: E402
 
 from cdp_core.ddpg import DDPGAgent, DDPGConfig  # noqa: E402
 from cdp_core.envs import make_env, spec_of  # noqa: E402
-from cdp_core.her import future_probability, sample_transitions  # noqa: E402
+from cdp_core.local import LocalStack  # noqa: E402
 from cdp_core.policy import NumpyActor  # noqa: E402
-from cdp_core.replay import ReplayConfig, ReplayMemory  # noqa: E402
-from cdp_core.rewards import GoalReward  # noqa: E402
+from cdp_core.replay import ReplayConfig  # noqa: E402
 from cdp_core.rollout import RolloutWorker  # noqa: E402
+from cdp_core.trainer import Trainer, TrainerConfig  # noqa: E402
 from cdp_core.training import read_csv  # noqa: E402
 
 ENV_ID = "FetchPush-v4"
@@ -54,9 +55,8 @@ def bench_rollout_in_process(n_envs: int, batches: int) -> float:
 def bench_updates(batch_size: int, n: int) -> float:
     torch.set_num_threads(1)
     env = make_env(ENV_ID)
-    agent = DDPGAgent(spec_of(env, ENV_ID), DDPGConfig())
-    s = agent_spec = spec_of(env, ENV_ID)
-    del agent_spec
+    s = spec_of(env, ENV_ID)
+    agent = DDPGAgent(s, DDPGConfig())
     rng = np.random.default_rng(0)
     batch = (rng.normal(size=(batch_size, s.obs_dim)).astype(np.float32),
              rng.normal(size=(batch_size, s.goal_dim)).astype(np.float32),
@@ -151,49 +151,23 @@ def bench_ros(tmp: str, seconds: float) -> dict:
     return results
 
 
-def in_process_epochs(workers: int, n_envs: int, n_cycles: int, n_batches: int,
+def in_process_epochs(tmp: str, workers: int, n_envs: int, n_cycles: int, n_batches: int,
                       batch_size: int, epochs: int, test_episodes: int) -> list[float]:
-    """The stack's work, sequentially in one process with the same core components."""
-    torch.set_num_threads(1)
-    rollout = [RolloutWorker(ENV_ID, n_envs, seed=1000 * (i + 1)) for i in range(workers)]
-    tester = RolloutWorker(ENV_ID, 1, seed=7, noise_eps=0.0, random_eps=0.0)
-    spec = rollout[0].spec
-    reward = GoalReward.from_env(rollout[0].envs[0])
-    memory = ReplayMemory(spec, reward, ReplayConfig())
-    agent = DDPGAgent(spec, DDPGConfig())
-    rng = np.random.default_rng(0)
-    future_p = future_probability(4)
-    actor = None
-    version = 0
-    times = []
-    for _ in range(epochs):
-        start = time.perf_counter()
-        for _ in range(n_cycles):
-            episodes = []
-            for w in rollout:
-                batch = w.collect(actor)
-                episodes += [batch.episode(i) for i in range(w.n_envs)]
-            for ep in episodes:
-                memory.add_episode(ep)
-            o = np.stack([e.observations for e in episodes])
-            ag = np.stack([e.achieved_goals for e in episodes])
-            g = np.stack([e.desired_goals for e in episodes])
-            u = np.stack([e.actions for e in episodes])
-            n = len(episodes) * spec.horizon
-            tr = sample_transitions(o, ag, g, u, rng.integers(0, len(episodes), n),
-                                    rng.integers(0, spec.horizon, n), future_p, reward, rng)
-            agent.update_normalizers(tr["o"], tr["g"])
-            for _ in range(n_batches):
-                b = memory.sample(batch_size)
-                agent.update(b.o, b.g, b.u, b.o2, b.r, b.weights)
-            agent.update_target()
-            version += 1
-            actor = NumpyActor(agent.snapshot(version))
-        for _ in range(test_episodes):
-            tester.collect(actor, explore=False)
-        memory.refit(0)
-        times.append(time.perf_counter() - start)
-    return times
+    """The stack's work, sequentially in one process: the same Trainer as the learner node,
+    with cdp_core.local.LocalStack in place of the env and replay nodes."""
+    config = TrainerConfig(env_id=ENV_ID, n_epochs=epochs, n_cycles=n_cycles,
+                           n_batches=n_batches, batch_size=batch_size,
+                           episodes_per_cycle=workers * n_envs, test_episodes=test_episodes,
+                           run_dir=os.path.join(tmp, "in_process"), tensorboard=False)
+    stack = LocalStack(ENV_ID, workers, n_envs, ReplayConfig())
+    trainer = Trainer(config, DDPGConfig(), stack.spec, stack.reward_fn, stack, stack, stack,
+                      logging.getLogger("bench"))
+    try:
+        trainer.run()
+    finally:
+        trainer.close()
+        stack.close()
+    return [r.epoch_time_s for r in stack.records]
 
 
 def stack_epochs(tmp: str, workers: int, n_envs: int, n_cycles: int, n_batches: int,
@@ -227,7 +201,7 @@ def main() -> int:
                      batch_size=2048, epochs=3)
         rows = stack_epochs(tmp, **shape)
         stack_times = [r["epoch_time_s"] for r in rows[1:]]  # epoch 0 includes start-up
-        local_times = in_process_epochs(**shape, test_episodes=10)[1:]
+        local_times = in_process_epochs(tmp, **shape, test_episodes=10)[1:]
     results["epoch_shape"] = shape
     results["stack_epoch_s"] = float(np.mean(stack_times))
     results["in_process_epoch_s"] = float(np.mean(local_times))

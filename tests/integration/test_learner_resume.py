@@ -77,7 +77,7 @@ def test_resume_restores_every_part_of_the_learner(start_learner, tmp_path):
     # The agent's state, less its config and spec (those come from the node's parameters).
     restored, expected = ({k: v for k, v in flat_tensors(state).items()
                            if not k.startswith(("config.", "spec."))}
-                          for state in (node.agent.state_dict(), saved["agent"]))
+                          for state in (node.trainer.agent.state_dict(), saved["agent"]))
     assert restored.keys() == expected.keys()
     groups = {k.split(".")[0] for k in expected}
     assert {"actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt",
@@ -93,8 +93,9 @@ def test_resume_restores_every_part_of_the_learner(start_learner, tmp_path):
     differing = {k.split(".")[0] for k, v in expected.items() if isinstance(v, torch.Tensor)
                  and (k not in fresh or not torch.equal(torch.as_tensor(fresh[k]), v))}
     assert {"actor", "critic", "actor_opt", "critic_opt", "obs_normalizer"} <= differing
-    assert node.start_epoch == 5 and node.version == 123 and node.best_success == 0.75
-    assert node.totals == {"episodes": 400, "env_steps": 20_000, "updates": 2000,
+    trainer = node.trainer
+    assert trainer.start_epoch == 5 and trainer.version == 123 and trainer.best_success == 0.75
+    assert trainer.totals == {"episodes": 400, "env_steps": 20_000, "updates": 2000,
                            "wall_time_s": 55.5}
 
 

@@ -61,7 +61,7 @@ def test_cdp_is_uniform_before_the_first_fit_then_favours_rare_trajectories():
     report = memory.refit(0)
     assert report.fitted and report.fit_samples == len(rare) and report.fit_time_s > 0
     assert 1 <= report.effective_components <= 3
-    probs = memory.prioritizer.probabilities()[: len(rare)]
+    probs = memory.sampler.prioritizer.probabilities()[: len(rare)]
     assert probs.sum() == pytest.approx(1.0)
     # Rank-based: the rare sixth holds the top ranks, so its mean probability is about
     # (N - n_rare/2) / ((N - n_rare) / 2) = 2.2 times the common trajectories'.
@@ -77,7 +77,7 @@ def test_cdp_is_uniform_before_the_first_fit_then_favours_rare_trajectories():
 def test_cdp_empirical_frequencies_match_rank_probabilities():
     memory, rare = filled("cdp", n_common=150, n_rare=30, seed=3)
     memory.refit(0)
-    probs = memory.prioritizer.probabilities()[: len(rare)]
+    probs = memory.sampler.prioritizer.probabilities()[: len(rare)]
     draws = 300_000
     slots = np.concatenate([memory.sample(50_000).slots for _ in range(draws // 50_000)])
     freq = np.bincount(slots, minlength=len(rare)) / draws
@@ -86,7 +86,7 @@ def test_cdp_empirical_frequencies_match_rank_probabilities():
     assert np.all(np.abs(freq - probs) <= 5 * sigma + 1e-9)
     # The rank law itself: p proportional to rank 0..N-1 of the complementary density, i.e.
     # of descending density (log densities break the ties where 1 - rho rounds to 1).
-    log_density = memory.density.log_density(memory.buffer.trajectory_features())
+    log_density = memory.sampler.density.log_density(memory.buffer.trajectory_features())
     order = np.argsort(np.argsort(-log_density, kind="stable"), kind="stable")
     np.testing.assert_allclose(probs, order / order.sum(), atol=1e-12)
 
@@ -98,11 +98,11 @@ def test_cdp_scores_episodes_stored_between_refits():
     slot_common = memory.add_episode(trajectory(rng, False))
     slot_rare = memory.add_episode(trajectory(rng, True))
     # Scored together before the next draw.
-    assert list(np.flatnonzero(memory.unscored)) == sorted([slot_common, slot_rare])
+    assert list(np.flatnonzero(memory.sampler.unscored)) == sorted([slot_common, slot_rare])
     probs = memory.probabilities()
-    assert not memory.unscored.any()
+    assert not memory.sampler.unscored.any()
     assert probs[slot_rare] > probs[slot_common]
-    assert np.isfinite(memory.complementary[[slot_common, slot_rare]]).all()
+    assert np.isfinite(memory.sampler.complementary[[slot_common, slot_rare]]).all()
 
 
 def test_sampling_during_refits_never_sees_a_torn_distribution():
@@ -118,7 +118,7 @@ def test_sampling_during_refits_never_sees_a_torn_distribution():
         try:
             while not stop.is_set():
                 batch = memory.sample(512)
-                snapshot = memory.prioritizer.snapshot
+                snapshot = memory.sampler.prioritizer.snapshot
                 if batch.slots.min() < 0 or batch.slots.max() >= memory.buffer.size:
                     errors.append("index outside the buffer")
                 if not np.isclose(snapshot.probs.sum(), 1.0):
@@ -142,12 +142,12 @@ def test_sampling_during_refits_never_sees_a_torn_distribution():
 
 def test_only_one_refit_at_a_time():
     memory, _ = filled("cdp", n_common=50, n_rare=10)
-    assert memory.refit_lock.acquire()
+    assert memory.sampler.refit_lock.acquire()
     try:
         with pytest.raises(RequestRefused, match="already running"):
             memory.refit(0)
     finally:
-        memory.refit_lock.release()
+        memory.sampler.refit_lock.release()
 
 
 def test_per_weights_and_priority_updates():
@@ -160,7 +160,7 @@ def test_per_weights_and_priority_updates():
     td[0] = 1000.0
     assert memory.update_priorities(batch.slots, batch.t, td) == 256
     index = batch.slots[0] * SPEC.horizon + batch.t[0]
-    expected = memory.per.tree.get(np.array([index]))[0] / memory.per.tree.total
+    expected = memory.sampler.per.tree.get(np.array([index]))[0] / memory.sampler.per.tree.total
     assert expected > 0.1  # (1000 + eps)^0.6 against ~1 for each transition never sampled
     draws = 20 * 4096
     hits = sum(int(((b.slots == batch.slots[0]) & (b.t == batch.t[0])).sum())
@@ -177,10 +177,10 @@ def test_per_weights_and_priority_updates():
 ])
 def test_per_bad_priority_updates_change_nothing(slots, t, td, reason):
     memory, _ = filled("per", n_common=20, n_rare=0)
-    total = memory.per.tree.total
+    total = memory.sampler.per.tree.total
     with pytest.raises(RequestRefused, match=reason):
         memory.update_priorities(np.array(slots), np.array(t), np.array(td))
-    assert memory.per.tree.total == total
+    assert memory.sampler.per.tree.total == total
 
 
 def test_uniform_memory_refuses_priority_updates():
@@ -215,8 +215,8 @@ def test_checkpoint_round_trip_restores_the_buffer_and_sampler(tmp_path, method)
     assert restored.buffer.next_slot == memory.buffer.next_slot
     if method == "per":
         index = np.arange(500)
-        np.testing.assert_array_equal(restored.per.tree.get(index), memory.per.tree.get(index))
-        assert restored.per.beta == memory.per.beta
+        np.testing.assert_array_equal(restored.sampler.per.tree.get(index), memory.sampler.per.tree.get(index))
+        assert restored.sampler.per.beta == memory.sampler.per.beta
     if method == "cdp":
         restored.refit(5)  # the node refits after loading: same buffer, same model settings
         np.testing.assert_allclose(restored.probabilities(), memory.probabilities())
@@ -264,7 +264,7 @@ def test_per_clips_an_absurd_td_so_it_cannot_pin_the_maximum_priority():
     batch = memory.sample(8)
     memory.update_priorities(batch.slots, batch.t, np.r_[1e30, np.zeros(7)])
     bound = (SPEC.horizon + memory.config.per_eps) ** memory.config.per_alpha
-    assert memory.per.max_priority == pytest.approx(bound)  # not (1e30)^0.6 = 1e18
+    assert memory.sampler.per.max_priority == pytest.approx(bound)  # not (1e30)^0.6 = 1e18
     slot = memory.add_episode(trajectory(np.random.default_rng(1), False))
     index = slot * SPEC.horizon + np.arange(SPEC.horizon)
-    assert np.all(memory.per.tree.get(index) <= bound * (1 + 1e-9))
+    assert np.all(memory.sampler.per.tree.get(index) <= bound * (1 + 1e-9))

@@ -32,8 +32,8 @@ class DDPGConfig:
     """Adam learning rate of the critic."""
     polyak: float = 0.95
     """Target averaging: target <- polyak * target + (1 - polyak) * main."""
-    gamma: float | None = None
-    """Discount; None means 1 - 1/T with T the spec's horizon (0.98 for Fetch's T=50)."""
+    gamma: float = -1.0
+    """Discount; negative means 1 - 1/T with T the task's horizon (0.98 for Fetch's T=50)."""
     action_l2: float = 1.0
     """Weight of the mean squared (action / max_action) penalty in the actor loss."""
     clip_obs: float = 5.0
@@ -115,7 +115,7 @@ class DDPGAgent:
     def __init__(self, spec: EpisodeSpec, config: DDPGConfig | None = None) -> None:
         self.spec = spec
         self.config = config = config if config is not None else DDPGConfig()
-        self._gamma = config.gamma if config.gamma is not None else 1.0 - 1.0 / spec.horizon
+        self._gamma = config.gamma if config.gamma >= 0 else 1.0 - 1.0 / spec.horizon
         if not 0.0 <= self._gamma < 1.0:
             raise ValueError(f"gamma must be in [0, 1), got {self._gamma}")
         self.clip_return_value = 1.0 / (1.0 - self._gamma)

@@ -42,7 +42,7 @@ class DensityConfig:
             that never moves) from making covariances singular.
         n_init: Independent initialisations; the best lower bound is kept.
         init_params: 'kmeans', 'k-means++', 'random' or 'random_from_data'.
-        random_state: Seed for the mixture and for subsampling; None = non-deterministic.
+        random_state: Seed of the mixture's initialisation and of subsampling.
         max_fit_samples: 0 fits on every trajectory given (the paper's setting). > 0 fits
             on a uniform random subsample of at most that many trajectories: fit cost is
             roughly linear in N, so this bounds Hand (707-dim) fit time; densities are
@@ -59,7 +59,7 @@ class DensityConfig:
     reg_covar: float = 1e-6
     n_init: int = 1
     init_params: str = "kmeans"
-    random_state: int | None = 0
+    random_state: int = 0
     max_fit_samples: int = 0
     component_weight_threshold: float = 1e-2
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import dataclass, field
 
 import numpy as np
 import rclpy
@@ -21,42 +22,53 @@ from cdp_core.rollout import PolicyLag, RolloutWorker
 from cdp_msgs.msg import Episode, PolicyParams, TestResult
 from cdp_tools.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, fill_episode_msg,
                                snapshot_from_msg)
-from cdp_tools.nodeutil import BackgroundSpin, declare, limit_blas_threads, shutdown_quietly
+from cdp_tools.nodeutil import BackgroundSpin, declare_config, limit_blas_threads, shutdown_quietly
+
+
+@dataclass
+class EnvNodeConfig:
+    """An env node's parameters."""
+
+    env_id: str = "FetchReach-v4"
+    """Gymnasium id of the task: a Fetch*-v4 or HandManipulate*-v1 id."""
+    n_envs: int = 2
+    """Environments stepped in lockstep; episodes per batch."""
+    seed: int = 0
+    """Seed of this node's envs (env i gets seed + i) and noise."""
+    noise_eps: float = 0.2
+    """Std of Gaussian exploration noise, as a fraction of max action."""
+    random_eps: float = 0.3
+    """Probability of a uniformly random action per step."""
+    test_rollouts: int = 10
+    """Deterministic test episodes run when a policy asks for a test."""
+    max_policy_lag: int = 1
+    """Batches this node may run ahead of the newest policy version (-1: no limit)."""
+    max_batches: int = 0
+    """Stop after this many batches of n_envs episodes (0: never)."""
+    episode_subscribers: list[str] = field(
+        default_factory=lambda: ["replay_node", "learner_node"])
+    """Episodes are published only once these nodes subscribe to the episodes topic, so that
+    none is lost to a late starter (other subscribers, e.g. `ros2 topic echo`, do not count)."""
+    episodes_topic: str = "episodes"
+    """Topic for finished episodes."""
+    policy_topic: str = "policy"
+    """Topic of the learner's PolicyParams."""
+    test_topic: str = "test_results"
+    """Topic for TestResult reports."""
 
 
 class EnvNode(Node):
     def __init__(self):
         super().__init__("env_node")
-        self.env_id = declare(self, "env_id", "FetchReach-v4",
-                              "Gymnasium id of the task: a Fetch*-v4 or HandManipulate*-v1 id")
-        n_envs = declare(self, "n_envs", 2, "Environments stepped in lockstep; episodes per batch")
-        seed = declare(self, "seed", 0, "Seed of this node's envs (env i gets seed + i) and noise")
-        noise_eps = declare(self, "noise_eps", 0.2,
-                            "Std of Gaussian exploration noise, as a fraction of max action")
-        random_eps = declare(self, "random_eps", 0.3,
-                             "Probability of a uniformly random action per step")
-        self.test_rollouts = declare(self, "test_rollouts", 10,
-                                     "Deterministic test episodes run when a policy asks for a test")
-        self.lag = PolicyLag(declare(
-            self, "max_policy_lag", 1,
-            "Batches this node may run ahead of the newest policy version (-1: no limit)"))
-        self.max_batches = declare(self, "max_batches", 0,
-                                   "Stop after this many batches of n_envs episodes (0: never)")
-        self.episode_subscribers = declare(
-            self, "episode_subscribers", ["replay_node", "learner_node"],
-            "Episodes are published only once these nodes subscribe to the episodes topic, so "
-            "that none is lost to a late starter (other subscribers, e.g. `ros2 topic echo`, "
-            "do not count)")
-        episodes_topic = declare(self, "episodes_topic", "episodes", "Topic for finished episodes")
-        policy_topic = declare(self, "policy_topic", "policy", "Topic of the learner's PolicyParams")
-        test_topic = declare(self, "test_topic", "test_results", "Topic for TestResult reports")
-
-        self.worker = RolloutWorker(self.env_id, n_envs, seed, noise_eps, random_eps)
-        self.test_worker = RolloutWorker(self.env_id, 1, seed + 1_000_003, 0.0, 0.0)
+        c = self.config = declare_config(self, EnvNodeConfig)
+        self.env_id = c.env_id
+        self.lag = PolicyLag(c.max_policy_lag)
+        self.worker = RolloutWorker(c.env_id, c.n_envs, c.seed, c.noise_eps, c.random_eps)
+        self.test_worker = RolloutWorker(c.env_id, 1, c.seed + 1_000_003, 0.0, 0.0)
         self.spec = self.worker.spec
-        self.episode_pub = self.create_publisher(Episode, episodes_topic, EPISODE_QOS)
-        self.test_pub = self.create_publisher(TestResult, test_topic, REPORT_QOS)
-        self.create_subscription(PolicyParams, policy_topic, self.on_policy, POLICY_QOS)
+        self.episode_pub = self.create_publisher(Episode, c.episodes_topic, EPISODE_QOS)
+        self.test_pub = self.create_publisher(TestResult, c.test_topic, REPORT_QOS)
+        self.create_subscription(PolicyParams, c.policy_topic, self.on_policy, POLICY_QOS)
 
         self.lock = threading.Lock()
         self.policy_changed = threading.Condition(self.lock)
@@ -68,8 +80,8 @@ class EnvNode(Node):
         # name, whose sequence numbers this one repeats.
         self.incarnation = time.time_ns()
         self.get_logger().info(
-            f"{self.env_id}: {n_envs} envs, T={self.spec.horizon}, publishing on "
-            f"'{episodes_topic}', policy from '{policy_topic}'")
+            f"{c.env_id}: {c.n_envs} envs, T={self.spec.horizon}, publishing on "
+            f"'{c.episodes_topic}', policy from '{c.policy_topic}'")
 
     def on_policy(self, msg: PolicyParams) -> None:
         try:
@@ -106,14 +118,14 @@ class EnvNode(Node):
                 self.sequence += 1
             with self.lock:
                 self.lag.collected()
-            if self.max_batches and self.sequence >= self.max_batches * self.worker.n_envs:
+            if self.config.max_batches and self.sequence >= self.config.max_batches * self.worker.n_envs:
                 self.get_logger().info(f"published {self.sequence} episodes; max_batches reached")
                 return
 
     def missing_subscribers(self) -> list[str]:
         topic = self.episode_pub.topic_name
         present = {info.node_name for info in self.get_subscriptions_info_by_topic(topic)}
-        return [name for name in self.episode_subscribers if name not in present]
+        return [name for name in self.config.episode_subscribers if name not in present]
 
     def wait_for_subscribers(self) -> None:
         logged = False
@@ -128,10 +140,10 @@ class EnvNode(Node):
         with self.lock:
             tests, self.pending_tests = self.pending_tests, []
         for epoch, actor, version in tests:
-            if self.test_rollouts <= 0:
+            if self.config.test_rollouts <= 0:
                 continue
             successes, returns = [], []
-            for _ in range(self.test_rollouts):
+            for _ in range(self.config.test_rollouts):
                 batch = self.test_worker.collect(actor, explore=False)
                 successes.append(batch.final_success[0])
                 returns.append(batch.returns[0])

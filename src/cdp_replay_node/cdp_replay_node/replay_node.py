@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import threading
+from dataclasses import dataclass
 
 import numpy as np
 import rclpy
@@ -14,7 +15,6 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 
-from cdp_core.density import DensityConfig
 from cdp_core.envs import make_env, spec_of
 from cdp_core.episode import EpisodeAdmission, EpisodeRejected
 from cdp_core.replay import CheckpointMismatch, ReplayConfig, ReplayMemory, RequestRefused
@@ -23,79 +23,38 @@ from cdp_msgs.msg import DensityStats, Episode, ReplayStats
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
 from cdp_tools.convert import (EPISODE_QOS, REPORT_QOS, admit_episode_msg, fill_sample_response,
                                read_f32)
-from cdp_tools.nodeutil import declare, limit_blas_threads, shutdown_quietly
+from cdp_tools.nodeutil import declare_config, limit_blas_threads, shutdown_quietly
+
+
+@dataclass
+class ReplayNodeConfig:
+    """The replay node's own parameters (the replay's are ReplayConfig's)."""
+
+    env_id: str = "FetchReach-v4"
+    """Gymnasium id of the task stored here."""
+    stats_period_s: float = 5.0
+    """Period of ReplayStats messages."""
+    checkpoint_path: str = ""
+    """Save the stored episodes and sampler state here (.npz) at every RefitDensity call,
+    i.e. each epoch end; empty: never (the run script sets run_dir/checkpoints)."""
+    resume: bool = False
+    """Start from checkpoint_path's episodes (a resumed run) if it exists."""
+    episodes_topic: str = "episodes"
+    """Topic of incoming episodes."""
 
 
 class ReplayNode(Node):
     def __init__(self):
         super().__init__("replay_node")
-        env_id = declare(self, "env_id", "FetchReach-v4", "Gymnasium id of the task stored here")
-        d = DensityConfig()
-        density = DensityConfig(
-            n_components=declare(self, "density.n_components", d.n_components,
-                                 "V-GMM: upper bound on mixture components"),
-            weight_concentration_prior_type=declare(
-                self, "density.weight_concentration_prior_type",
-                d.weight_concentration_prior_type,
-                "V-GMM weight prior: dirichlet_distribution (paper) or dirichlet_process"),
-            covariance_type=declare(self, "density.covariance_type", d.covariance_type,
-                                    "V-GMM covariance: full (paper), tied, diag or spherical"),
-            max_iter=declare(self, "density.max_iter", d.max_iter,
-                             "V-GMM: most variational EM iterations per refit (bounds fit time)"),
-            tol=declare(self, "density.tol", d.tol, "V-GMM convergence threshold"),
-            reg_covar=declare(self, "density.reg_covar", d.reg_covar,
-                              "V-GMM: added to covariance diagonals"),
-            n_init=declare(self, "density.n_init", d.n_init, "V-GMM initialisations"),
-            init_params=declare(self, "density.init_params", d.init_params,
-                                "V-GMM initialisation: kmeans, k-means++, random, ..."),
-            random_state=declare(self, "density.random_state", 0, "V-GMM seed"),
-            max_fit_samples=declare(
-                self, "density.max_fit_samples", d.max_fit_samples,
-                "Fit on a random subsample of at most this many trajectories (0: the whole "
-                "buffer, the paper's setting); bounds Hand fit time"),
-            component_weight_threshold=declare(
-                self, "density.component_weight_threshold", d.component_weight_threshold,
-                "A component counts as effective above this weight"),
-        )
-        config = ReplayConfig(
-            replay_method=declare(self, "replay_method", ReplayConfig.replay_method,
-                                  "Which trajectories are replayed: uniform (DDPG+HER), cdp "
-                                  "(+ Curiosity-Driven Prioritization) or per (+ PER)"),
-            replay_strategy=declare(self, "replay_strategy", ReplayConfig.replay_strategy,
-                                    "HER goal relabelling: future, or none (plain DDPG)"),
-            replay_k=declare(self, "replay_k", ReplayConfig.replay_k,
-                             "HER ratio: relabelled transitions per original one"),
-            capacity_transitions=declare(self, "capacity_transitions",
-                                         ReplayConfig.capacity_transitions,
-                                         "Buffer capacity in transitions (whole episodes kept)"),
-            max_batch_size=declare(self, "max_batch_size", ReplayConfig.max_batch_size,
-                                   "Largest SampleBatch request served"),
-            seed=declare(self, "seed", 0, "Seed of the sampler"),
-            density=density,
-            rank_exponent=declare(self, "rank_exponent", ReplayConfig.rank_exponent,
-                                  "CDP: p proportional to rank^exponent (1: the paper; "
-                                  "1/temperature in the authors' later code)"),
-            per_alpha=declare(self, "per_alpha", ReplayConfig.per_alpha, "PER priority exponent"),
-            per_beta0=declare(self, "per_beta0", ReplayConfig.per_beta0,
-                              "PER importance-weight exponent at the start"),
-            per_beta_steps=declare(self, "per_beta_steps", ReplayConfig.per_beta_steps,
-                                   "PER: sampled batches over which beta anneals to 1"),
-            per_eps=declare(self, "per_eps", ReplayConfig.per_eps, "PER: added to |TD|"),
-            per_max_td=declare(self, "per_max_td", ReplayConfig.per_max_td,
-                               "PER: larger |TD| is clipped to this (0: the task's horizon T)"),
-        )
-        stats_period = declare(self, "stats_period_s", 5.0, "Period of ReplayStats messages")
-        self.checkpoint_path = declare(
-            self, "checkpoint_path", "",
-            "Save the stored episodes and sampler state here (.npz) at every RefitDensity "
-            "call, i.e. each epoch end; empty: never (the run script sets run_dir/checkpoints)")
-        resume = declare(self, "resume", False,
-                         "Start from checkpoint_path's episodes (a resumed run) if it exists")
+        node_config = declare_config(self, ReplayNodeConfig)
+        config = declare_config(self, ReplayConfig)
+        self.checkpoint_path = node_config.checkpoint_path
+        env_id = node_config.env_id
         env = make_env(env_id)
         self.spec = spec_of(env, env_id)
         self.memory = ReplayMemory(self.spec, GoalReward.from_env(env), config)
         env.close()
-        if resume:
+        if node_config.resume:
             self.restore()
         self.accepted = 0
         self.rejected = 0
@@ -104,9 +63,8 @@ class ReplayNode(Node):
         self.admission = EpisodeAdmission(self.spec)
 
         # Sampling and the epoch refit in separate groups: a long refit never blocks sampling.
-        self.create_subscription(Episode, declare(self, "episodes_topic", "episodes",
-                                                  "Topic of incoming episodes"),
-                                 self.on_episode, EPISODE_QOS)
+        self.create_subscription(Episode, node_config.episodes_topic, self.on_episode,
+                                 EPISODE_QOS)
         self.create_service(SampleBatch, "sample_batch", self.on_sample,
                             callback_group=MutuallyExclusiveCallbackGroup())
         self.create_service(RefitDensity, "refit_density", self.on_refit,
@@ -115,7 +73,7 @@ class ReplayNode(Node):
                             callback_group=MutuallyExclusiveCallbackGroup())
         self.stats_pub = self.create_publisher(ReplayStats, "replay_stats", REPORT_QOS)
         self.density_pub = self.create_publisher(DensityStats, "density_stats", REPORT_QOS)
-        self.create_timer(stats_period, self.publish_stats)
+        self.create_timer(node_config.stats_period_s, self.publish_stats)
         self.get_logger().info(
             f"{env_id}: capacity {self.memory.buffer.capacity} episodes "
             f"({config.capacity_transitions} transitions), method {config.replay_method}, "
@@ -132,7 +90,7 @@ class ReplayNode(Node):
         meta = self.memory.load(path)  # a mismatch (CheckpointMismatch) stops the node
         self.get_logger().info(f"resume: {meta['size']} episodes from {path} "
                                f"(saved at epoch {meta['epoch']})")
-        if self.memory.method == "cdp":
+        if self.memory.sampler.fits_model:
             threading.Thread(target=self.refit_restored, args=(int(meta["epoch"]),),
                              daemon=True).start()
 
@@ -253,6 +211,9 @@ def main(args=None):
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok():  # not the context invalidated by a signal's shutdown mid-wait
+            raise
     finally:
         if node is not None:
             node.destroy_node()

@@ -1,6 +1,7 @@
 """Small helpers shared by the stack's nodes: described parameters, future waiting, clean spin."""
 from __future__ import annotations
 
+import dataclasses
 import threading
 
 import rclpy
@@ -22,6 +23,26 @@ def declare(node, name: str, default, description: str, read_only: bool = True):
     node.declare_parameter(name, default,
                            ParameterDescriptor(description=description, read_only=read_only))
     return node.get_parameter(name).value
+
+
+def declare_config(node, cls, prefix: str = "", skip: tuple[str, ...] = ()):
+    """Declare one read-only parameter per field of a config dataclass, with the field's
+    default and description (cdp_core.configdoc), and return the dataclass filled from the
+    parameters' values. A dataclass-typed field becomes a group of parameters named
+    `field.subfield` (e.g. density.n_components)."""
+    from cdp_core.configdoc import field_docs
+
+    docs = field_docs(cls)
+    values = {}
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        if dataclasses.is_dataclass(default):
+            values[f.name] = declare_config(node, type(default), f"{prefix}{f.name}.")
+        else:
+            values[f.name] = declare(node, prefix + f.name, default, docs[f.name])
+    return cls(**values)
 
 
 def wait_future(future, timeout_s: float | None) -> bool:
@@ -47,6 +68,11 @@ class BackgroundSpin:
             self.executor.spin()
         except (ExternalShutdownException, KeyboardInterrupt):
             pass
+        except Exception:
+            # A signal's shutdown can invalidate the context while the executor builds its
+            # wait set (RCLError "the given context is not valid"): that is a stop too.
+            if self.executor.context.ok():
+                raise
 
     def stop(self):
         self.executor.shutdown(timeout_sec=1.0)

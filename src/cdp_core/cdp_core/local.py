@@ -1,0 +1,88 @@
+"""The stack's three roles in one process, for the Trainer: rollouts stand in for the env
+nodes, a ReplayMemory for the replay node. Collecting and training take turns instead of
+overlapping, so an epoch costs the sum of both (the benches compare the stack against it);
+the learning is the node's: same episodes per cycle, updates, refits and tests.
+
+    stack = LocalStack(spec_env_id, workers=1, n_envs=2, replay=ReplayConfig(), seed=0)
+    trainer = Trainer(config, DDPGConfig(), stack.spec, stack.reward_fn, stack, stack, stack, log)
+    trainer.run()
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .episode import EpisodeArrays
+from .policy import NumpyActor, PolicySnapshot
+from .replay import Batch, ReplayConfig, ReplayMemory
+from .rewards import GoalReward
+from .rollout import RolloutWorker
+from .training import EpochRecord
+
+
+class LocalStack:
+    """EpisodeSource, BatchSource and Outlet of cdp_core.trainer, in this process.
+
+    Env worker i is seeded seed + 1000 (i + 1), as the run script seeds env node i; test
+    rollouts use their own env, as an env node's test worker does."""
+
+    def __init__(self, env_id: str, workers: int, n_envs: int, replay: ReplayConfig,
+                 seed: int = 0, noise_eps: float = 0.2, random_eps: float = 0.3):
+        self.workers = [RolloutWorker(env_id, n_envs, seed + 1000 * (i + 1), noise_eps,
+                                      random_eps) for i in range(workers)]
+        self.tester = RolloutWorker(env_id, 1, seed + 1_000_003, 0.0, 0.0)
+        self.spec = self.workers[0].spec
+        self.reward_fn = GoalReward.from_env(self.workers[0].envs[0])
+        self.memory = ReplayMemory(self.spec, self.reward_fn, replay)
+        self.actor: NumpyActor | None = None
+        self.arrived = 0
+        self.refit_time_s = 0.0
+        self.records: list[EpochRecord] = []
+
+    # EpisodeSource
+    def wait_for(self, total: int) -> list[EpisodeArrays]:
+        new: list[EpisodeArrays] = []
+        while self.arrived < total:
+            for worker in self.workers:
+                batch = worker.collect(self.actor, explore=True)
+                new += [batch.episode(i) for i in range(worker.n_envs)]
+            self.arrived += sum(w.n_envs for w in self.workers)
+        for episode in new:
+            self.memory.add_episode(episode)
+        return new
+
+    # BatchSource
+    @property
+    def episodes_stored(self) -> int:
+        return self.memory.buffer.size
+
+    def next_batch(self, batch_size: int) -> Batch:
+        return self.memory.sample(batch_size)
+
+    def update_priorities(self, batch: Batch, td_errors: np.ndarray) -> None:
+        self.memory.update_priorities(batch.slots, batch.t, td_errors)
+
+    def start_refit(self, epoch: int) -> None:
+        self.refit_time_s = self.memory.refit(epoch).fit_time_s
+
+    def last_refit_time_s(self) -> float:
+        return self.refit_time_s
+
+    # Outlet
+    def publish_policy(self, snapshot: PolicySnapshot, test_epoch: int) -> None:
+        self.actor = NumpyActor(snapshot)
+
+    def test_success(self, epoch: int, episodes: int) -> tuple[float, int]:
+        if episodes <= 0:
+            return math.nan, 0
+        successes = [self.tester.collect(self.actor, explore=False).final_success[0]
+                     for _ in range(episodes)]
+        return float(np.mean(successes)), episodes
+
+    def report(self, record: EpochRecord) -> None:
+        self.records.append(record)
+
+    def close(self) -> None:
+        for worker in (*self.workers, self.tester):
+            worker.close()

@@ -1,0 +1,284 @@
+"""The training algorithm, end to end and without ROS: DDPG + HER (+ CDP or PER) by cycles.
+
+One cycle: wait until the cycle's new episodes have arrived (a fixed update-to-data
+ratio), update the normalizers from HER-relabelled transitions of those episodes (as
+baselines does), run n_batches DDPG updates on batches from the replay (PER: send each
+batch's |TD| back; CDP: pair each trajectory's complementary density with its |TD|),
+update the targets, publish the policy. One epoch: n_cycles cycles, then test the policy,
+refit the replay's density model, report (CSV, TensorBoard, the outlet), checkpoint.
+
+The Trainer talks to the outside through three small interfaces, so the same loop runs in
+the learner node (ROS topics and services) and in one process (cdp_core.local, the
+benches and tests):
+  EpisodeSource  where new episodes come from;
+  BatchSource    where training batches come from (and PER priorities and refits go);
+  Outlet         where policies and epoch reports go, and where test results come from.
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from .ddpg import DDPGAgent, DDPGConfig
+from .episode import EpisodeArrays
+from .her import RewardFn, future_probability, sample_transitions
+from .policy import PolicySnapshot
+from .replay import REPLAY_STRATEGIES, Batch
+from .spec import EpisodeSpec
+from .training import (CsvLog, CycleGate, DensityTdCorrelation, EpochRecord, checkpoint_state,
+                       save_checkpoint_file)
+
+
+@dataclass
+class TrainerConfig:
+    """The learner's loop. With W env nodes of n_envs each, episodes_per_cycle = W x n_envs
+    (the run script derives it)."""
+
+    env_id: str = "FetchReach-v4"
+    """Gymnasium id of the task."""
+    n_epochs: int = 50
+    """Epochs to train (a resumed run counts the epochs already done)."""
+    n_cycles: int = 50
+    """Training cycles per epoch."""
+    n_batches: int = 40
+    """DDPG updates per cycle."""
+    batch_size: int = 256
+    """Transitions per update; scale it with the number of workers (baselines: 256 per MPI
+    worker)."""
+    episodes_per_cycle: int = 2
+    """New episodes each cycle waits for: (env nodes) x (n_envs each)."""
+    replay_k: int = 4
+    """HER ratio used when sampling the transitions that update the normalizers (the replay
+    node's, from the shared section of a config)."""
+    replay_strategy: str = "future"
+    """future or none; as the replay node's."""
+    test_episodes: int = 10
+    """Test episodes (summed over env nodes) behind each epoch's test success."""
+    stop_success: float = -1.0
+    """Stop after an epoch whose test success reaches this (-1: off)."""
+    run_dir: str = "runs/latest"
+    """Folder for the CSV, TensorBoard events and checkpoints."""
+    resume: bool = False
+    """Continue from run_dir/checkpoints/latest.pt."""
+    tensorboard: bool = True
+    """Also write each epoch's figures as TensorBoard events in run_dir/tensorboard."""
+    torch_threads: int = 1
+    """Threads of torch's CPU ops."""
+
+
+class EpisodeSource(Protocol):
+    def wait_for(self, total: int) -> list[EpisodeArrays]:
+        """Block until `total` episodes have arrived since this source started; return
+        every episode not returned before."""
+
+
+class BatchSource(Protocol):
+    episodes_stored: int
+    """Episodes in the replay buffer at the newest batch."""
+
+    def next_batch(self, batch_size: int) -> Batch: ...
+
+    def update_priorities(self, batch: Batch, td_errors: np.ndarray) -> None: ...
+
+    def start_refit(self, epoch: int) -> None:
+        """Ask for the end-of-epoch refit; it may finish later (training goes on)."""
+
+    def last_refit_time_s(self) -> float:
+        """Seconds the newest finished refit took (0 when none)."""
+
+
+class Outlet(Protocol):
+    def publish_policy(self, snapshot: PolicySnapshot, test_epoch: int) -> None:
+        """test_epoch >= 0: also ask for that epoch's test rollouts with this policy."""
+
+    def test_success(self, epoch: int, episodes: int) -> tuple[float, int]:
+        """Mean test success over (about) `episodes` test episodes of `epoch`, and how
+        many there were (NaN, 0 when none came)."""
+
+    def report(self, record: EpochRecord) -> None: ...
+
+
+class Trainer:
+    def __init__(self, config: TrainerConfig, ddpg: DDPGConfig, spec: EpisodeSpec,
+                 reward_fn: RewardFn, episodes: EpisodeSource, batches: BatchSource,
+                 outlet: Outlet, log):
+        if config.replay_strategy not in REPLAY_STRATEGIES:
+            raise ValueError(f"replay_strategy must be one of {REPLAY_STRATEGIES}")
+        torch.set_num_threads(config.torch_threads)
+        self.config = config
+        self.spec = spec
+        self.reward_fn = reward_fn
+        self.episodes, self.batches, self.outlet, self.log = episodes, batches, outlet, log
+        self.future_p = (future_probability(config.replay_k)
+                         if config.replay_strategy == "future" else 0.0)
+        self.rng = np.random.default_rng(ddpg.seed)
+        self.agent = DDPGAgent(spec, ddpg)
+        self.gate = CycleGate(config.episodes_per_cycle)
+        self.version = 0
+        self.start_epoch = 0
+        self.totals = {"episodes": 0, "env_steps": 0, "updates": 0, "wall_time_s": 0.0}
+        self.best_success = -1.0
+        self.run_dir = os.path.abspath(config.run_dir)
+        self.checkpoint_dir = os.path.join(self.run_dir, "checkpoints")
+        if config.resume:
+            self.load_checkpoint(os.path.join(self.checkpoint_dir, "latest.pt"))
+        self.csv = CsvLog(os.path.join(self.run_dir, "progress.csv"),
+                          self.start_epoch if config.resume else None)
+        self.tensorboard = None
+        if config.tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.tensorboard = SummaryWriter(os.path.join(self.run_dir, "tensorboard"))
+
+    def describe(self) -> str:
+        c = self.config
+        return (f"{c.env_id}: {c.n_epochs} epochs x {c.n_cycles} cycles x {c.n_batches} "
+                f"batches of {c.batch_size}, {c.episodes_per_cycle} episodes per cycle, "
+                f"gamma {self.agent.gamma:.4f}; results in {self.run_dir}")
+
+    def publish_policy(self, test_epoch: int = -1) -> None:
+        self.outlet.publish_policy(self.agent.snapshot(self.version), test_epoch)
+
+    # ---- one cycle ---------------------------------------------------------------------
+
+    def take_episodes(self, cycles_done: int, times: dict) -> None:
+        start = time.monotonic()
+        episodes = self.episodes.wait_for(self.gate.episodes_due(cycles_done))
+        times["wait_episodes_s"] += time.monotonic() - start
+        if episodes:
+            self.update_normalizers(episodes)
+            self.totals["episodes"] += len(episodes)
+            self.totals["env_steps"] += len(episodes) * self.spec.horizon
+
+    def update_normalizers(self, episodes: list[EpisodeArrays]) -> None:
+        """As baselines: normalizer statistics from HER-relabelled transitions of new episodes."""
+        o = np.stack([e.observations for e in episodes])
+        ag = np.stack([e.achieved_goals for e in episodes])
+        g = np.stack([e.desired_goals for e in episodes])
+        u = np.stack([e.actions for e in episodes])
+        n = len(episodes) * self.spec.horizon
+        slots = self.rng.integers(0, len(episodes), n)
+        t = self.rng.integers(0, self.spec.horizon, n)
+        tr = sample_transitions(o, ag, g, u, slots, t, self.future_p, self.reward_fn, self.rng)
+        self.agent.update_normalizers(tr["o"], tr["g"])
+
+    def train_cycle(self, sums: dict, times: dict, correlation: DensityTdCorrelation) -> None:
+        for _ in range(self.config.n_batches):
+            start = time.monotonic()
+            batch = self.batches.next_batch(self.config.batch_size)
+            times["wait_batches_s"] += time.monotonic() - start
+            start = time.monotonic()
+            info = self.agent.update(batch.o, batch.g, batch.u, batch.o2, batch.r, batch.weights)
+            sums["critic"] += info.critic_loss
+            sums["actor"] += info.actor_loss
+            sums["q"] += info.mean_q
+            sums["weight"] += info.mean_weight
+            sums["n"] += 1
+            times["train_s"] += time.monotonic() - start
+            if batch.weights is not None:  # PER: new priorities from this update's TD errors
+                self.batches.update_priorities(batch, info.td_errors)
+            if batch.complementary is not None:
+                correlation.add(batch.slots, info.td_errors, batch.complementary)
+        self.agent.update_target()
+        self.totals["updates"] += self.config.n_batches
+
+    # ---- the run -------------------------------------------------------------------------
+
+    def run(self) -> None:
+        c = self.config
+        self.publish_policy()
+        cycles_done = 0
+        run_start = time.monotonic() - self.totals["wall_time_s"]
+        for epoch in range(self.start_epoch, c.n_epochs):
+            epoch_start = time.monotonic()
+            sums = {"critic": 0.0, "actor": 0.0, "q": 0.0, "weight": 0.0, "n": 0}
+            times = {"wait_episodes_s": 0.0, "wait_batches_s": 0.0, "train_s": 0.0}
+            correlation = DensityTdCorrelation()
+            for cycle in range(c.n_cycles):
+                self.take_episodes(cycles_done, times)
+                self.train_cycle(sums, times, correlation)
+                cycles_done += 1
+                self.version += 1
+                self.publish_policy()
+                if (cycle + 1) % max(1, c.n_cycles // 5) == 0 and cycle + 1 < c.n_cycles:
+                    self.log.info(
+                        f"epoch {epoch} cycle {cycle + 1}/{c.n_cycles}: "
+                        f"{time.monotonic() - epoch_start:.0f} s, train {times['train_s']:.0f} s, "
+                        f"waiting for episodes {times['wait_episodes_s']:.0f} s")
+            self.publish_policy(test_epoch=epoch)
+            self.batches.start_refit(epoch)
+            success, test_episodes = self.outlet.test_success(epoch, c.test_episodes)
+            n = max(sums["n"], 1)
+            self.totals["wall_time_s"] = time.monotonic() - run_start
+            record = EpochRecord(
+                epoch=epoch, test_success_rate=success, test_episodes=test_episodes,
+                critic_loss=sums["critic"] / n, actor_loss=sums["actor"] / n,
+                mean_q=sums["q"] / n, episodes=self.totals["episodes"],
+                env_steps=self.totals["env_steps"], updates=self.totals["updates"],
+                epoch_time_s=time.monotonic() - epoch_start,
+                wall_time_s=self.totals["wall_time_s"],
+                buffer_episodes=self.batches.episodes_stored, policy_version=self.version,
+                **times, density_td_correlation=correlation.pearson(),
+                refit_time_s=self.batches.last_refit_time_s(),
+                mean_importance_weight=sums["weight"] / n if sums["n"] else 1.0)
+            self.report(record)
+            self.save_checkpoint(epoch, success)
+            if c.stop_success >= 0 and not math.isnan(success) and success >= c.stop_success:
+                self.log.info(f"test success {success:.3f} >= stop_success; stopping")
+                break
+        self.log.info(f"training finished; results in {self.run_dir}")
+
+    def report(self, record: EpochRecord) -> None:
+        self.log.info(record.progress_line())
+        self.csv.append(record)
+        if self.tensorboard is not None:
+            # Indexed by environment steps: curves of runs with different worker counts align.
+            for column in EpochRecord.columns():
+                if column not in ("epoch", "env_steps"):
+                    self.tensorboard.add_scalar(f"cdp/{column}", float(getattr(record, column)),
+                                                record.env_steps)
+            self.tensorboard.flush()
+        self.outlet.report(record)
+
+    def close(self) -> None:
+        if self.tensorboard is not None:
+            self.tensorboard.close()
+
+    # ---- checkpoints -----------------------------------------------------------------
+
+    def save_checkpoint(self, epoch: int, success: float) -> None:
+        improved = not math.isnan(success) and success > self.best_success
+        if improved:
+            self.best_success = success
+        state = checkpoint_state(self.agent.state_dict(), env_id=self.config.env_id,
+                                 epoch=epoch, version=self.version,
+                                 best_success=self.best_success, totals=self.totals)
+        save_checkpoint_file(state, os.path.join(self.checkpoint_dir, "latest.pt"))
+        if improved:
+            save_checkpoint_file(state, os.path.join(self.checkpoint_dir, "best.pt"))
+
+    def load_checkpoint(self, path: str) -> None:
+        if not os.path.exists(path):
+            self.log.info(f"resume: no checkpoint at {path}; starting fresh")
+            return
+        state = torch.load(path, weights_only=True)
+        if state["env_id"] != self.config.env_id:
+            raise ValueError(f"checkpoint {path} is for {state['env_id']}, "
+                             f"not {self.config.env_id}")
+        try:
+            self.agent.load_state_dict(state["agent"])
+        except ValueError as err:
+            raise ValueError(f"checkpoint {path} does not fit this learner: {err}") from None
+        self.start_epoch = int(state["epoch"]) + 1
+        self.version = int(state["version"])
+        self.best_success = float(state["best_success"])
+        for key in self.totals:
+            self.totals[key] = type(self.totals[key])(state[key])
+        self.log.info(f"resumed from {path}: epoch {self.start_epoch}, "
+                      f"policy version {self.version}")

@@ -1,0 +1,75 @@
+"""The Trainer, the one training loop, run in one process (no ROS) on FetchReach-v4: it
+learns as the nodes do, resumes, and runs each replay method's feedback path."""
+import dataclasses
+import logging
+import math
+
+import pytest
+
+from cdp_core.ddpg import DDPGConfig
+from cdp_core.local import LocalStack
+from cdp_core.replay import ReplayConfig
+from cdp_core.trainer import Trainer, TrainerConfig
+from cdp_core.training import read_csv
+
+TASK = "FetchReach-v4"
+LOG = logging.getLogger("test_trainer")
+
+
+def make(tmp_path, method="uniform", **overrides):
+    # The FetchReach configs' shape: 1 env node x 2 envs, 10 cycles x 40 updates of 256.
+    config = TrainerConfig(env_id=TASK, n_epochs=3, n_cycles=10, n_batches=40, batch_size=256,
+                           episodes_per_cycle=2, test_episodes=10, run_dir=str(tmp_path),
+                           tensorboard=False)
+    config = dataclasses.replace(config, **overrides)
+    stack = LocalStack(TASK, workers=1, n_envs=2, replay=ReplayConfig(replay_method=method))
+    return Trainer(config, DDPGConfig(), stack.spec, stack.reward_fn, stack, stack, stack,
+                   LOG), stack
+
+
+@pytest.mark.timeout(600)
+def test_trainer_learns_fetch_reach_in_process_and_resumes(tmp_path):
+    trainer, stack = make(tmp_path, stop_success=0.9)
+    try:
+        trainer.run()
+    finally:
+        trainer.close()
+        stack.close()
+    rows = read_csv(tmp_path / "progress.csv")
+    # As through the nodes (tests/integration/test_stack.py): >= 90% within 3 epochs.
+    assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]
+    assert [r["episodes"] for r in rows] == [20 * (e + 1) for e in range(len(rows))]
+    assert rows[-1]["updates"] == 400 * len(rows)
+    assert rows[-1]["policy_version"] == 10 * len(rows)
+    assert (tmp_path / "checkpoints" / "latest.pt").exists()
+
+    resumed, stack = make(tmp_path, resume=True, n_epochs=len(rows) + 1)
+    try:
+        assert resumed.start_epoch == len(rows) and resumed.version == 10 * len(rows)
+        resumed.run()
+    finally:
+        resumed.close()
+        stack.close()
+    after = read_csv(tmp_path / "progress.csv")
+    assert [r["epoch"] for r in after] == list(range(len(rows) + 1))
+    assert after[-1]["episodes"] == rows[-1]["episodes"] + 20
+    assert after[-1]["test_success_rate"] >= 0.7  # restored, not restarted from scratch
+
+
+@pytest.mark.parametrize("method", ["cdp", "per"])
+def test_trainer_runs_each_methods_feedback(tmp_path, method):
+    trainer, stack = make(tmp_path, method, n_epochs=2, n_cycles=4, n_batches=10)
+    try:
+        trainer.run()
+    finally:
+        trainer.close()
+        stack.close()
+    rows = read_csv(tmp_path / "progress.csv")
+    if method == "cdp":
+        # Refit at the end of epoch 0; epoch 1 trains on complementary densities.
+        assert math.isnan(rows[0]["density_td_correlation"])
+        assert -1 <= rows[1]["density_td_correlation"] <= 1 and rows[0]["refit_time_s"] > 0
+        assert stack.memory.sampler.log_normalizer is not None
+    else:
+        assert all(r["mean_importance_weight"] < 0.99 for r in rows)
+        assert stack.memory.sampler.per.max_priority != 1.0  # the |TD| feedback arrived
