@@ -22,7 +22,6 @@ import time
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, os.path.join(ROOT, "src", "cdp_core"))
 
 from cdp_core.density import DensityConfig, TrajectoryDensityModel  # noqa: E402
 from cdp_core.episode import EpisodeArrays  # noqa: E402
@@ -58,9 +57,10 @@ BREAKDOWN = ("train_s", "wait_batches_s", "wait_episodes_s", "refit_time_s")
 
 def stack_epochs(tmp: str, method: str, round_index: int, quick: bool) -> list[dict]:
     run_dir = os.path.join(tmp, f"{method}-{round_index}")
-    config = os.path.join(ROOT, "config", "FetchPush-v4.yaml" if method == "uniform"
-                          else f"FetchPush-v4_{method}.yaml")
-    cmd = [os.path.join(ROOT, "scripts", "run.sh"), config, "--run-dir", run_dir,
+    configs = [os.path.join(ROOT, "config", "FetchPush-v4.yaml")]
+    if method != "uniform":
+        configs.append(os.path.join(ROOT, "config", "methods", f"{method}.yaml"))
+    cmd = [os.path.join(ROOT, "scripts", "run.sh"), *configs, "--run-dir", run_dir,
            "--set", f"learner_node.n_cycles={4 if quick else 15}",
            "--set", f"learner_node.n_epochs={3 if quick else 5}"]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)

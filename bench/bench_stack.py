@@ -18,13 +18,11 @@ import os
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, os.path.join(ROOT, "src", "cdp_core"))
 
 import torch  # noqa: E402
 
@@ -89,8 +87,8 @@ def bench_ros(tmp: str, seconds: float) -> dict:
     import rclpy
     from cdp_msgs.msg import Episode
     from cdp_msgs.srv import SampleBatch
-    from cdp_tools.convert import EPISODE_QOS, fill_episode_msg
-    from cdp_tools.nodeutil import BackgroundSpin, wait_future
+    from cdp_bridge.convert import EPISODE_QOS, fill_episode_msg
+    from cdp_bridge.nodeutil import BackgroundSpin, wait_future
 
     results = {}
     rclpy.init()

@@ -32,11 +32,9 @@ from dataclasses import dataclass
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path[:0] = [os.path.join(ROOT, "src", "cdp_core"), os.path.join(ROOT, "src", "cdp_tools"),
-                os.path.join(ROOT, "scripts")]
 
 from cdp_core.training import read_csv  # noqa: E402
-from run_params import load_config  # noqa: E402  (the run script's own config reader)
+from cdp_tools.run_params import load_config  # noqa: E402  (the run script's config reader)
 
 METHOD_LABELS = {"her": "DDPG+HER", "cdp": "DDPG+HER+CDP", "per": "DDPG+HER+PER",
                  "ddpg": "DDPG"}
@@ -51,9 +49,11 @@ class Suite:
     max_env_steps: int
     config_dir: str = "config"
 
-    def config(self, task: str, method: str) -> str:
-        suffix = "" if method == "her" else f"_{method}"
-        return os.path.join(ROOT, self.config_dir, f"{task}{suffix}.yaml")
+    def config(self, task: str, method: str) -> tuple[str, ...]:
+        """The run's layered config files: the task's base (DDPG+HER) and the method's."""
+        base = (os.path.join(ROOT, self.config_dir, f"{task}.yaml"),)
+        return base if method == "her" else base + (
+            os.path.join(ROOT, "config", "methods", f"{method}.yaml"),)
 
 
 SUITES = {
@@ -86,17 +86,17 @@ def planned_runs(suite: Suite, only: list[str] = ()):
                     yield task, method, seed
 
 
-def steps_per_epoch(config_path: str) -> tuple[int, int]:
+def steps_per_epoch(config_paths: tuple[str, ...]) -> tuple[int, int]:
     """(environment steps per epoch, epochs in the config) from a stack config."""
-    cfg = load_config(config_path)
-    return cfg.env_steps_per_epoch(), int(cfg.learner("n_epochs", 50))
+    cfg = load_config(list(config_paths))
+    return cfg.env_steps_per_epoch(), int(cfg.learner("n_epochs"))
 
 
 @functools.lru_cache(maxsize=None)
-def planned_epochs(suite: Suite, config_path: str) -> int:
+def planned_epochs(suite: Suite, config_paths: tuple[str, ...]) -> int:
     """Epochs a run of this config gets: the config's own, capped by the suite's env steps.
     Cached: a report asks for every run, and each answer reads YAML and the task registry."""
-    per_epoch, configured = steps_per_epoch(config_path)
+    per_epoch, configured = steps_per_epoch(config_paths)
     return max(1, min(configured, suite.max_env_steps // per_epoch))
 
 
@@ -122,7 +122,7 @@ def run_suite(suite: Suite, only: list[str], max_runs: int | None) -> int:
         resume = os.path.exists(os.path.join(folder, "checkpoints", "latest.pt"))
         print(f"[suite] {task} {method} seed {seed}: {'resuming' if resume else 'starting'}"
               f" ({epochs} epochs) in {folder}", flush=True)
-        cmd = [os.path.join(ROOT, "scripts", "run.sh"), config, "--run-dir", folder,
+        cmd = [os.path.join(ROOT, "scripts", "run.sh"), *config, "--run-dir", folder,
                "--set", f"all.seed={seed}", "--set", f"learner_node.n_epochs={epochs}"]
         if resume:
             cmd.append("--resume")

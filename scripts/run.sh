@@ -2,14 +2,17 @@
 # Train: start the replay node, the learner and K env nodes for a config, and stop every one of
 # them on Ctrl-C, when any node dies, or when training ends.
 #
-#   scripts/run.sh [CONFIG] [--workers K] [--run-dir DIR] [--resume] [--set NODE.PARAM=VALUE ...]
+#   scripts/run.sh [CONFIG [CONFIG ...]] [--workers K] [--run-dir DIR] [--resume]
+#                  [--set NODE.PARAM=VALUE ...]
 #
-# CONFIG defaults to config/FetchPush-v4.yaml. Results (CSV, checkpoints, logs, the expanded
-# per-node params) go to DIR, default runs/<config name>-<date-time>. Bootstraps the set-up on
-# first use (scripts/setup.sh).
+# CONFIGs are layered, the later wins: a task's base file and a method's on top, e.g.
+#   scripts/run.sh config/FetchPush-v4.yaml config/methods/cdp.yaml
+# Default: config/FetchPush-v4.yaml (uniform HER). Results (CSV, checkpoints, logs, the
+# merged config and per-node params) go to DIR, default runs/<config names>-<date-time>.
+# Bootstraps the set-up on first use (scripts/setup.sh).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-CONFIG="$ROOT/config/FetchPush-v4.yaml"
+CONFIGS=()
 RUN_DIR=""
 EXTRA=()
 RESUME=0
@@ -19,13 +22,17 @@ while [[ $# -gt 0 ]]; do
     --run-dir) RUN_DIR="$2"; shift 2 ;;
     --set) EXTRA+=(--set "$2"); shift 2 ;;
     --resume) RESUME=1; shift ;;
-    -h|--help) sed -n '2,10p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
     -*) echo "unknown option $1" >&2; exit 2 ;;
-    *) CONFIG="$1"; shift ;;
+    *) CONFIGS+=("$1"); shift ;;
   esac
 done
-[[ -f "$CONFIG" ]] || { echo "no config file $CONFIG" >&2; exit 2; }
-CONFIG="$(cd "$(dirname "$CONFIG")" && pwd)/$(basename "$CONFIG")"
+[[ ${#CONFIGS[@]} -gt 0 ]] || CONFIGS=("$ROOT/config/FetchPush-v4.yaml")
+for i in "${!CONFIGS[@]}"; do
+  c="${CONFIGS[$i]}"
+  [[ -f "$c" ]] || { echo "no config file $c" >&2; exit 2; }
+  CONFIGS[$i]="$(cd "$(dirname "$c")" && pwd)/$(basename "$c")"
+done
 if [[ $RESUME == 0 && -n "$RUN_DIR" && -f "$RUN_DIR/progress.csv" && $(wc -l < "$RUN_DIR/progress.csv") -gt 1 ]]; then
   echo "$RUN_DIR already holds a run's epochs: add --resume to continue it, or choose another --run-dir" >&2
   exit 2
@@ -34,13 +41,13 @@ fi
 # shellcheck disable=SC1091
 set +u; source "$ROOT/scripts/env.sh"; set -u
 
-name="$(basename "$CONFIG" .yaml)"
+name="$(for c in "${CONFIGS[@]}"; do basename "$c" .yaml; done | paste -sd_)"
 RUN_DIR="${RUN_DIR:-$ROOT/runs/$name-$(date +%Y%m%d-%H%M%S)}"
 mkdir -p "$RUN_DIR/logs"
 RUN_DIR="$(cd "$RUN_DIR" && pwd)"
-cp "$CONFIG" "$RUN_DIR/config.yaml"
 [[ $RESUME == 1 ]] && EXTRA+=(--set learner_node.resume=true --set replay_node.resume=true)
-mapfile -t NODES < <(python "$ROOT/scripts/run_params.py" "$CONFIG" "$RUN_DIR" "${EXTRA[@]}")
+NODES_TEXT="$(python -m cdp_tools.run_params "${CONFIGS[@]}" "$RUN_DIR" "${EXTRA[@]}")" || exit 2
+mapfile -t NODES <<< "$NODES_TEXT"
 export ROS_LOG_DIR="$RUN_DIR/logs/ros"
 
 declare -A PIDS=()
@@ -70,7 +77,7 @@ start_node() {  # node name
   echo "$node $!" >> "$RUN_DIR/pids"
 }
 
-echo "[run] config $CONFIG"
+echo "[run] config ${CONFIGS[*]}"
 echo "[run] results in $RUN_DIR (progress.csv, checkpoints/, logs/)"
 echo "[run] ROS_DOMAIN_ID=$ROS_DOMAIN_ID, discovery $ROS_AUTOMATIC_DISCOVERY_RANGE"
 : > "$RUN_DIR/pids"

@@ -10,7 +10,7 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>cdp_msgs</exec_depend>
   <exec_depend>cdp_core</exec_depend>
-  <exec_depend>cdp_tools</exec_depend>
+  <exec_depend>cdp_bridge</exec_depend>
 
   <export>
     <build_type>ament_python</build_type>

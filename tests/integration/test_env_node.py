@@ -7,7 +7,7 @@ from cdp_msgs.msg import Episode, PolicyParams, TestResult
 
 from cdp_core.ddpg import DDPGAgent, DDPGConfig
 from cdp_core.envs import make_env, spec_of
-from cdp_tools.convert import POLICY_QOS, fill_policy_msg
+from cdp_bridge.convert import POLICY_QOS, fill_policy_msg
 from conftest import ROOT, wait_until
 
 pytestmark = pytest.mark.integration

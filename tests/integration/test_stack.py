@@ -20,13 +20,14 @@ from conftest import ROOT, wait_until
 
 RUN = os.path.join(ROOT, "scripts", "run.sh")
 REACH = os.path.join(ROOT, "config", "FetchReach-v4.yaml")
-REACH_CDP = os.path.join(ROOT, "config", "FetchReach-v4_cdp.yaml")
+CDP = os.path.join(ROOT, "config", "methods", "cdp.yaml")
+PER = os.path.join(ROOT, "config", "methods", "per.yaml")
 CYCLES = 10  # n_cycles of the FetchReach configs
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]
 
 
-def run_script(processes, run_dir, *args, config=REACH, timeout=600):
-    return processes.run([RUN, config, "--run-dir", str(run_dir), *args], timeout=timeout)
+def run_script(processes, run_dir, *args, configs=(REACH,), timeout=600):
+    return processes.run([RUN, *configs, "--run-dir", str(run_dir), *args], timeout=timeout)
 
 
 def pids_of(run_dir) -> dict[str, int]:
@@ -103,7 +104,7 @@ def test_cdp_with_two_env_nodes_refits_reports_and_resumes(processes, ros_client
     density = ros_client.subscribe(DensityStats, "density_stats")
     epoch_stats = ros_client.subscribe(EpochStats, "epoch_stats")
     first = run_script(processes, run_dir, "--workers", "2", "--set", "learner_node.n_epochs=2",
-                       config=REACH_CDP)
+                       configs=(REACH, CDP))
     assert first.returncode == 0, first.stdout + first.stderr
     assert_all_stopped(run_dir, ["replay_node", "learner_node", "env_node_0", "env_node_1"])
     rows = read_csv(run_dir / "progress.csv")
@@ -145,7 +146,7 @@ def test_cdp_with_two_env_nodes_refits_reports_and_resumes(processes, ros_client
     # Resume: the buffer is restored and refitted at once, so epoch 2 trains on
     # complementary densities from its start.
     second = run_script(processes, run_dir, "--resume", "--workers", "2",
-                        "--set", "learner_node.n_epochs=3", config=REACH_CDP)
+                        "--set", "learner_node.n_epochs=3", configs=(REACH, CDP))
     assert second.returncode == 0, second.stdout + second.stderr
     replay_log = (run_dir / "logs" / "replay_node.log").read_text()
     assert re.search(r"resume: \d+ episodes from .*\(saved at epoch 1\)", replay_log)
@@ -158,8 +159,8 @@ def test_cdp_with_two_env_nodes_refits_reports_and_resumes(processes, ros_client
 
 def test_per_weights_reach_the_loss_priorities_change_and_resume(processes, tmp_path):
     run_dir = tmp_path / "per"
-    per = ("--set", "replay_node.replay_method=per")
-    first = run_script(processes, run_dir, *per, "--set", "learner_node.n_epochs=1")
+    first = run_script(processes, run_dir, "--set", "learner_node.n_epochs=1",
+                       configs=(REACH, PER))
     assert first.returncode == 0, first.stdout + first.stderr
     rows = read_csv(run_dir / "progress.csv")
     # The learner scaled its critic loss by the served weights (max-normalised, so their
@@ -172,7 +173,8 @@ def test_per_weights_reach_the_loss_priorities_change_and_resume(processes, tmp_
     batches = CYCLES * 40  # n_cycles x n_batches
     assert meta["per_steps"] >= batches  # beta anneals with every batch served
 
-    second = run_script(processes, run_dir, "--resume", *per, "--set", "learner_node.n_epochs=2")
+    second = run_script(processes, run_dir, "--resume", "--set", "learner_node.n_epochs=2",
+                        configs=(REACH, PER))
     assert second.returncode == 0, second.stdout + second.stderr
     resumed, _ = replay_meta(run_dir / "checkpoints" / "replay.npz")
     # The sampler state carried over: beta's annealing continued, nothing restarted at 0.

@@ -10,7 +10,7 @@ from cdp_core.episode import EpisodeArrays, EpisodeRejected
 from cdp_core.policy import NumpyActor, actor_for_task
 from cdp_core.replay import Batch
 from cdp_core.spec import EpisodeSpec
-from cdp_tools.convert import (batch_from_response, episode_from_msg, fill_episode_msg,
+from cdp_bridge.convert import (batch_from_response, episode_from_msg, fill_episode_msg,
                                fill_policy_msg, fill_sample_response, snapshot_from_msg)
 
 SPEC = EpisodeSpec("FetchPush-v4", horizon=50, obs_dim=25, goal_dim=3, action_dim=4)

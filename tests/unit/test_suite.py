@@ -36,7 +36,10 @@ def write_run(folder, success, steps_per_epoch=40_000, correlation=math.nan, epo
 def test_push_suite_is_capped_at_0_6m_steps_and_runs_seed_major(suite_module):
     suite = suite_module.SUITES["push"]
     config = suite.config("FetchPush-v4", "cdp")
-    assert os.path.exists(config)
+    assert [os.path.relpath(c, ROOT) for c in config] == ["config/FetchPush-v4.yaml",
+                                                         "config/methods/cdp.yaml"]
+    assert all(os.path.exists(c) for c in config)
+    assert suite_module.load_config(list(config)).nodes["replay_node"]["replay_method"] == "cdp"
     # 2 workers x 8 envs x 50 cycles x 50 steps = 40k steps an epoch: 15 epochs in 0.6M
     assert suite_module.steps_per_epoch(config) == (40_000, 15)
     assert suite_module.planned_epochs(suite, config) == 15
@@ -52,8 +55,11 @@ def test_paper_suite_has_a_config_for_every_task_and_method(suite_module):
     assert len(suite.tasks) == 6
     for task, method, _ in suite_module.planned_runs(suite):
         config = suite.config(task, method)
-        assert os.path.exists(config), config
+        assert all(os.path.exists(c) for c in config), config
         assert suite_module.planned_epochs(suite, config) == 200
+        merged = suite_module.load_config(list(config))
+        assert merged.shared["env_id"] == task
+        assert merged.nodes["replay_node"]["replay_method"] == {"her": "uniform"}.get(method, method)
 
 
 def test_run_skips_finished_runs_and_resumes_stopped_ones(suite_module, monkeypatch):
@@ -69,7 +75,8 @@ def test_run_skips_finished_runs_and_resumes_stopped_ones(suite_module, monkeypa
     assert suite_module.run_suite(suite, [], None) == 0
     assert len(calls) == 1  # the finished run is not started again
     cmd = calls[0]
-    assert cmd[1].endswith("FetchPush-v4_cdp.yaml") and "--resume" in cmd
+    assert cmd[1].endswith("config/FetchPush-v4.yaml") and cmd[2].endswith("methods/cdp.yaml")
+    assert "--resume" in cmd
     assert cmd[cmd.index("--run-dir") + 1] == stopped
     assert "learner_node.n_epochs=2" in cmd and "all.seed=0" in cmd
 

@@ -1,6 +1,6 @@
 """Descriptions of config dataclass fields, read from the class's own source, so that a
 parameter's default and description exist once (the dataclass) and the ROS nodes declare
-their parameters from it (cdp_tools.nodeutil.declare_config).
+their parameters from it (cdp_bridge.nodeutil.declare_config).
 
 A field is described by the string literal right after it (an attribute docstring) or by
 an entry of an ``Attributes:`` section in the class docstring.

@@ -29,9 +29,9 @@ from cdp_core.trainer import Trainer, TrainerConfig
 from cdp_core.training import EpochRecord
 from cdp_msgs.msg import Episode, EpochStats, PolicyParams, TestResult
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
-from cdp_tools.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, admit_episode_msg,
+from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, admit_episode_msg,
                                batch_from_response, f32, fill_policy_msg, u32)
-from cdp_tools.nodeutil import (BackgroundSpin, declare_config, limit_blas_threads,
+from cdp_bridge.nodeutil import (BackgroundSpin, declare_config, limit_blas_threads,
                                 shutdown_quietly, wait_future)
 
 

@@ -21,9 +21,9 @@ from cdp_core.replay import CheckpointMismatch, ReplayConfig, ReplayMemory, Requ
 from cdp_core.rewards import GoalReward
 from cdp_msgs.msg import DensityStats, Episode, ReplayStats
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
-from cdp_tools.convert import (EPISODE_QOS, REPORT_QOS, admit_episode_msg, fill_sample_response,
+from cdp_bridge.convert import (EPISODE_QOS, REPORT_QOS, admit_episode_msg, fill_sample_response,
                                read_f32)
-from cdp_tools.nodeutil import declare_config, limit_blas_threads, shutdown_quietly
+from cdp_bridge.nodeutil import declare_config, limit_blas_threads, shutdown_quietly
 
 
 @dataclass

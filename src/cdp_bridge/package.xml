@@ -1,0 +1,19 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>cdp_bridge</name>
+  <version>0.1.0</version>
+  <description>The CDP stack's bridge between its ROS-free core and ROS: cdp_msgs messages to and from numpy, the stack's QoS profiles, node parameters declared from the core's config dataclasses, and spinning helpers.</description>
+  <maintainer email="cdp-team@example.com">CDP team</maintainer>
+  <license>MIT</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>cdp_core</exec_depend>
+  <exec_depend>cdp_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
