@@ -255,7 +255,8 @@ class CdpSampler(Sampler):
                 effective_trajectories=float(1.0 / np.square(probs).sum()), fitted=True,
                 message=(f"epoch {epoch}: fitted on {fit.fit_samples} trajectories in "
                          f"{fit.fit_time_s:.2f} s, {fit.iterations} iterations"
-                         + ("" if fit.converged else " (not converged)")))
+                         + ("" if fit.converged else " (not converged)")
+                         + "".join(f"; sklearn: {w}" for w in fit.warnings[:2])))
 
     def restore(self, arrays: dict, meta: dict, n: int) -> None:
         self.prioritizer.set_size(n)
