@@ -1,7 +1,7 @@
 # Source this file to get the stack's environment in a shell: the venv, the colcon install
 # space, and DDS kept on this machine.  `source scripts/env.sh`
 # It is the one place the ROS domain id and discovery range are set; override either by
-# exporting it before sourcing (see README "Several machines").
+# exporting it before sourcing (see README "Networking").
 _cdp_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 export CDP_ROOT="$_cdp_root"
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-42}"

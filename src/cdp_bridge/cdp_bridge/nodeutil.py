@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import threading
 
 import rclpy
@@ -77,6 +78,18 @@ class BackgroundSpin:
     def stop(self):
         self.executor.shutdown(timeout_sec=1.0)
         self.thread.join(timeout=2.0)
+
+
+def discovery_hint() -> str:
+    """Where this process looks for peers, for a log line when none has answered: the usual
+    cause is another domain id or a LOCALHOST discovery range on a multi-host run."""
+    domain = os.environ.get("ROS_DOMAIN_ID", "0")
+    scope = os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET (default)")
+    peers = os.environ.get("ROS_STATIC_PEERS", "")
+    return (f"this node is on ROS_DOMAIN_ID={domain}, ROS_AUTOMATIC_DISCOVERY_RANGE={scope}"
+            + (f", ROS_STATIC_PEERS={peers}" if peers else "")
+            + "; peers must share the domain, and nodes on other hosts need SUBNET discovery "
+            "(README, Networking)")
 
 
 def shutdown_quietly():

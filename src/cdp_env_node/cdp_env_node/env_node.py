@@ -21,7 +21,8 @@ from cdp_core.rollout import EnvNodeConfig, PolicyLag, RolloutWorker
 from cdp_msgs.msg import Episode, PolicyParams, TestResult
 from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, fill_episode_msg,
                                snapshot_from_msg)
-from cdp_bridge.nodeutil import BackgroundSpin, declare_config, limit_blas_threads, shutdown_quietly
+from cdp_bridge.nodeutil import (BackgroundSpin, declare_config, discovery_hint,
+                                 limit_blas_threads, shutdown_quietly)
 
 
 class EnvNode(Node):
@@ -95,12 +96,17 @@ class EnvNode(Node):
         return [name for name in self.config.episode_subscribers if name not in present]
 
     def wait_for_subscribers(self) -> None:
-        logged = False
+        since = time.monotonic()
+        logged = hinted = False
         while rclpy.ok() and (missing := self.missing_subscribers()):
             if not logged:
                 self.get_logger().info(
                     f"waiting for {', '.join(missing)} to subscribe to {self.episode_pub.topic_name}")
                 logged = True
+            if not hinted and time.monotonic() - since > 15:
+                self.get_logger().warn(f"still no {', '.join(missing)} after 15 s: "
+                                       + discovery_hint())
+                hinted = True
             time.sleep(0.05)
 
     def run_pending_tests(self) -> None:

@@ -31,8 +31,8 @@ from cdp_msgs.msg import Episode, EpochStats, PolicyParams, TestResult
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
 from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, admit_episode_msg,
                                batch_from_response, f32, fill_policy_msg, u32)
-from cdp_bridge.nodeutil import (BackgroundSpin, declare_config, limit_blas_threads,
-                                shutdown_quietly, wait_future)
+from cdp_bridge.nodeutil import (BackgroundSpin, declare_config, discovery_hint,
+                                 limit_blas_threads, shutdown_quietly, wait_future)
 
 
 class Stopped(Exception):
@@ -227,8 +227,12 @@ class LearnerNode(Node):
 
     def run(self) -> None:
         self.get_logger().info("waiting for the replay node's sample_batch service")
+        waited = 0
         while not self.sample_client.wait_for_service(timeout_sec=1.0):
             self.check_running()
+            waited += 1
+            if waited == 15:
+                self.get_logger().warn("no sample_batch service after 15 s: " + discovery_hint())
         self.trainer.run()
 
 

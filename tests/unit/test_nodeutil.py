@@ -1,0 +1,78 @@
+"""Node parameters come from the config dataclasses: defaults and descriptions exist once."""
+import dataclasses
+from dataclasses import dataclass, field
+
+import pytest
+import rclpy
+
+from cdp_bridge.nodeutil import declare_config, discovery_hint
+from cdp_core.configdoc import field_docs
+from cdp_core.ddpg import DDPGConfig
+from cdp_core.density import DensityConfig
+from cdp_core.replay import ReplayConfig
+from cdp_core.rollout import EnvNodeConfig
+from cdp_core.training import TrainerConfig
+
+
+@dataclass
+class Inner:
+    """Settings described in a Google-style section.
+
+    Attributes:
+        depth: How deep, in a Google-style section.
+    """
+
+    depth: int = 3
+
+
+@dataclass
+class Outer:
+    rate: float = 0.5
+    """How fast."""
+    names: list[str] = field(default_factory=lambda: ["a", "b"])
+    """Who."""
+    inner: Inner = field(default_factory=Inner)
+    """Nested settings."""
+
+
+@pytest.mark.parametrize("cls", [TrainerConfig, DDPGConfig, ReplayConfig, DensityConfig,
+                                 EnvNodeConfig])
+def test_every_config_field_is_described(cls):
+    docs = field_docs(cls)
+    assert set(docs) == {f.name for f in dataclasses.fields(cls)}
+    assert all(len(text) > 5 for text in docs.values())
+
+
+def test_a_field_without_description_is_an_error():
+    @dataclass
+    class Bare:
+        x: int = 1
+
+    with pytest.raises(TypeError, match="Bare fields without a description: x"):
+        field_docs(Bare)
+
+
+def test_declare_config_uses_defaults_descriptions_and_overrides(ros_domain):
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain,
+               args=["--ros-args", "-p", "rate:=2.0", "-p", "inner.depth:=7"])
+    node = rclpy.create_node("declare_test", context=context)
+    try:
+        config = declare_config(node, Outer)
+        assert config == Outer(rate=2.0, names=["a", "b"], inner=Inner(depth=7))
+        described = {name: node.describe_parameter(name).description
+                     for name in ("rate", "names", "inner.depth")}
+        assert described == {"rate": "How fast.", "names": "Who.",
+                             "inner.depth": "How deep, in a Google-style section."}
+        assert node.describe_parameter("rate").read_only
+    finally:
+        node.destroy_node()
+        context.try_shutdown()
+
+
+def test_discovery_hint_names_the_domain_and_range(monkeypatch):
+    monkeypatch.setenv("ROS_DOMAIN_ID", "17")
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    hint = discovery_hint()
+    assert "ROS_DOMAIN_ID=17" in hint and "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST" in hint
+    assert "Networking" in hint
