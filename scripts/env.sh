@@ -29,4 +29,8 @@ if [[ -d "$_cdp_root/.venv/lib/osmesa" ]]; then
 fi
 # Core (ROS-free) modules importable from the source tree as well as from install/.
 export PYTHONUNBUFFERED=1
-unset _cdp_root _cdp_install
+# Readable times in every node's log lines (rclpy's default prints raw epoch seconds), so that
+# what happened when lines up across nodes.
+_cdp_log_format='[{severity}] [{date_time_with_ms}] [{name}]: {message}'
+export RCUTILS_CONSOLE_OUTPUT_FORMAT="${RCUTILS_CONSOLE_OUTPUT_FORMAT:-$_cdp_log_format}"
+unset _cdp_root _cdp_install _cdp_log_format

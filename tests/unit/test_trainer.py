@@ -73,3 +73,20 @@ def test_trainer_runs_each_methods_feedback(tmp_path, method):
     else:
         assert all(r["mean_importance_weight"] < 0.99 for r in rows)
         assert stack.memory.sampler.per.max_priority != 1.0  # the |TD| feedback arrived
+
+
+def test_a_failed_checkpoint_write_is_logged_and_training_goes_on(tmp_path, caplog):
+    (tmp_path / "checkpoints").write_text("a file where the folder should be")
+    trainer, stack = make(tmp_path, n_epochs=2, n_cycles=2, n_batches=5)
+    try:
+        with caplog.at_level(logging.ERROR, logger="test_trainer"):
+            trainer.run()
+    finally:
+        trainer.close()
+        stack.close()
+    assert [r["epoch"] for r in read_csv(tmp_path / "progress.csv")] == [0, 1]
+    failures = [r.getMessage() for r in caplog.records if "could not write" in r.getMessage()]
+    assert len(failures) == 2 and "next epoch tries again" in failures[0]
+    (tmp_path / "checkpoints").unlink()  # the disk recovers: the next save succeeds
+    trainer.save_checkpoint(2, 0.5)
+    assert (tmp_path / "checkpoints" / "latest.pt").exists()

@@ -215,15 +215,23 @@ class Trainer:
     # ---- checkpoints -----------------------------------------------------------------
 
     def save_checkpoint(self, epoch: int, success: float) -> None:
+        """latest.pt every epoch, best.pt when test success improved. A failed write (full
+        disk, unwritable folder) is logged and training goes on: the next epoch tries
+        again, and the previous file, written atomically, stays intact."""
         improved = not math.isnan(success) and success > self.best_success
         if improved:
             self.best_success = success
         state = checkpoint_state(self.agent.state_dict(), env_id=self.config.env_id,
                                  epoch=epoch, version=self.version,
                                  best_success=self.best_success, totals=self.totals)
-        save_checkpoint_file(state, os.path.join(self.checkpoint_dir, "latest.pt"))
-        if improved:
-            save_checkpoint_file(state, os.path.join(self.checkpoint_dir, "best.pt"))
+        names = ["latest.pt"] + (["best.pt"] if improved else [])
+        try:
+            for name in names:
+                save_checkpoint_file(state, os.path.join(self.checkpoint_dir, name))
+        except OSError as err:
+            self.log.error(f"epoch {epoch}: could not write the checkpoint to "
+                           f"{self.checkpoint_dir}: {err}; training goes on, next epoch "
+                           "tries again")
 
     def load_checkpoint(self, path: str) -> None:
         if not os.path.exists(path):
