@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
-# Train: start the replay node, the learner and K env nodes for a config, and stop every one of
-# them on Ctrl-C, when any node dies, or when training ends.
+# Train: start the replay node, the learner and K env nodes for a config; restart a node that
+# dies (bounded: --max-restarts, default 3 per node in 10 minutes); stop every one of them on
+# Ctrl-C, when a node keeps failing, or when training ends.
 #
 #   scripts/run.sh [CONFIG [CONFIG ...]] [--workers K] [--run-dir DIR] [--resume]
-#                  [--set NODE.PARAM=VALUE ...]
+#                  [--set NODE.PARAM=VALUE ...] [--max-restarts N]
 #
 # CONFIGs are layered, the later wins: a task's base file and a method's on top, e.g.
 #   scripts/run.sh config/FetchPush-v4.yaml config/methods/cdp.yaml
@@ -13,6 +14,7 @@
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 CONFIGS=()
+SUPERVISE=()
 RUN_DIR=""
 EXTRA=()
 RESUME=0
@@ -21,8 +23,9 @@ while [[ $# -gt 0 ]]; do
     --workers) EXTRA+=(--workers "$2"); shift 2 ;;
     --run-dir) RUN_DIR="$2"; shift 2 ;;
     --set) EXTRA+=(--set "$2"); shift 2 ;;
+    --max-restarts) SUPERVISE+=(--max-restarts "$2"); shift 2 ;;
     --resume) RESUME=1; shift ;;
-    -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
     -*) echo "unknown option $1" >&2; exit 2 ;;
     *) CONFIGS+=("$1"); shift ;;
   esac
@@ -50,61 +53,22 @@ NODES_TEXT="$(python -m cdp_tools.run_params "${CONFIGS[@]}" "$RUN_DIR" "${EXTRA
 mapfile -t NODES <<< "$NODES_TEXT"
 export ROS_LOG_DIR="$RUN_DIR/logs/ros"
 
-declare -A PIDS=()
-stop_all() {
-  local pid
-  for pid in "${PIDS[@]}"; do kill -INT "$pid" 2>/dev/null || true; done
-  for _ in $(seq 50); do
-    local alive=0
-    for pid in "${PIDS[@]}"; do kill -0 "$pid" 2>/dev/null && alive=1; done
-    [[ $alive == 0 ]] && return 0
-    sleep 0.1
-  done
-  for pid in "${PIDS[@]}"; do kill -KILL "$pid" 2>/dev/null || true; done
-}
-trap 'echo "[run] interrupted; stopping all nodes" >&2; stop_all; [[ -n "${TAIL:-}" ]] && kill "$TAIL" 2>/dev/null; exit 130' INT TERM
-
-start_node() {  # node name
-  local node="$1" pkg exe
-  case "$node" in
-    replay_node) pkg=cdp_replay_node; exe=replay_node ;;
-    learner_node) pkg=cdp_learner_node; exe=learner_node ;;
-    env_node_*) pkg=cdp_env_node; exe=env_node ;;
-  esac
-  ros2 run "$pkg" "$exe" --ros-args -r "__node:=$node" \
-    --params-file "$RUN_DIR/params/$node.yaml" > "$RUN_DIR/logs/$node.log" 2>&1 &
-  PIDS[$node]=$!
-  echo "$node $!" >> "$RUN_DIR/pids"
-}
-
 echo "[run] config ${CONFIGS[*]}"
 echo "[run] results in $RUN_DIR (progress.csv, checkpoints/, logs/)"
 echo "[run] ROS_DOMAIN_ID=$ROS_DOMAIN_ID, discovery $ROS_AUTOMATIC_DISCOVERY_RANGE"
-: > "$RUN_DIR/pids"
-for node in "${NODES[@]}"; do start_node "$node"; done
-echo "[run] started ${NODES[*]}; following logs/learner_node.log"
-tail -n +1 -F "$RUN_DIR/logs/learner_node.log" 2>/dev/null | grep --line-buffered -E "epoch|finished|failed|waiting|resumed|Error" &
+# Console: the learner's progress lines (every node's full output is in logs/).
+touch "$RUN_DIR/logs/learner_node.log"
+tail -n 0 -F "$RUN_DIR/logs/learner_node.log" 2>/dev/null \
+  | grep --line-buffered -E "epoch|finished|failed|waiting|resumed|Error" &
 TAIL=$!
-
+# The supervisor starts every node and restarts one that dies (cdp_tools/supervise.py).
+python -m cdp_tools.supervise "$RUN_DIR" "${NODES[@]}" "${SUPERVISE[@]}" &
+SUPERVISOR=$!
+trap 'kill -TERM "$SUPERVISOR" 2>/dev/null' INT TERM
 status=0
-while true; do
-  for node in "${!PIDS[@]}"; do
-    pid="${PIDS[$node]}"
-    if ! kill -0 "$pid" 2>/dev/null; then
-      wait "$pid" && code=0 || code=$?
-      unset "PIDS[$node]"
-      if [[ $node == learner_node && $code == 0 ]]; then
-        echo "[run] training finished"
-      else
-        echo "[run] $node exited with code $code; see $RUN_DIR/logs/$node.log" >&2
-        tail -n 15 "$RUN_DIR/logs/$node.log" >&2 || true
-        status=1
-      fi
-      stop_all
-      kill "$TAIL" 2>/dev/null || true
-      echo "[run] results in $RUN_DIR"
-      exit $status
-    fi
-  done
-  sleep 0.5
+while kill -0 "$SUPERVISOR" 2>/dev/null; do
+  wait "$SUPERVISOR" && status=0 || status=$?
 done
+kill "$TAIL" 2>/dev/null || true
+echo "[run] results in $RUN_DIR"
+exit "$status"

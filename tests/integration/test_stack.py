@@ -200,18 +200,49 @@ def test_ctrl_c_stops_every_node(processes, tmp_path):
         assert "Traceback" not in (run_dir / "logs" / f"{name}.log").read_text(), name
 
 
-def test_run_script_stops_every_node_when_one_dies(processes, tmp_path):
-    run_dir = tmp_path / "dies"
+def test_a_killed_node_of_each_kind_is_restarted_and_the_run_finishes(processes, tmp_path):
+    run_dir = tmp_path / "faults"
+    out = tmp_path / "run.out"
     proc = processes.popen([RUN, REACH, "--run-dir", str(run_dir),
-                            "--set", "learner_node.n_epochs=1000"],
-                           stdout=open(tmp_path / "run.out", "w"), stderr=-2)
+                            "--set", "learner_node.n_epochs=4"],
+                           stdout=open(out, "w"), stderr=-2)
     csv_path = run_dir / "progress.csv"
-    wait_until(lambda: csv_path.exists() and len(read_csv(csv_path)) >= 1, 240,
-               what="a first epoch")
-    pids = pids_of(run_dir)
-    os.kill(pids["env_node_0"], signal.SIGKILL)
-    assert proc.wait(timeout=60) != 0
-    assert "env_node_0 exited" in (tmp_path / "run.out").read_text()
+
+    def epochs():
+        return len(read_csv(csv_path)) if csv_path.exists() else 0
+
+    for node, after_epochs in (("env_node_0", 1), ("learner_node", 2), ("replay_node", 3)):
+        wait_until(lambda: epochs() >= after_epochs, 300, what=f"{after_epochs} epochs")
+        victim = pids_of(run_dir)[node]
+        os.kill(victim, signal.SIGKILL)
+        wait_until(lambda: pids_of(run_dir)[node] != victim, 60, what=f"{node} restarted")
+        log = (run_dir / "logs" / f"{node}.log").read_text()
+        assert f"restart 1 of {node}" in log
+    assert proc.wait(timeout=600) == 0, out.read_text()[-3000:]
+    text = out.read_text()
+    for node in ("env_node_0", "learner_node", "replay_node"):
+        assert f"{node} exited with code -9; restarting it" in text
+    assert "training finished" in text
+    learner_log = (run_dir / "logs" / "learner_node.log").read_text()
+    assert "resumed from" in learner_log  # the restarted learner took up its checkpoint
+    assert re.search(r"resume: \d+ episodes from", (run_dir / "logs" / "replay_node.log").read_text())
+    env_log = (run_dir / "logs" / "env_node_0.log").read_text()
+    assert "seed:=" in env_log.split("restart 1 of env_node_0")[1].splitlines()[0]
+    rows = read_csv(csv_path)
+    assert [r["epoch"] for r in rows] == [0, 1, 2, 3]
+    assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]
+    assert all(abs(n - CYCLES * 2) <= 2 for n in episodes_per_epoch(rows)), rows
+    assert_all_stopped(run_dir, ["replay_node", "learner_node", "env_node_0"])
+
+
+def test_a_node_that_keeps_failing_ends_the_run_with_the_reason(processes, tmp_path):
+    run_dir = tmp_path / "failing"
+    result = run_script(processes, run_dir, "--set", "env_node.env_id=FetchNope-v4",
+                        "--max-restarts", "1", timeout=300)
+    assert result.returncode == 1
+    assert "env_node_0 exited with code 1; restarting it in 1 s" in result.stderr
+    assert "env_node_0 exited with code 1 and has failed 2 times" in result.stderr
+    assert "unsupported env id 'FetchNope-v4'" in result.stderr  # the log's tail is shown
     assert_all_stopped(run_dir, ["replay_node", "learner_node", "env_node_0"])
 
 

@@ -112,3 +112,15 @@ def test_policy_lag_restarts_when_the_learner_restarts():
 
 def test_policy_lag_off():
     assert run_lag(PolicyLag(-1), []) == 1000
+
+
+def test_policy_lag_restarts_with_a_new_learner_incarnation_at_the_same_version():
+    # The learner died after its checkpoint at version 20 and before publishing 21: its
+    # restart publishes 20 again, and only its incarnation tells (else both sides wait).
+    lag = PolicyLag(1)
+    for v in range(21):
+        lag.on_policy(v, incarnation=1)
+        run_lag(lag, [])
+    assert not lag.may_collect()
+    assert lag.on_policy(20, incarnation=2)
+    assert run_lag(lag, []) == 2

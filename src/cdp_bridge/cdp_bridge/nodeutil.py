@@ -92,6 +92,14 @@ def discovery_hint() -> str:
             "(README, Networking)")
 
 
+def ignore_further_interrupts() -> None:
+    """Call when a node starts shutting down: a second SIGINT (Ctrl-C of the run's group and
+    the run script's own stop both send one) must not cut the clean-up short."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def shutdown_quietly():
     try:
         if rclpy.ok():

@@ -46,28 +46,30 @@ class PolicyLag:
     """How far an env node may run ahead of the learner: at most max_lag batches.
 
     Policy versions count the learner's training cycles. Batches and versions are both
-    counted from the first policy this node sees of the learner it follows, so that a
-    learner restored from a checkpoint (which starts at the checkpoint's version) and a
-    restarted env node (which starts at batch 0) keep the configured lead; a version going
-    back means a new learner, and counting starts again. Batch b may start once
-    version - first_version >= b - max_lag; before any policy, max_lag + 1 batches may
-    (random actions). max_lag < 0: no limit.
+    counted from the first policy this node sees of the learner incarnation it follows, so
+    that a learner restored from a checkpoint (which starts at the checkpoint's version) and a
+    restarted env node (which starts at batch 0) keep the configured lead. A new learner
+    incarnation (or, for policies that carry none, a version going back) starts the count
+    again. Batch b may start once version - first_version >= b - max_lag; before any policy,
+    max_lag + 1 batches may (random actions). max_lag < 0: no limit.
     """
 
     def __init__(self, max_lag: int):
         self.max_lag = max_lag
         self.version = -1
+        self.incarnation: int | None = None
         self.first_version: int | None = None
         self.batches = 0
 
-    def on_policy(self, version: int) -> bool:
+    def on_policy(self, version: int, incarnation: int = 0) -> bool:
         """Take a new policy version; True if it reveals a restarted learner."""
-        restarted = self.first_version is not None and version < self.version
+        restarted = self.first_version is not None and (
+            incarnation != self.incarnation or version < self.version)
         if self.first_version is None or restarted:
             self.first_version = version
             if restarted:
                 self.batches = 0
-        self.version = version
+        self.version, self.incarnation = version, incarnation
         return restarted
 
     def may_collect(self) -> bool:

@@ -22,7 +22,8 @@ from cdp_msgs.msg import Episode, PolicyParams, TestResult
 from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, fill_episode_msg,
                                snapshot_from_msg)
 from cdp_bridge.nodeutil import (BackgroundSpin, declare_config, discovery_hint,
-                                 limit_blas_threads, shutdown_quietly)
+                                 ignore_further_interrupts, limit_blas_threads,
+                                 shutdown_quietly)
 
 
 class EnvNode(Node):
@@ -58,10 +59,10 @@ class EnvNode(Node):
             self.get_logger().error(f"rejected PolicyParams version {msg.version}: {err}")
             return
         with self.lock:
-            if self.lag.on_policy(msg.version):
+            if self.lag.on_policy(msg.version, msg.incarnation):
                 self.get_logger().warn(
-                    f"policy version went back from {self.version} to {msg.version}: "
-                    "learner restarted; restarting the lag count")
+                    f"a restarted learner (policy version {self.version} -> {msg.version}): "
+                    "counting the lead from its first policy")
             self.actor, self.version = actor, msg.version
             if msg.test_epoch >= 0:
                 self.pending_tests.append((msg.test_epoch, actor, msg.version))
@@ -144,6 +145,7 @@ def main(args=None):
         if rclpy.ok():  # a real failure; errors from a publish racing shutdown are not
             raise
     finally:
+        ignore_further_interrupts()
         if spin is not None:
             spin.stop()
         if node is not None:

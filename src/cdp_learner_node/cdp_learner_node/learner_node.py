@@ -32,7 +32,8 @@ from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
 from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, admit_episode_msg,
                                batch_from_response, f32, fill_policy_msg, u32)
 from cdp_bridge.nodeutil import (BackgroundSpin, declare_config, discovery_hint,
-                                 limit_blas_threads, shutdown_quietly, wait_future)
+                                 ignore_further_interrupts, limit_blas_threads,
+                                 shutdown_quietly, wait_future)
 
 
 class Stopped(Exception):
@@ -46,8 +47,9 @@ class LearnerNodeConfig:
 
     test_timeout_s: float = 120.0
     """Longest wait for test results at an epoch end."""
-    service_timeout_s: float = 60.0
-    """Longest wait for a replay service answer."""
+    service_timeout_s: float = 15.0
+    """Longest wait for a SampleBatch answer (normally milliseconds) before asking again: a
+    replay node that died and restarted answers only new requests."""
 
 
 class LearnerNode(Node):
@@ -72,6 +74,7 @@ class LearnerNode(Node):
         self.pending_refit = None
         self.refit_time_s = 0.0
         self.episodes_stored = 0
+        self.incarnation = time.time_ns()  # tells env nodes when this learner restarted
 
         self.trainer = Trainer(config, ddpg, self.spec, reward_fn, self, self, self,
                                self.get_logger())
@@ -137,8 +140,15 @@ class LearnerNode(Node):
             self.pending_batch = self.request_batch(batch_size)
             timeout = self.node_config.service_timeout_s
             if not wait_future(future, timeout):
+                # A replay node that died takes its pending answers along; its restart
+                # answers new requests. The refit asked of the dead one will never come.
                 self.check_running()
-                raise RuntimeError(f"no SampleBatch answer within {timeout} s")
+                self.get_logger().warn(f"no SampleBatch answer within {timeout} s; asking "
+                                       "again once the replay node serves (restarting?)")
+                self.pending_batch = self.pending_refit = None
+                while not self.sample_client.wait_for_service(timeout_sec=1.0):
+                    self.check_running()
+                continue
             response = future.result()
             try:
                 if not response.success:
@@ -176,7 +186,9 @@ class LearnerNode(Node):
                                    "skipping this one")
             return
         if not self.refit_client.wait_for_service(timeout_sec=self.node_config.service_timeout_s):
-            raise RuntimeError("refit_density service not available")
+            self.get_logger().warn(f"epoch {epoch}: no refit_density service (replay node "
+                                   "restarting?); skipping this refit")
+            return
         self.pending_refit = self.refit_client.call_async(RefitDensity.Request(epoch=epoch))
 
     def collect_refit(self) -> None:
@@ -202,7 +214,8 @@ class LearnerNode(Node):
     # ---- Outlet -------------------------------------------------------------------------
 
     def publish_policy(self, snapshot: PolicySnapshot, test_epoch: int) -> None:
-        self.policy_pub.publish(fill_policy_msg(PolicyParams(), snapshot, test_epoch))
+        self.policy_pub.publish(fill_policy_msg(PolicyParams(), snapshot, test_epoch,
+                                                self.incarnation))
 
     def test_success(self, epoch: int, episodes: int) -> tuple[float, int]:
         deadline = time.monotonic() + self.node_config.test_timeout_s
@@ -254,6 +267,7 @@ def main(args=None):
         code = 1
         raise
     finally:
+        ignore_further_interrupts()
         if spin is not None:
             spin.stop()
         if node is not None:

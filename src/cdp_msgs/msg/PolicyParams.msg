@@ -4,6 +4,9 @@
 
 # Monotonic policy version: the number of training cycles the learner has completed (0 = initial weights).
 int64 version
+# Start time of the learner process (ns since the epoch). A restarted learner, which starts
+# again from its checkpoint's version, has a new one: env nodes then count their lead anew.
+uint64 incarnation
 # Gymnasium id of the task the policy was trained on.
 string env_id
 # When >= 0, env nodes run their deterministic test rollouts with this policy and report a

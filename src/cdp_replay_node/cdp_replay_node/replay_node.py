@@ -23,7 +23,8 @@ from cdp_msgs.msg import DensityStats, Episode, ReplayStats
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
 from cdp_bridge.convert import (EPISODE_QOS, REPORT_QOS, admit_episode_msg, fill_sample_response,
                                read_f32)
-from cdp_bridge.nodeutil import declare_config, limit_blas_threads, shutdown_quietly
+from cdp_bridge.nodeutil import (declare_config, ignore_further_interrupts, limit_blas_threads,
+                                 shutdown_quietly)
 
 
 @dataclass
@@ -215,6 +216,7 @@ def main(args=None):
         if rclpy.ok():  # not the context invalidated by a signal's shutdown mid-wait
             raise
     finally:
+        ignore_further_interrupts()
         if node is not None:
             node.destroy_node()
         shutdown_quietly()
