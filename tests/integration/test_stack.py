@@ -200,7 +200,11 @@ def test_ctrl_c_stops_every_node(processes, tmp_path):
         assert "Traceback" not in (run_dir / "logs" / f"{name}.log").read_text(), name
 
 
-def test_a_killed_node_of_each_kind_is_restarted_and_the_run_finishes(processes, tmp_path):
+def test_a_killed_node_of_each_kind_is_restarted_and_the_run_finishes(processes, ros_client,
+                                                                      tmp_path):
+    from cdp_msgs.msg import ReplayStats
+
+    stats = ros_client.subscribe(ReplayStats, "replay_stats")
     run_dir = tmp_path / "faults"
     out = tmp_path / "run.out"
     proc = processes.popen([RUN, REACH, "--run-dir", str(run_dir),
@@ -214,10 +218,18 @@ def test_a_killed_node_of_each_kind_is_restarted_and_the_run_finishes(processes,
     for node, after_epochs in (("env_node_0", 1), ("learner_node", 2), ("replay_node", 3)):
         wait_until(lambda: epochs() >= after_epochs, 300, what=f"{after_epochs} epochs")
         victim = pids_of(run_dir)[node]
+        if node == "replay_node":
+            wait_until(lambda: stats, 30, what="ReplayStats")
+            stored_before, seen = stats[-1].stored_episodes, len(stats)
         os.kill(victim, signal.SIGKILL)
         wait_until(lambda: pids_of(run_dir)[node] != victim, 60, what=f"{node} restarted")
         log = (run_dir / "logs" / f"{node}.log").read_text()
         assert f"restart 1 of {node}" in log
+    # Nothing the replay node had accepted was lost: its epoch snapshot plus its episode log.
+    wait_until(lambda: len(stats) > seen, 60, what="ReplayStats of the restarted replay node")
+    assert stats[seen].stored_episodes >= stored_before > 0
+    replay_log = (run_dir / "logs" / "replay_node.log").read_text()
+    assert re.search(r"resume: \d+ episodes from the episode log", replay_log)
     assert proc.wait(timeout=600) == 0, out.read_text()[-3000:]
     text = out.read_text()
     for node in ("env_node_0", "learner_node", "replay_node"):

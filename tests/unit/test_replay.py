@@ -268,3 +268,52 @@ def test_per_clips_an_absurd_td_so_it_cannot_pin_the_maximum_priority():
     slot = memory.add_episode(trajectory(np.random.default_rng(1), False))
     index = slot * SPEC.horizon + np.arange(SPEC.horizon)
     assert np.all(memory.sampler.per.tree.get(index) <= bound * (1 + 1e-9))
+
+
+def test_episode_log_recovers_every_episode_stored_after_the_snapshot(tmp_path):
+    from cdp_core.episode_log import EpisodeLog
+
+    path = str(tmp_path / "replay.npz")
+    memory = ReplayMemory(SPEC, reward_fn, ReplayConfig(capacity_transitions=30 * 10))
+    memory.attach_log(EpisodeLog(path + ".episodes", SPEC))
+    rng = np.random.default_rng(4)
+    for _ in range(12):
+        memory.add_episode(trajectory(rng, False))
+    memory.save(path, epoch=0)
+    assert len(memory.log.segment_numbers()) == 1  # the snapshot holds what came before
+    for _ in range(25):  # the ring wraps after the snapshot
+        memory.add_episode(trajectory(rng, True))
+    # A torn record: the process died mid-write.
+    with open(memory.log.segment_path(memory.log.segment), "ab") as f:
+        f.write(b"\x01" * 100)
+    # kill -9 here: a new memory from the snapshot and the log holds everything.
+    restarted = ReplayMemory(SPEC, reward_fn, memory.config)
+    restarted.attach_log(EpisodeLog(path + ".episodes", SPEC))
+    meta, logged = restarted.recover(path)
+    assert meta["stored_total"] == 12 and logged == 25
+    assert restarted.buffer.stored_total == memory.buffer.stored_total == 37
+    for key in ("o", "ag", "g", "u", "success"):
+        np.testing.assert_array_equal(getattr(restarted.buffer, key), getattr(memory.buffer, key))
+    # Crash again before the next snapshot: the re-logged records are not doubled.
+    again = ReplayMemory(SPEC, reward_fn, memory.config)
+    again.attach_log(EpisodeLog(path + ".episodes", SPEC))
+    assert again.recover(path)[1] == 25 and again.buffer.stored_total == 37
+    again.save(path, epoch=1)
+    assert again.log.segment_numbers() == [again.log.segment]  # older segments dropped
+    fresh = EpisodeLog(path + ".episodes", SPEC, fresh=True)
+    assert fresh.records() == []
+
+
+def test_recover_without_a_snapshot_replays_the_whole_log(tmp_path):
+    from cdp_core.episode_log import EpisodeLog
+
+    path = str(tmp_path / "replay.npz")
+    memory = ReplayMemory(SPEC, reward_fn, ReplayConfig())
+    memory.attach_log(EpisodeLog(path + ".episodes", SPEC))
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        memory.add_episode(trajectory(rng, False))
+    restarted = ReplayMemory(SPEC, reward_fn, ReplayConfig())
+    restarted.attach_log(EpisodeLog(path + ".episodes", SPEC))
+    assert restarted.recover(path) == (None, 3)
+    np.testing.assert_array_equal(restarted.buffer.o[:3], memory.buffer.o[:3])

@@ -19,6 +19,7 @@ import numpy as np
 from .buffer import EpisodeBuffer
 from .density import DensityConfig, TrajectoryDensityModel, complementary_density, log_sum_density
 from .episode import EpisodeArrays
+from .episode_log import EpisodeLog
 from .her import RewardFn, future_probability, sample_transitions, sample_uniform
 from .priorities import RankPrioritizer
 from .spec import EpisodeSpec
@@ -354,12 +355,32 @@ class ReplayMemory:
         self.lock = threading.Lock()
         self.batches_served = 0
         self.sampler = SAMPLERS[self.method](self)
+        self.log: EpisodeLog | None = None
+
+    def attach_log(self, log: EpisodeLog) -> None:
+        """Log every episode stored from now on (see cdp_core.episode_log)."""
+        self.log = log
 
     def add_episode(self, episode: EpisodeArrays) -> int:
         with self.lock:
+            index = self.buffer.stored_total
             slot = self.buffer.store(episode)
             self.sampler.stored(slot)
+            if self.log is not None:
+                self.log.append(index, episode)
             return slot
+
+    def recover(self, snapshot_path: str) -> tuple[dict | None, int]:
+        """Restart after a crash or a stop: the snapshot, if there is one (`load`), then the
+        episode log's records stored after it. Returns (the snapshot's metadata or None,
+        the number of episodes taken from the log)."""
+        meta = self.load(snapshot_path) if os.path.exists(snapshot_path) else None
+        replayed = 0
+        if self.log is not None:
+            for _, episode in self.log.records(after=self.buffer.stored_total):
+                self.add_episode(episode)
+                replayed += 1
+        return meta, replayed
 
     def probabilities(self) -> np.ndarray:
         """CDP: (capacity,) replay probability of each slot, as the next draw will use it."""
@@ -417,12 +438,17 @@ class ReplayMemory:
             meta = {**self._checkpoint_meta(), "epoch": int(epoch), "size": n,
                     "stored_total": b.stored_total, "batches_served": self.batches_served,
                     "rng": self.rng.bit_generator.state, **sampler_meta}
+            # Episodes stored from here on go to a new log segment; the older ones are in
+            # this snapshot once it is written.
+            covered = self.log.rotate() if self.log is not None else None
         directory = os.path.dirname(os.path.abspath(path))
         os.makedirs(directory, exist_ok=True)
         tmp = os.path.join(directory, f".{os.path.basename(path)}.tmp")
         with open(tmp, "wb") as f:
             np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
         os.replace(tmp, path)
+        if covered is not None:
+            self.log.drop_through(covered)
         return n
 
     def load(self, path: str) -> dict:

@@ -5,7 +5,6 @@ ReplayStats, answered with success=false, and never touches the buffer.
 """
 from __future__ import annotations
 
-import os
 import threading
 from dataclasses import dataclass
 
@@ -17,6 +16,7 @@ from rclpy.node import Node
 
 from cdp_core.envs import make_env, spec_of
 from cdp_core.episode import EpisodeAdmission, EpisodeRejected
+from cdp_core.episode_log import EpisodeLog
 from cdp_core.replay import CheckpointMismatch, ReplayConfig, ReplayMemory, RequestRefused
 from cdp_core.rewards import GoalReward
 from cdp_msgs.msg import DensityStats, Episode, ReplayStats
@@ -55,6 +55,10 @@ class ReplayNode(Node):
         self.spec = spec_of(env, env_id)
         self.memory = ReplayMemory(self.spec, GoalReward.from_env(env), config)
         env.close()
+        if self.checkpoint_path:
+            # A fresh run replays nothing of an earlier one.
+            self.memory.attach_log(EpisodeLog(self.checkpoint_path + ".episodes", self.spec,
+                                              fresh=not node_config.resume))
         if node_config.resume:
             self.restore()
         self.accepted = 0
@@ -81,19 +85,24 @@ class ReplayNode(Node):
             f"strategy {config.replay_strategy}, replay_k {config.replay_k}")
 
     def restore(self) -> None:
-        """Resume: load the last saved buffer; CDP refits on it in the background (sampling
-        is uniform for those seconds) since the fitted model is not saved."""
+        """Resume (a resumed run, or a restart after a crash): the last epoch snapshot and
+        the episode log's episodes stored after it, i.e. every episode accepted before.
+        CDP refits on the restored buffer in the background (sampling is uniform for those
+        seconds) since the fitted model is not saved."""
         path = self.checkpoint_path
-        if not path or not os.path.exists(path):
-            self.get_logger().warn(f"resume: no replay checkpoint at {path!r}; "
-                                   "starting with an empty buffer")
+        if not path:
+            self.get_logger().warn("resume: no checkpoint_path; starting with an empty buffer")
             return
-        meta = self.memory.load(path)  # a mismatch (CheckpointMismatch) stops the node
-        self.get_logger().info(f"resume: {meta['size']} episodes from {path} "
-                               f"(saved at epoch {meta['epoch']})")
-        if self.memory.sampler.fits_model:
-            threading.Thread(target=self.refit_restored, args=(int(meta["epoch"]),),
-                             daemon=True).start()
+        meta, logged = self.memory.recover(path)  # a mismatch (CheckpointMismatch) stops it
+        if meta is not None:
+            self.get_logger().info(f"resume: {meta['size']} episodes from {path} "
+                                   f"(saved at epoch {meta['epoch']})")
+        self.get_logger().info(f"resume: {logged} episodes from the episode log stored after "
+                               f"{'it' if meta is not None else 'the start'}; "
+                               f"{self.memory.buffer.size} in the buffer")
+        if self.memory.sampler.fits_model and self.memory.buffer.size:
+            epoch = int(meta["epoch"]) if meta is not None else 0
+            threading.Thread(target=self.refit_restored, args=(epoch,), daemon=True).start()
 
     def refit_restored(self, epoch: int) -> None:
         try:
