@@ -200,6 +200,20 @@ def test_ctrl_c_stops_every_node(processes, tmp_path):
         assert "Traceback" not in (run_dir / "logs" / f"{name}.log").read_text(), name
 
 
+def test_sigterm_to_the_run_script_alone_stops_every_node(processes, tmp_path):
+    run_dir = tmp_path / "sigterm"
+    proc = processes.popen([RUN, REACH, "--run-dir", str(run_dir),
+                            "--set", "learner_node.n_epochs=1000"],
+                           stdout=open(tmp_path / "run.out", "w"), stderr=-2)
+    learner_log = run_dir / "logs" / "learner_node.log"
+    wait_until(lambda: learner_log.exists() and "cycle 2/10" in learner_log.read_text(), 240,
+               what="training under way")
+    proc.terminate()  # e.g. a job scheduler: only the script gets the signal
+    assert proc.wait(timeout=60) == 130
+    assert "interrupted; stopping all nodes" in (tmp_path / "run.out").read_text()
+    assert_all_stopped(run_dir, ["replay_node", "learner_node", "env_node_0"])
+
+
 def test_a_killed_node_of_each_kind_is_restarted_and_the_run_finishes(processes, ros_client,
                                                                       tmp_path):
     from cdp_msgs.msg import ReplayStats

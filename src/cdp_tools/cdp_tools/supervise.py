@@ -167,8 +167,14 @@ def main(argv=None) -> int:
     supervisor = Supervisor(os.path.abspath(args.run_dir), args.nodes, args.max_restarts,
                             args.window_s)
 
+    signals = []
+
     def interrupted(signum, _frame):
-        raise KeyboardInterrupt
+        # Ctrl-C reaches this process twice (the group's SIGINT and run.sh's SIGTERM): only
+        # the first one interrupts, so that the stop of every node is never cut short.
+        signals.append(signum)
+        if len(signals) == 1:
+            raise KeyboardInterrupt
 
     # Set explicitly: run.sh starts this in the background, where SIGINT comes ignored.
     signal.signal(signal.SIGINT, interrupted)
@@ -176,8 +182,6 @@ def main(argv=None) -> int:
     try:
         return supervisor.run()
     except KeyboardInterrupt:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut the stop
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         say("interrupted; stopping all nodes", err=True)
         supervisor.stop_all()
         return 130
