@@ -214,3 +214,14 @@ def test_resume_with_another_tasks_buffer_is_refused_with_its_reason(processes, 
     text = log.read_text()
     assert "does not fit this replay node" in text
     assert "env_id is 'FetchPush-v4', here 'FetchReach-v4'" in text and "obs_dim is 25" in text
+
+
+def test_a_node_started_with_another_nodes_params_file_refuses_to_start(processes, tmp_path):
+    other = tmp_path / "learner_node.yaml"
+    other.write_text("learner_node:\n  ros__parameters:\n    env_id: FetchPush-v4\n")
+    log = tmp_path / "replay.log"
+    proc = processes.popen(["ros2", "run", "cdp_replay_node", "replay_node", "--ros-args",
+                            "--params-file", str(other)], stdout=open(log, "w"), stderr=-2,
+                           cwd=ROOT)
+    assert proc.wait(timeout=120) != 0
+    assert "has a section for /replay_node" in log.read_text()

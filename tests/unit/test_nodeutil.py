@@ -76,3 +76,18 @@ def test_discovery_hint_names_the_domain_and_range(monkeypatch):
     hint = discovery_hint()
     assert "ROS_DOMAIN_ID=17" in hint and "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST" in hint
     assert "Networking" in hint
+
+
+def test_a_params_file_without_a_section_for_the_node_is_found(tmp_path):
+    from cdp_bridge.nodeutil import params_file_problem
+
+    own = tmp_path / "env_node_0.yaml"
+    own.write_text("env_node_0:\n  ros__parameters:\n    n_envs: 8\n")
+    shared = tmp_path / "shared.yaml"
+    shared.write_text("/**:\n  ros__parameters:\n    seed: 1\n")
+    args = ["x", "--ros-args", "-r", "__node:=env_node_5", "--params-file", str(own)]
+    problem = params_file_problem("/env_node_5", args)
+    assert "has a section for /env_node_5" in problem and "['env_node_0']" in problem
+    assert params_file_problem("/env_node_0", args) == ""
+    assert params_file_problem("/env_node_5", args + ["--params-file", str(shared)]) == ""
+    assert params_file_problem("/env_node_5", ["x", "--ros-args", "-p", "seed:=3"]) == ""

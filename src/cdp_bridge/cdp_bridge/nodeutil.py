@@ -26,6 +26,36 @@ def declare(node, name: str, default, description: str, read_only: bool = True):
     return node.get_parameter(name).value
 
 
+def params_file_problem(node_name: str, argv: list[str]) -> str:
+    """Why the --params-file arguments in argv hold nothing for this node ('' when one of
+    them has a section for it, or none was given). ROS applies a file's section only to the
+    node it names (or to /** and other wildcards) and silently ignores the rest, so a node
+    renamed to a name its file does not hold would run on every default."""
+    import yaml
+
+    files = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg == "--params-file"]
+    sections = []
+    for path in files:
+        with open(path) as f:
+            sections += list((yaml.safe_load(f) or {}).keys())
+    if not files or any("*" in key or key.lstrip("/") == node_name.lstrip("/")
+                        for key in sections):
+        return ""
+    return (f"none of the params files {files} has a section for /{node_name.lstrip('/')} "
+            f"(they hold {sorted(sections)}); pass the file written for this node name "
+            "(scripts/run.sh writes RUN_DIR/params/<node>.yaml) or key a section by it")
+
+
+def check_params_files(node) -> None:
+    """Refuse to start (ValueError with the reason) when the node was given params files
+    and none of them is meant for it."""
+    import sys
+
+    problem = params_file_problem(node.get_fully_qualified_name(), sys.argv)
+    if problem:
+        raise ValueError(problem)
+
+
 def declare_config(node, cls, prefix: str = "", skip: tuple[str, ...] = ()):
     """Declare one read-only parameter per field of a config dataclass, with the field's
     default and description (cdp_core.configdoc), and return the dataclass filled from the

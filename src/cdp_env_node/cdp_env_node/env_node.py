@@ -21,14 +21,15 @@ from cdp_core.rollout import EnvNodeConfig, PolicyLag, RolloutWorker
 from cdp_msgs.msg import Episode, PolicyParams, TestResult
 from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, fill_episode_msg,
                                snapshot_from_msg)
-from cdp_bridge.nodeutil import (BackgroundSpin, declare_config, discovery_hint,
-                                 ignore_further_interrupts, limit_blas_threads,
+from cdp_bridge.nodeutil import (BackgroundSpin, check_params_files, declare_config,
+                                 discovery_hint, ignore_further_interrupts, limit_blas_threads,
                                  shutdown_quietly)
 
 
 class EnvNode(Node):
     def __init__(self):
         super().__init__("env_node")
+        check_params_files(self)
         c = self.config = declare_config(self, EnvNodeConfig)
         self.env_id = c.env_id
         self.lag = PolicyLag(c.max_policy_lag)

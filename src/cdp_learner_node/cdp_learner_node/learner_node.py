@@ -31,8 +31,8 @@ from cdp_msgs.msg import Episode, EpochStats, PolicyParams, TestResult
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
 from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, admit_episode_msg,
                                batch_from_response, f32, fill_policy_msg, u32)
-from cdp_bridge.nodeutil import (BackgroundSpin, declare_config, discovery_hint,
-                                 ignore_further_interrupts, limit_blas_threads,
+from cdp_bridge.nodeutil import (BackgroundSpin, check_params_files, declare_config,
+                                 discovery_hint, ignore_further_interrupts, limit_blas_threads,
                                  shutdown_quietly, wait_future)
 
 
@@ -55,6 +55,7 @@ class LearnerNodeConfig:
 class LearnerNode(Node):
     def __init__(self):
         super().__init__("learner_node")
+        check_params_files(self)
         config = declare_config(self, TrainerConfig)
         # max_action is the task's (every supported action space is [-1, 1]), not a knob.
         ddpg = declare_config(self, DDPGConfig, skip=("max_action",))

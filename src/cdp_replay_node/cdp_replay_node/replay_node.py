@@ -23,8 +23,8 @@ from cdp_msgs.msg import DensityStats, Episode, ReplayStats
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
 from cdp_bridge.convert import (EPISODE_QOS, REPORT_QOS, admit_episode_msg, fill_sample_response,
                                read_f32)
-from cdp_bridge.nodeutil import (declare_config, ignore_further_interrupts, limit_blas_threads,
-                                 shutdown_quietly)
+from cdp_bridge.nodeutil import (check_params_files, declare_config, ignore_further_interrupts,
+                                 limit_blas_threads, shutdown_quietly)
 
 
 @dataclass
@@ -47,6 +47,7 @@ class ReplayNodeConfig:
 class ReplayNode(Node):
     def __init__(self):
         super().__init__("replay_node")
+        check_params_files(self)
         node_config = declare_config(self, ReplayNodeConfig)
         config = declare_config(self, ReplayConfig)
         self.checkpoint_path = node_config.checkpoint_path
