@@ -4,7 +4,11 @@
 2. learner DDPG updates/s at batch 256 and 2048;
 3. SampleBatch round trip p50/p99 against a real replay node;
 4. the ratio of a full-stack epoch's wall time (real processes via scripts/run.sh) to an
-   in-process loop of the same core components doing the same work (target <= 1.10).
+   in-process loop of the same core components doing the same work (target <= 1.10);
+5. where each core's time goes in a FetchPush-v4 stack epoch (bench/cpu_split.py: every
+   node's CPU-seconds per epoch and wall / (all CPU-seconds / cores)), side by side for the
+   learner's torch settings: 1 thread (the config before 2026-12-13), 2 threads with
+   OpenMP's spinning waits, and 2 threads with passive waits (the shipped config).
 
 Usage: scripts/bench.sh [--quick]   (or, in the stack's environment: python bench/bench_stack.py)
 Prints a table and writes bench/results/stack.json.
@@ -34,6 +38,7 @@ from cdp_core.replay import ReplayConfig  # noqa: E402
 from cdp_core.rollout import RolloutWorker  # noqa: E402
 from cdp_core.trainer import Trainer, TrainerConfig  # noqa: E402
 from cdp_core.training import read_csv  # noqa: E402
+from cpu_split import CpuSplit, summarise  # noqa: E402
 
 ENV_ID = "FetchPush-v4"
 
@@ -169,18 +174,44 @@ def in_process_epochs(tmp: str, workers: int, n_envs: int, n_cycles: int, n_batc
 
 
 def stack_epochs(tmp: str, workers: int, n_envs: int, n_cycles: int, n_batches: int,
-                 batch_size: int, epochs: int) -> list[dict]:
-    run_dir = os.path.join(tmp, "stack")
+                 batch_size: int, epochs: int, torch_threads: int = 1, name: str = "stack",
+                 env: dict | None = None) -> tuple[list[dict], dict]:
+    """The stack's progress.csv rows and its per-node CPU split (cpu_split.summarise)."""
+    run_dir = os.path.join(tmp, name)
     cmd = [os.path.join(ROOT, "scripts", "run.sh"), os.path.join(ROOT, "config", f"{ENV_ID}.yaml"),
            "--run-dir", run_dir, "--workers", str(workers),
            "--set", f"env_node.n_envs={n_envs}", "--set", f"learner_node.n_cycles={n_cycles}",
            "--set", f"learner_node.n_batches={n_batches}",
            "--set", f"learner_node.batch_size={batch_size}",
-           "--set", f"learner_node.n_epochs={epochs}", "--set", "learner_node.torch_threads=1"]
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+           "--set", f"learner_node.n_epochs={epochs}",
+           "--set", f"learner_node.torch_threads={torch_threads}"]
+    with CpuSplit(run_dir) as split:
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=3600,
+                             env={**os.environ, **(env or {})})
     if out.returncode != 0:
         raise RuntimeError(out.stdout + out.stderr)
-    return read_csv(os.path.join(run_dir, "progress.csv"))
+    return read_csv(os.path.join(run_dir, "progress.csv")), summarise(split.epochs(), os.cpu_count())
+
+
+# The learner's torch settings compared in one run: (name, torch_threads, environment).
+CORE_VARIANTS = (("1 thread (before)", 1, {}),
+                 ("2 threads, spinning waits", 2, {"OMP_WAIT_POLICY": "ACTIVE"}),
+                 ("2 threads, passive waits (shipped)", 2, {"OMP_WAIT_POLICY": "PASSIVE"}))
+
+
+def core_split(tmp: str, quick: bool) -> list[dict]:
+    shape = dict(workers=2, n_envs=8, n_cycles=3 if quick else 8, n_batches=40,
+                 batch_size=2048, epochs=3 if quick else 4)
+    out = []
+    for k, (label, threads, env) in enumerate(CORE_VARIANTS):
+        _, split = stack_epochs(tmp, **shape, torch_threads=threads, name=f"cores{k}", env=env)
+        out.append({"variant": label, "torch_threads": threads, **env, **split})
+        print(f"{label}: {split['epoch_wall_s']:.1f} s/epoch, CPU-s "
+              + ", ".join(f"{n} {c:.1f}" for n, c in split["cpu_s_per_epoch"].items())
+              + f"; wall/(CPU/cores) {split['wall_to_cpu_per_core']:.2f}", flush=True)
+    for row in out:
+        row["speedup_vs_before"] = out[0]["epoch_wall_s"] / row["epoch_wall_s"]
+    return out
 
 
 def main() -> int:
@@ -197,15 +228,18 @@ def main() -> int:
         # The FetchPush config's shape (2 workers x 8 envs, batch 2048), shorter epochs.
         shape = dict(workers=2, n_envs=8, n_cycles=3 if q else 10, n_batches=40,
                      batch_size=2048, epochs=3)
-        rows = stack_epochs(tmp, **shape)
+        rows, _ = stack_epochs(tmp, **shape)
         stack_times = [r["epoch_time_s"] for r in rows[1:]]  # epoch 0 includes start-up
         local_times = in_process_epochs(tmp, **shape, test_episodes=10)[1:]
+        results["learner_threads"] = core_split(tmp, q)
     results["epoch_shape"] = shape
     results["stack_epoch_s"] = float(np.mean(stack_times))
     results["in_process_epoch_s"] = float(np.mean(local_times))
     results["stack_to_in_process_ratio"] = results["stack_epoch_s"] / results["in_process_epoch_s"]
     width = max(len(k) for k in results)
     for key, value in results.items():
+        if key == "learner_threads":
+            continue  # printed as it was measured
         text = f"{value:.3f}" if isinstance(value, float) else str(value)
         print(f"{key:<{width}}  {text}")
     os.makedirs(os.path.join(ROOT, "bench", "results"), exist_ok=True)

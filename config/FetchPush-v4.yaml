@@ -26,5 +26,7 @@ learner_node:
     n_cycles: 50
     n_batches: 40
     batch_size: 2048
-    test_episodes: 10
-    torch_threads: 1            # 2 threads oversubscribe 2 cores shared with env nodes: 10x slower
+    test_episodes: 100          # 50 per env node: a success rate +-0.05 (1 s.e.) near 50%
+    # 2 threads, with the learner's passive OpenMP waits: 1.46x faster epochs than 1 thread
+    # on 2 cores shared with the env nodes (bench/bench_stack.py, 2026-12-13).
+    torch_threads: 2

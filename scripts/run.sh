@@ -4,8 +4,13 @@
 # Ctrl-C, when a node keeps failing, or when training ends.
 #
 #   scripts/run.sh [CONFIG [CONFIG ...]] [--workers K] [--run-dir DIR] [--resume]
-#                  [--set NODE.PARAM=VALUE ...] [--max-restarts N]
+#                  [--set NODE.PARAM=VALUE ...] [--max-restarts N] [--hang-timeout-s S]
+#                  [--nodes NAME,NAME,...]
 #
+# --nodes starts only part of the run, for a run over several hosts (README "Networking"):
+# e.g. --nodes replay_node,learner_node on one host and --nodes env_node_2,env_node_3 on
+# another, each with the same configs and --workers (the run's total), so that every node
+# gets its own name, params file, seed and the run's episodes per cycle.
 # CONFIGs are layered, the later wins: a task's base file and a method's on top, e.g.
 #   scripts/run.sh config/FetchPush-v4.yaml config/methods/cdp.yaml
 # Default: config/FetchPush-v4.yaml (uniform HER). Results (CSV, checkpoints, logs, the
@@ -18,14 +23,17 @@ SUPERVISE=()
 RUN_DIR=""
 EXTRA=()
 RESUME=0
+ONLY=""
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --workers) EXTRA+=(--workers "$2"); shift 2 ;;
     --run-dir) RUN_DIR="$2"; shift 2 ;;
     --set) EXTRA+=(--set "$2"); shift 2 ;;
     --max-restarts) SUPERVISE+=(--max-restarts "$2"); shift 2 ;;
+    --hang-timeout-s) SUPERVISE+=(--hang-timeout-s "$2"); shift 2 ;;
+    --nodes) ONLY="$2"; shift 2 ;;
     --resume) RESUME=1; shift ;;
-    -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,21p' "$0"; exit 0 ;;
     -*) echo "unknown option $1" >&2; exit 2 ;;
     *) CONFIGS+=("$1"); shift ;;
   esac
@@ -51,6 +59,15 @@ RUN_DIR="$(cd "$RUN_DIR" && pwd)"
 [[ $RESUME == 1 ]] && EXTRA+=(--set learner_node.resume=true --set replay_node.resume=true)
 NODES_TEXT="$(python -m cdp_tools.run_params "${CONFIGS[@]}" "$RUN_DIR" "${EXTRA[@]}")" || exit 2
 mapfile -t NODES <<< "$NODES_TEXT"
+if [[ -n "$ONLY" ]]; then
+  IFS=',' read -r -a WANTED <<< "$ONLY"
+  for n in "${WANTED[@]}"; do
+    [[ " ${NODES[*]} " == *" $n "* ]] || {
+      echo "--nodes: this run has no node '$n' (its nodes: ${NODES[*]}; env nodes follow --workers)" >&2
+      exit 2; }
+  done
+  NODES=("${WANTED[@]}")
+fi
 export ROS_LOG_DIR="$RUN_DIR/logs/ros"
 
 echo "[run] config ${CONFIGS[*]}"

@@ -30,5 +30,5 @@ learner_node:
     n_cycles: 50
     n_batches: 40
     batch_size: 4864
-    test_episodes: 10
+    test_episodes: 380          # the paper code's count: 10 rollouts x 2 envs x 19 workers
     torch_threads: 4

@@ -225,3 +225,55 @@ def test_a_node_started_with_another_nodes_params_file_refuses_to_start(processe
                            cwd=ROOT)
     assert proc.wait(timeout=120) != 0
     assert "has a section for /replay_node" in log.read_text()
+
+
+def test_a_restarted_replay_node_still_refuses_what_it_had_accepted(processes, ros_client,
+                                                                     tmp_path):
+    """kill -9 of the replay node, one episode before and one after its epoch snapshot: the
+    restarted node (resume) holds both, and a resend of either is refused as a duplicate."""
+    import os
+    import signal
+    import time
+
+    path = tmp_path / "replay.npz"
+    params = ("resume:=true", f"checkpoint_path:={path}")
+    proc, _ = start_replay_node(processes, tmp_path, *params)
+    client = ros_client
+    sample = client.node.create_client(SampleBatch, "sample_batch")
+    refit = client.node.create_client(RefitDensity, "refit_density")
+    pub = episode_publisher(client)
+    first = episode(source="env_node_0", incarnation=5, sequence=0)
+    second = episode(source="env_node_0", incarnation=5, sequence=1)
+    publish_until_stored(client, pub, [first], sample)
+    assert client.call(refit, RefitDensity.Request(epoch=0)).success  # snapshot with episode 0
+    publish_until_stored(client, pub, [second], sample)  # in the episode log only
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=10)
+
+    _, log = start_replay_node(processes, tmp_path, *params, name="replay_restarted")
+
+    def stored_now():
+        # Asked again until answered, as the learner does: an answer sent before the new
+        # server has matched this client's response reader is lost.
+        future = sample.call_async(SampleBatch.Request(batch_size=1))
+        deadline = time.monotonic() + 2.0
+        while not future.done() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        return future.result().episodes_stored if future.done() else None
+    wait_until(lambda: stored_now() is not None, 60, what="an answer of the restarted node")
+    assert stored_now() == 2
+
+    def stored_after_publishing(msg, want):
+        pub.publish(msg)  # again until the restarted node's subscription has matched
+        return stored_now() == want
+    new = episode(source="env_node_0", incarnation=5, sequence=2)
+    wait_until(lambda: stored_after_publishing(new, 3), 60, interval=1.0,
+               what="a new episode stored by the restarted node")
+    pub.publish(first)
+    pub.publish(second)
+    wait_until(lambda: "rejected episode 1 from 'env_node_0'" in log.read_text(), 30,
+               what="the resend of episode 1 refused")
+    text = log.read_text()
+    assert "rejected episode 0 from 'env_node_0': duplicate" in text
+    assert "rejected episode 1 from 'env_node_0': duplicate" in text
+    assert stored_now() == 3

@@ -316,3 +316,51 @@ def test_a_poisoned_and_a_duplicated_episode_are_refused_and_training_goes_on(
     assert any(s.rejected_episodes == 2 for s in stats), [s.rejected_episodes for s in stats]
     rows = read_csv(run_dir / "progress.csv")
     assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]
+
+
+def test_every_node_reports_on_diagnostics_and_a_stopped_env_node_is_restarted(
+        processes, ros_client, tmp_path):
+    """SIGSTOP of an env node mid-run: the supervisor sees it go silent on /diagnostics, kills
+    it and starts it again, the other env node keeps training going, and the run finishes."""
+    import socket
+
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    diagnostics = ros_client.subscribe(DiagnosticArray, "/diagnostics")
+    run_dir = tmp_path / "hang"
+    out = tmp_path / "run.out"
+    proc = processes.popen([RUN, REACH, "--run-dir", str(run_dir), "--workers", "2",
+                            "--hang-timeout-s", "8", "--set", "learner_node.n_epochs=3"],
+                           stdout=open(out, "w"), stderr=-2)
+    names = ["replay_node", "learner_node", "env_node_0", "env_node_1"]
+
+    def latest():
+        return {s.name.lstrip("/"): s for m in list(diagnostics) for s in m.status}
+
+    wait_until(lambda: set(names) <= set(latest()), 120, what="a report of every node")
+    pids = pids_of(run_dir)
+    for name, status in latest().items():
+        values = {kv.key: kv.value for kv in status.values}
+        assert status.level == DiagnosticStatus.OK, (name, status.message)
+        assert status.hardware_id == socket.gethostname()
+        assert int(values["pid"]) == pids[name]
+        assert float(values["loop_age_s"]) < 8
+    assert "episodes_published" in {kv.key for kv in latest()["env_node_0"].values}
+    assert "rejected_episodes" in {kv.key for kv in latest()["replay_node"].values}
+
+    csv_path = run_dir / "progress.csv"
+    wait_until(lambda: csv_path.exists() and len(read_csv(csv_path)) >= 1, 300, what="epoch 0")
+    victim = pids["env_node_1"]
+    os.kill(victim, signal.SIGSTOP)
+    wait_until(lambda: pids_of(run_dir)["env_node_1"] != victim, 60, what="env_node_1 restarted")
+    assert not alive(victim)
+    assert proc.wait(timeout=600) == 0, out.read_text()[-3000:]
+    text = out.read_text()
+    assert re.search(rf"env_node_1 \(pid {victim}\) is hung: no progress on /diagnostics", text)
+    assert "env_node_1 was killed as hung" in text and "training finished" in text
+    rows = read_csv(csv_path)
+    assert [r["epoch"] for r in rows] == [0, 1, 2]
+    assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]
+    # The update-to-data ratio held through the stop: each epoch took its cycles' episodes.
+    assert all(abs(n - CYCLES * 4) <= 4 for n in episodes_per_epoch(rows)), rows
+    assert_all_stopped(run_dir, names)

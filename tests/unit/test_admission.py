@@ -92,3 +92,27 @@ def test_an_invalid_episode_is_not_counted_as_seen():
     with pytest.raises(EpisodeRejected, match="outside"):
         admit(admission, sequence=0, value=1e30)
     admit(admission, sequence=0)  # the valid episode with that sequence is still taken
+
+
+def test_seen_state_round_trips_and_merges():
+    admission = EpisodeAdmission(SPEC)
+    for sequence in (0, 1, 2, 5, 7):
+        admit(admission, sequence=sequence)
+    admit(admission, source="env_node_1", incarnation=9, sequence=0)
+    state = admission.state()
+    restarted = EpisodeAdmission(SPEC)
+    restarted.restore(state)
+    for sequence in (0, 1, 2, 5, 7):
+        with pytest.raises(EpisodeRejected, match="duplicate"):
+            admit(restarted, sequence=sequence)
+    with pytest.raises(EpisodeRejected, match="duplicate"):
+        admit(restarted, source="env_node_1", incarnation=9, sequence=0)
+    admit(restarted, sequence=3)  # never seen: taken
+    # Marks (from an episode log) and a restore merge: the union is seen.
+    merged = EpisodeAdmission(SPEC)
+    merged.mark("env_node_0", 1, 4)
+    merged.mark("env_node_0", 1, 4)  # idempotent
+    merged.restore(state)
+    assert merged.seen[("env_node_0", 1)].state() == [3, [4, 5, 7]]
+    merged.mark("env_node_0", 1, 3)
+    assert merged.seen[("env_node_0", 1)].state() == [6, [7]]

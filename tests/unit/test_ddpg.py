@@ -216,3 +216,61 @@ def test_actor_loss_value() -> None:
     expected = -agent.q_value(o, g, pi).mean() + 0.5 * np.mean((pi / 2.0) ** 2)
     info = agent.update(o, g, u, o2, r)
     assert info.actor_loss == pytest.approx(float(expected), rel=1e-5, abs=1e-6)
+
+
+def test_device_cpu_and_auto_fall_back_to_cpu(monkeypatch) -> None:
+    said: list[str] = []
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    agent = DDPGAgent(SPEC, small_config(device="auto"), log=said.append)
+    assert agent.device == torch.device("cpu")
+    assert len(said) == 1 and "CPU" in said[0]
+    assert all(p.device.type == "cpu" for p in agent.actor.parameters())
+    # auto on the CPU learns exactly as the default cpu path.
+    rng = np.random.default_rng(3)
+    b = batch(rng, 32)
+    reference = DDPGAgent(SPEC, small_config())
+    info_auto, info_cpu = agent.update(*b), reference.update(*b)
+    np.testing.assert_array_equal(info_auto.td_errors, info_cpu.td_errors)
+    assert info_auto.critic_loss == info_cpu.critic_loss
+
+
+@pytest.mark.parametrize("name, reason", [("cuda", "no CUDA device"), ("cuda:0", "no CUDA device"),
+                                          ("gpu", "cpu, cuda, cuda:N or auto"),
+                                          ("meta", "cpu, cuda, cuda:N or auto")])
+def test_device_refused_with_reason(monkeypatch, name: str, reason: str) -> None:
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    with pytest.raises(ValueError, match=reason):
+        DDPGAgent(SPEC, small_config(device=name))
+
+
+def test_batch_mover_packs_one_transfer() -> None:
+    """The accelerator path (pack into one reused host buffer, one copy, split) gives the same
+    tensors as the CPU path; run here with the CPU as target so that CI needs no GPU."""
+    from cdp_core.ddpg import BatchMover
+
+    rng = np.random.default_rng(0)
+    mover = BatchMover(torch.device("cpu"), pack=True)
+    first = [rng.normal(size=(16, 7)).astype(np.float32), rng.normal(size=16),
+             rng.normal(size=(16, 4)).astype(np.float64)]
+    got_first = mover(*first)
+    second = [a * 3 + 1 for a in first]
+    got_second = mover(*second)  # reuses the buffer: the first call's tensors must survive
+    direct = BatchMover(torch.device("cpu"))
+    for arrays, got in ((first, got_first), (second, got_second)):
+        expected = direct(*arrays)
+        assert [tuple(t.shape) for t in got] == [(16, 7), (16, 1), (16, 4)]
+        for e, g in zip(expected, got):
+            np.testing.assert_array_equal(g.numpy(), e.numpy())
+
+
+def test_agent_on_packing_path_learns_as_cpu_path() -> None:
+    rng = np.random.default_rng(5)
+    b = batch(rng, 32)
+    packed, plain = DDPGAgent(SPEC, small_config()), DDPGAgent(SPEC, small_config())
+    from cdp_core.ddpg import BatchMover
+
+    packed._move = BatchMover(torch.device("cpu"), pack=True)
+    for _ in range(3):
+        a, p = packed.update(*b, weights=np.linspace(0.5, 1, 32)), plain.update(*b, weights=np.linspace(0.5, 1, 32))
+        np.testing.assert_allclose(a.td_errors, p.td_errors, rtol=1e-6)
+    np.testing.assert_allclose(packed.act(b[0], b[1]), plain.act(b[0], b[1]), rtol=1e-6)

@@ -317,3 +317,35 @@ def test_recover_without_a_snapshot_replays_the_whole_log(tmp_path):
     restarted.attach_log(EpisodeLog(path + ".episodes", SPEC))
     assert restarted.recover(path) == (None, 3)
     np.testing.assert_array_equal(restarted.buffer.o[:3], memory.buffer.o[:3])
+
+
+def test_episode_keys_survive_a_crash_in_the_snapshot_and_the_log(tmp_path):
+    """What a restarted replay node rebuilds its duplicate filter from: the snapshot's extra
+    state and the keys logged after it (a torn key line is skipped)."""
+    from cdp_core.episode_log import EpisodeLog
+
+    path = str(tmp_path / "replay.npz")
+    memory = ReplayMemory(SPEC, reward_fn, ReplayConfig())
+    memory.attach_log(EpisodeLog(path + ".episodes", SPEC))
+    rng = np.random.default_rng(6)
+    for sequence in range(3):
+        memory.add_episode(trajectory(rng, False), ("env_node_0", 11, sequence))
+    memory.save(path, epoch=0, extra_state=lambda: {"admission": [["env_node_0", 11, 3, []]]})
+    memory.add_episode(trajectory(rng, False), ("env_node_1", 12, 0))
+    memory.add_episode(trajectory(rng, False))  # no key (e.g. a test's own episode)
+    memory.add_episode(trajectory(rng, False), ("env_node_1", 12, 1))
+    with open(memory.log.keys_path(memory.log.segment), "a") as f:
+        f.write('[6, "env_no')  # torn by a crash
+    restarted = ReplayMemory(SPEC, reward_fn, ReplayConfig())
+    restarted.attach_log(EpisodeLog(path + ".episodes", SPEC))
+    meta, logged = restarted.recover(path)
+    assert meta["extra"] == {"admission": [["env_node_0", 11, 3, []]]} and logged == 3
+    assert restarted.log.keys()[-2:] == [(3, "env_node_1", 12, 0), (5, "env_node_1", 12, 1)]
+    # The recovery re-logged its episodes with their keys: a second crash keeps them.
+    restarted.save(path, epoch=1, extra_state=lambda: {})
+    assert restarted.log.keys() == []  # the old segments and their keys are gone
+    fresh = EpisodeLog(path + ".episodes", SPEC, fresh=True)  # a new run: nothing carried
+    assert fresh.keys() == [] and fresh.records() == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "replay.npz", f"replay.npz.episodes.{fresh.segment}",
+        f"replay.npz.episodes.{fresh.segment}.keys"]

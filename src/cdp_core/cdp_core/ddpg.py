@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -46,6 +46,10 @@ class DDPGConfig:
     """Clip critic targets to [-1/(1-gamma), 0], the range of returns for rewards in [-1, 0]."""
     seed: int = 0
     """Seed of the network initialisation."""
+    device: str = "cpu"
+    """Where the networks and optimizers live: cpu, cuda (or cuda:N), or auto (cuda when one
+    is available, else cpu, with a log line). Normalizers stay on the host; each batch goes
+    to the device in one copy from pinned memory, the policy comes back to the host."""
 
 
 @dataclass
@@ -105,16 +109,81 @@ class Critic(nn.Module):
         return self.net(torch.cat([x, u / self.max_action], dim=-1)).squeeze(-1)
 
 
-def _to_tensor(x: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+def resolve_device(name: str, log: Callable[[str], None] | None = None) -> torch.device:
+    """The torch device a DDPGConfig.device names; a clear error for one that cannot be used."""
+    if name == "auto":
+        if torch.cuda.is_available():
+            return torch.device("cuda")
+        if log is not None:
+            log("device auto: no CUDA device is available here; the learner runs on the CPU")
+        return torch.device("cpu")
+    try:
+        device = torch.device(name)
+    except RuntimeError as e:
+        raise ValueError(f"device must be cpu, cuda, cuda:N or auto, got {name!r}") from e
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {name!r}: this torch build or machine has no CUDA device "
+                             "(torch.cuda.is_available() is False); use cpu or auto")
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise ValueError(f"device {name!r}: only {torch.cuda.device_count()} CUDA devices")
+    elif device.type != "cpu":
+        raise ValueError(f"device must be cpu, cuda, cuda:N or auto, got {name!r}")
+    return device
+
+
+class BatchMover:
+    """Host arrays to device tensors. On the CPU the tensors share the arrays' memory. On an
+    accelerator the arrays are packed into one reused pinned host buffer and sent in one
+    asynchronous copy, then split on the device: one transfer per batch instead of five.
+    `pack` forces either path (tests run the packing one on the CPU)."""
+
+    def __init__(self, device: torch.device, pack: bool | None = None) -> None:
+        self.device = device
+        self.pack = device.type != "cpu" if pack is None else pack
+        self._host: torch.Tensor | None = None
+        self._copied = None  # CUDA event: the last copy out of the host buffer is done
+
+    def __call__(self, *arrays: np.ndarray) -> list[torch.Tensor]:
+        columns = [np.asarray(a, dtype=np.float32).reshape(len(a), -1) for a in arrays]
+        if not self.pack:
+            return [torch.from_numpy(np.ascontiguousarray(c)) for c in columns]
+        n, widths = len(columns[0]), [c.shape[1] for c in columns]
+        if self._host is None or self._host.shape != (n, sum(widths)):
+            self._host = torch.empty((n, sum(widths)), dtype=torch.float32,
+                                     pin_memory=self.device.type == "cuda")
+        elif self._copied is not None:
+            self._copied.synchronize()  # never overwrite memory an async copy still reads
+        np.concatenate(columns, axis=1, out=self._host.numpy())
+        packed = self._host.to(self.device, non_blocking=True)
+        if self.device.type == "cuda":
+            self._copied = torch.cuda.Event()
+            self._copied.record()
+        else:
+            packed = packed.clone()  # the host buffer is reused by the next call
+        return list(torch.split(packed, widths, dim=1))
+
+
+def _to_cpu(state: Any) -> Any:
+    """A state dict with every tensor on the host, so a checkpoint loads on any machine."""
+    if isinstance(state, torch.Tensor):
+        return state.detach().cpu()
+    if isinstance(state, dict):
+        return {k: _to_cpu(v) for k, v in state.items()}
+    if isinstance(state, (list, tuple)):
+        return type(state)(_to_cpu(v) for v in state)
+    return state
 
 
 class DDPGAgent:
     """Actor, critic, their targets and optimizers, and the obs/goal normalizers."""
 
-    def __init__(self, spec: EpisodeSpec, config: DDPGConfig | None = None) -> None:
+    def __init__(self, spec: EpisodeSpec, config: DDPGConfig | None = None,
+                 log: Callable[[str], None] | None = None) -> None:
         self.spec = spec
         self.config = config = config if config is not None else DDPGConfig()
+        self.device = resolve_device(config.device, log)
+        self._move = BatchMover(self.device)
         self._gamma = config.gamma if config.gamma >= 0 else 1.0 - 1.0 / spec.horizon
         if not 0.0 <= self._gamma < 1.0:
             raise ValueError(f"gamma must be in [0, 1), got {self._gamma}")
@@ -128,6 +197,8 @@ class DDPGAgent:
             torch.manual_seed(config.seed)
             self.actor = Actor(self.actor_sizes, config.max_action)
             self.critic = Critic([in_dim + spec.action_dim, *hidden, 1], config.max_action)
+        self.actor.to(self.device)
+        self.critic.to(self.device)
         self.actor_target = copy.deepcopy(self.actor)
         self.critic_target = copy.deepcopy(self.critic)
         for p in (*self.actor_target.parameters(), *self.critic_target.parameters()):
@@ -151,14 +222,17 @@ class DDPGAgent:
         self.obs_normalizer.update(o)
         self.goal_normalizer.update(g)
 
-    def _inputs(self, o: np.ndarray, g: np.ndarray) -> torch.Tensor:
-        """Normalized [o, g] as a float32 tensor (n, obs_dim + goal_dim)."""
+    def _normalized(self, o: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """Normalized [o, g] on the host, float32 (n, obs_dim + goal_dim)."""
         o = np.asarray(o)
         g = np.asarray(g)
         if o.ndim != 2 or g.ndim != 2 or o.shape[0] != g.shape[0]:
             raise ValueError(f"o and g must be (n, dim) with the same n, got {o.shape}, {g.shape}")
-        x = np.concatenate([self.obs_normalizer.normalize(o), self.goal_normalizer.normalize(g)], 1)
-        return torch.from_numpy(x)
+        return np.concatenate([self.obs_normalizer.normalize(o), self.goal_normalizer.normalize(g)], 1)
+
+    def _inputs(self, o: np.ndarray, g: np.ndarray) -> torch.Tensor:
+        """Normalized [o, g] as a float32 tensor on the device."""
+        return self._move(self._normalized(o, g))[0]
 
     def _targets(self, x2: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
         """y = r + gamma * Q_targ(x2, pi_targ(x2)), clipped to [-1/(1-gamma), 0]."""
@@ -185,25 +259,27 @@ class DDPGAgent:
         As in baselines, both gradients are taken at the same parameters before either step.
         """
         n = len(o)
-        x = self._inputs(o, g)
-        x2 = self._inputs(o2, g)
-        u_t = _to_tensor(u)
-        r_t = _to_tensor(r).reshape(-1)
-        if u_t.shape != (n, self.spec.action_dim) or r_t.shape != (n,):
+        x_host, x2_host = self._normalized(o, g), self._normalized(o2, g)
+        if np.shape(u) != (n, self.spec.action_dim) or np.size(r) != n:
             raise ValueError(f"u must be ({n}, {self.spec.action_dim}) and r ({n},); "
-                             f"got {tuple(u_t.shape)}, {np.shape(r)}")
+                             f"got {np.shape(u)}, {np.shape(r)}")
+        if weights is not None and np.size(weights) != n:
+            raise ValueError(f"weights must have {n} entries, got {np.shape(weights)}")
+        host = [x_host, x2_host, u, np.reshape(r, -1)]
+        if weights is not None:
+            host.append(np.reshape(weights, -1))
+        x, x2, u_t, r_t, *w_t = self._move(*host)
+        r_t = r_t.reshape(-1)
 
         y = self._targets(x2, r_t)
 
         q = self.critic(x, u_t)
         td = y - q
         mean_weight = 1.0
-        if weights is None:
+        if not w_t:
             critic_loss = td.square().mean()
         else:
-            w = _to_tensor(weights).reshape(-1)
-            if w.shape != (n,):
-                raise ValueError(f"weights must have {n} entries, got {np.shape(weights)}")
+            w = w_t[0].reshape(-1)
             critic_loss = (w * td.square()).mean()
             mean_weight = float(w.mean())
 
@@ -228,7 +304,7 @@ class DDPGAgent:
             critic_loss=float(critic_loss.detach()),
             actor_loss=float(actor_loss.detach()),
             mean_q=float(q.detach().mean()),
-            td_errors=td.detach().abs().numpy(),
+            td_errors=td.detach().abs().cpu().numpy(),
             mean_weight=mean_weight,
         )
 
@@ -247,17 +323,19 @@ class DDPGAgent:
         """Deterministic actions (n, action_dim) float32; 1-D o, g give a 1-D action."""
         single = np.ndim(o) == 1
         with torch.no_grad():
-            u = self.actor(self._inputs(np.atleast_2d(o), np.atleast_2d(g))).numpy()
+            u = self.actor(self._inputs(np.atleast_2d(o), np.atleast_2d(g))).cpu().numpy()
         return u[0] if single else u
 
     def q_value(self, o: np.ndarray, g: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Q(o, g, u) of the main critic, float32 (n,)."""
         with torch.no_grad():
-            return self.critic(self._inputs(o, g), _to_tensor(u)).numpy()
+            x, u_t = self._move(self._normalized(o, g), u)
+            return self.critic(x, u_t).cpu().numpy()
 
     def compute_targets(self, o2: np.ndarray, g: np.ndarray, r: np.ndarray) -> np.ndarray:
         """The critic targets update() would use for these transitions, float32 (n,)."""
-        return self._targets(self._inputs(o2, g), _to_tensor(r).reshape(-1)).numpy()
+        x2, r_t = self._move(self._normalized(o2, g), np.reshape(r, -1))
+        return self._targets(x2, r_t.reshape(-1)).cpu().numpy()
 
     # ---- export and checkpoints ---------------------------------------------------------
 
@@ -271,7 +349,7 @@ class DDPGAgent:
             version=int(version),
             env_id=self.spec.env_id,
             layer_sizes=list(self.actor_sizes),
-            weights=flat.numpy().astype(np.float32, copy=True),
+            weights=flat.cpu().numpy().astype(np.float32, copy=True),
             obs_mean=self.obs_normalizer.mean,
             obs_std=self.obs_normalizer.std,
             goal_mean=self.goal_normalizer.mean,
@@ -305,12 +383,14 @@ class DDPGAgent:
         return {
             "spec": asdict(self.spec),
             "config": asdict(self.config),
-            "actor": self.actor.state_dict(),
-            "critic": self.critic.state_dict(),
-            "actor_target": self.actor_target.state_dict(),
-            "critic_target": self.critic_target.state_dict(),
-            "actor_opt": self.actor_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(),
+            **_to_cpu({
+                "actor": self.actor.state_dict(),
+                "critic": self.critic.state_dict(),
+                "actor_target": self.actor_target.state_dict(),
+                "critic_target": self.critic_target.state_dict(),
+                "actor_opt": self.actor_opt.state_dict(),
+                "critic_opt": self.critic_opt.state_dict(),
+            }),
             "obs_normalizer": self._normalizer_state(self.obs_normalizer),
             "goal_normalizer": self._normalizer_state(self.goal_normalizer),
         }

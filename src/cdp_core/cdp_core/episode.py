@@ -91,6 +91,8 @@ class SeenSequences:
         return sequence < self.prefix or sequence in self.above
 
     def add(self, sequence: int) -> None:
+        if sequence in self:
+            return
         if sequence == self.prefix:
             self.prefix += 1
             while self.prefix in self.above:
@@ -107,6 +109,17 @@ class SeenSequences:
     @property
     def newest(self) -> int:
         return max(self.above) if self.above else self.prefix - 1
+
+    def state(self) -> list:
+        return [self.prefix, sorted(self.above)]
+
+    def merge(self, prefix: int, above: set[int]) -> None:
+        """Also count as seen every number below `prefix` and those in `above`."""
+        self.prefix = max(self.prefix, prefix)
+        self.above = {x for x in self.above | above if x >= self.prefix}
+        while self.prefix in self.above:
+            self.above.remove(self.prefix)
+            self.prefix += 1
 
 
 class EpisodeAdmission:
@@ -142,3 +155,18 @@ class EpisodeAdmission:
                     "arrived (lost, or late)")
         seen.add(int(sequence))
         return episode, note
+
+    def mark(self, source: str, incarnation: int, sequence: int) -> None:
+        """Count an episode as accepted (one a restarted replay node recovered)."""
+        self.seen.setdefault((source, int(incarnation)), SeenSequences()).add(int(sequence))
+
+    def state(self) -> list:
+        """JSON-able record of every accepted (source, incarnation, sequence)."""
+        return [[source, incarnation, *seen.state()]
+                for (source, incarnation), seen in list(self.seen.items())]
+
+    def restore(self, state: list) -> None:
+        """Take up a `state()` (merged into what is already seen)."""
+        for source, incarnation, prefix, above in state:
+            seen = self.seen.setdefault((str(source), int(incarnation)), SeenSequences())
+            seen.merge(int(prefix), {int(x) for x in above})

@@ -9,10 +9,17 @@ written and flushed as the episode is stored (a killed process loses nothing the
 a record cut short by a crash mid-write is ignored on reading). A snapshot starts a new
 segment at the moment it copies the buffer; once the snapshot file is in place, the older
 segments are deleted.
+
+Beside each segment, PATH.<n>.keys holds a JSON line per record: its store index and the
+episode's identity (source, incarnation, sequence), from which a restarted replay node
+rebuilds its duplicate filter. A key line is written after its record, so a crash between
+the two can at worst let one resend of that episode in, never refuse an episode as seen
+that was not stored.
 """
 from __future__ import annotations
 
 import glob
+import json
 import os
 
 import numpy as np
@@ -33,14 +40,20 @@ class EpisodeLog:
         self.record_size = 8 + sum(int(np.prod(s)) * np.dtype(d).itemsize for s, d in self.shapes)
         os.makedirs(os.path.dirname(os.path.abspath(path)) or ".", exist_ok=True)
         if fresh:
-            for n in self.segment_numbers():
-                os.remove(self.segment_path(n))
+            self.drop_through(float("inf"))
         numbers = self.segment_numbers()
         self.segment = (numbers[-1] + 1) if numbers else 0
+        self._open()
+
+    def _open(self) -> None:
         self.file = open(self.segment_path(self.segment), "ab")
+        self.key_file = open(self.keys_path(self.segment), "a")
 
     def segment_path(self, n: int) -> str:
         return f"{self.path}.{n}"
+
+    def keys_path(self, n: int) -> str:
+        return f"{self.path}.{n}.keys"
 
     def segment_numbers(self) -> list[int]:
         found = []
@@ -50,7 +63,9 @@ class EpisodeLog:
                 found.append(int(suffix))
         return sorted(found)
 
-    def append(self, index: int, episode: EpisodeArrays) -> None:
+    def append(self, index: int, episode: EpisodeArrays,
+               key: tuple[str, int, int] | None = None) -> None:
+        """key: the episode's (source, incarnation, sequence), if it has one."""
         parts = [np.int64(index).tobytes()]
         arrays = (episode.observations, episode.achieved_goals, episode.desired_goals,
                   episode.actions, episode.is_success)
@@ -58,14 +73,19 @@ class EpisodeLog:
             parts.append(np.ascontiguousarray(values, dtype=dtype).tobytes())
         self.file.write(b"".join(parts))
         self.file.flush()
+        if key is not None:
+            source, incarnation, sequence = key
+            self.key_file.write(json.dumps([int(index), str(source), int(incarnation),
+                                            int(sequence)]) + "\n")
+            self.key_file.flush()
 
     def rotate(self) -> int:
         """Start a new segment; return the number of the last one that may now be dropped
         once a snapshot holding everything before this moment is in place."""
-        self.file.close()
+        self.close()
         previous = self.segment
         self.segment += 1
-        self.file = open(self.segment_path(self.segment), "ab")
+        self._open()
         return previous
 
     def drop_through(self, last: int) -> None:
@@ -73,6 +93,8 @@ class EpisodeLog:
         for n in self.segment_numbers():
             if n <= last:
                 os.remove(self.segment_path(n))
+                if os.path.exists(self.keys_path(n)):
+                    os.remove(self.keys_path(n))
 
     def records(self, after: int = 0):
         """(index, EpisodeArrays) of every whole record with index >= `after`, oldest first,
@@ -99,5 +121,25 @@ class EpisodeLog:
         unique = {index: episode for index, episode in out}
         return sorted(unique.items(), key=lambda item: item[0])
 
+    def keys(self) -> list[tuple[int, str, int, int]]:
+        """(index, source, incarnation, sequence) of every logged episode that has a key, over
+        all segments; a torn last line is skipped."""
+        self.key_file.flush()
+        out = []
+        for n in self.segment_numbers():
+            try:
+                with open(self.keys_path(n)) as f:
+                    lines = f.read().splitlines()
+            except FileNotFoundError:
+                continue
+            for line in lines:
+                try:
+                    index, source, incarnation, sequence = json.loads(line)
+                except (ValueError, TypeError):
+                    continue
+                out.append((int(index), str(source), int(incarnation), int(sequence)))
+        return out
+
     def close(self) -> None:
         self.file.close()
+        self.key_file.close()

@@ -13,6 +13,7 @@ import json
 import os
 import threading
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -361,13 +362,14 @@ class ReplayMemory:
         """Log every episode stored from now on (see cdp_core.episode_log)."""
         self.log = log
 
-    def add_episode(self, episode: EpisodeArrays) -> int:
+    def add_episode(self, episode: EpisodeArrays, key: tuple[str, int, int] | None = None) -> int:
+        """Store an episode; key, its (source, incarnation, sequence), goes to the log."""
         with self.lock:
             index = self.buffer.stored_total
             slot = self.buffer.store(episode)
             self.sampler.stored(slot)
             if self.log is not None:
-                self.log.append(index, episode)
+                self.log.append(index, episode, key)
             return slot
 
     def recover(self, snapshot_path: str) -> tuple[dict | None, int]:
@@ -377,8 +379,10 @@ class ReplayMemory:
         meta = self.load(snapshot_path) if os.path.exists(snapshot_path) else None
         replayed = 0
         if self.log is not None:
-            for _, episode in self.log.records(after=self.buffer.stored_total):
-                self.add_episode(episode)
+            keys = {index: (source, incarnation, sequence)
+                    for index, source, incarnation, sequence in self.log.keys()}
+            for index, episode in self.log.records(after=self.buffer.stored_total):
+                self.add_episode(episode, keys.get(index))  # re-logged with its key
                 replayed += 1
         return meta, replayed
 
@@ -424,12 +428,14 @@ class ReplayMemory:
                 "obs_dim": s.obs_dim, "goal_dim": s.goal_dim, "action_dim": s.action_dim,
                 "capacity_episodes": self.buffer.capacity, "replay_method": self.method}
 
-    def save(self, path: str, epoch: int) -> int:
+    def save(self, path: str, epoch: int,
+             extra_state: Callable[[], object] | None = None) -> int:
         """Write the stored episodes and the sampler state to `path` (.npz), atomically
         (a crash mid-write leaves the previous file). The copy is taken under the lock
         (a memcpy, tenths of a second for a full 1e6-transition buffer); the write is not.
         CDP keeps no fitted model here: `load` is followed by a refit on the restored
-        buffer. Returns the number of episodes saved."""
+        buffer. extra_state() is called under the same lock and kept as the metadata's
+        "extra" (the replay node's duplicate filter). Returns the number of episodes saved."""
         with self.lock:
             b, n = self.buffer, self.buffer.size
             arrays = b.filled_copy()
@@ -438,6 +444,8 @@ class ReplayMemory:
             meta = {**self._checkpoint_meta(), "epoch": int(epoch), "size": n,
                     "stored_total": b.stored_total, "batches_served": self.batches_served,
                     "rng": self.rng.bit_generator.state, **sampler_meta}
+            if extra_state is not None:
+                meta["extra"] = extra_state()
             # Episodes stored from here on go to a new log segment; the older ones are in
             # this snapshot once it is written.
             covered = self.log.rotate() if self.log is not None else None

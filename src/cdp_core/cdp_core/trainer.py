@@ -80,10 +80,12 @@ class Trainer:
         self.future_p = (future_probability(config.replay_k)
                          if config.replay_strategy == "future" else 0.0)
         self.rng = np.random.default_rng(ddpg.seed)
-        self.agent = DDPGAgent(spec, ddpg)
+        self.agent = DDPGAgent(spec, ddpg, log=log.info)
+        log.info(f"learner networks on {self.agent.device}")
         self.gate = CycleGate(config.episodes_per_cycle)
         self.version = 0
         self.start_epoch = 0
+        self.epoch = 0  # the epoch in progress
         self.totals = {"episodes": 0, "env_steps": 0, "updates": 0, "wall_time_s": 0.0}
         self.best_success = -1.0
         self.run_dir = os.path.abspath(config.run_dir)
@@ -158,6 +160,7 @@ class Trainer:
         cycles_done = 0
         run_start = time.monotonic() - self.totals["wall_time_s"]
         for epoch in range(self.start_epoch, c.n_epochs):
+            self.epoch = epoch
             epoch_start = time.monotonic()
             sums = {"critic": 0.0, "actor": 0.0, "q": 0.0, "weight": 0.0, "n": 0}
             times = {"wait_episodes_s": 0.0, "wait_batches_s": 0.0, "train_s": 0.0}
@@ -246,6 +249,7 @@ class Trainer:
         except ValueError as err:
             raise ValueError(f"checkpoint {path} does not fit this learner: {err}") from None
         self.start_epoch = int(state["epoch"]) + 1
+        self.epoch = self.start_epoch
         self.version = int(state["version"])
         self.best_success = float(state["best_success"])
         for key in self.totals:

@@ -24,6 +24,7 @@ from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, fill_episod
 from cdp_bridge.nodeutil import (BackgroundSpin, check_params_files, declare_config,
                                  discovery_hint, ignore_further_interrupts, limit_blas_threads,
                                  shutdown_quietly)
+from cdp_bridge.health import Health
 
 
 class EnvNode(Node):
@@ -49,6 +50,10 @@ class EnvNode(Node):
         # Tells this process's episodes apart from those of an earlier process of the same
         # name, whose sequence numbers this one repeats.
         self.incarnation = time.time_ns()
+        self.doing = "starting"
+        self.policies_refused = 0
+        self.tests_run = 0
+        self.health = Health(self, self.health_report)
         self.get_logger().info(
             f"{c.env_id}: {c.n_envs} envs, T={self.spec.horizon}, publishing on "
             f"'{c.episodes_topic}', policy from '{c.policy_topic}'")
@@ -58,6 +63,7 @@ class EnvNode(Node):
             actor = actor_for_task(snapshot_from_msg(msg), self.spec)
         except ValueError as err:
             self.get_logger().error(f"rejected PolicyParams version {msg.version}: {err}")
+            self.policies_refused += 1
             return
         with self.lock:
             if self.lag.on_policy(msg.version, msg.incarnation):
@@ -69,15 +75,26 @@ class EnvNode(Node):
                 self.pending_tests.append((msg.test_epoch, actor, msg.version))
             self.policy_changed.notify_all()
 
+    def health_report(self):
+        return ("ok", self.doing, {"episodes_published": self.sequence,
+                                   "policy_version": self.version,
+                                   "policies_refused": self.policies_refused,
+                                   "test_rollouts_run": self.tests_run})
+
     def run(self) -> None:
         while rclpy.ok():
+            self.health.beat()
             self.run_pending_tests()
             with self.lock:
                 while not self.lag.may_collect() and rclpy.ok() and not self.pending_tests:
+                    self.doing = f"waiting for a policy newer than version {self.version}"
+                    self.health.beat()
                     self.policy_changed.wait(timeout=0.5)
                 if self.pending_tests:
                     continue
                 actor, version = self.actor, self.version
+            self.doing = ("collecting with random actions" if actor is None
+                          else f"collecting with policy version {version}")
             batch = self.worker.collect(actor, explore=True)
             self.wait_for_subscribers()
             for i in range(self.worker.n_envs):
@@ -101,6 +118,8 @@ class EnvNode(Node):
         since = time.monotonic()
         logged = hinted = False
         while rclpy.ok() and (missing := self.missing_subscribers()):
+            self.doing = f"waiting for {', '.join(missing)} to subscribe"
+            self.health.beat()
             if not logged:
                 self.get_logger().info(
                     f"waiting for {', '.join(missing)} to subscribe to {self.episode_pub.topic_name}")
@@ -118,7 +137,10 @@ class EnvNode(Node):
             if self.config.test_rollouts <= 0:
                 continue
             successes, returns = [], []
+            self.doing = f"test rollouts of epoch {epoch}"
             for _ in range(self.config.test_rollouts):
+                self.health.beat()
+                self.tests_run += 1
                 batch = self.test_worker.collect(actor, explore=False)
                 successes.append(batch.final_success[0])
                 returns.append(batch.returns[0])

@@ -65,6 +65,7 @@ def main(argv=None) -> int:
     spec = spec_of(env, env_id)
     config = DDPGConfig(**{k: v for k, v in state["agent"]["config"].items()
                            if k in DDPGConfig.__dataclass_fields__})
+    config.device = "cpu"  # the policy runs in numpy; a GPU-trained checkpoint loads here too
     agent = DDPGAgent(spec, config)
     agent.load_state_dict(state["agent"])
     actor = NumpyActor(agent.snapshot(int(state["version"])))

@@ -8,11 +8,18 @@ results come back on `test_results`.
 """
 from __future__ import annotations
 
+import os
+
+# Before torch (OpenMP) loads: idle OpenMP threads sleep instead of spinning, so that a second
+# torch thread takes only the core time the env nodes leave free. Measured side by side
+# (bench/bench_stack.py): 2 threads with spinning waits gain 1.19x, with passive waits 1.46x.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 import collections
 import math
-from dataclasses import dataclass
 import threading
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import rclpy
@@ -31,6 +38,7 @@ from cdp_msgs.msg import Episode, EpochStats, PolicyParams, TestResult
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
 from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, admit_episode_msg,
                                batch_from_response, f32, fill_policy_msg, u32)
+from cdp_bridge.health import Health
 from cdp_bridge.nodeutil import (BackgroundSpin, check_params_files, declare_config,
                                  discovery_hint, ignore_further_interrupts, limit_blas_threads,
                                  shutdown_quietly, wait_future)
@@ -76,6 +84,8 @@ class LearnerNode(Node):
         self.refit_time_s = 0.0
         self.episodes_stored = 0
         self.incarnation = time.time_ns()  # tells env nodes when this learner restarted
+        self.doing = "starting"
+        self.ignored = 0
 
         self.trainer = Trainer(config, ddpg, self.spec, reward_fn, self, self, self,
                                self.get_logger())
@@ -86,7 +96,17 @@ class LearnerNode(Node):
         self.sample_client = self.create_client(SampleBatch, "sample_batch")
         self.refit_client = self.create_client(RefitDensity, "refit_density")
         self.priority_client = self.create_client(UpdatePriorities, "update_priorities")
+        self.health = Health(self, self.health_report)
         self.get_logger().info(self.trainer.describe())
+
+    def health_report(self):
+        t = self.trainer
+        return ("ok", self.doing, {"epoch": t.epoch,
+                                   "policy_version": t.version,
+                                   "episodes_received": self.episodes_received,
+                                   "episodes_ignored": self.ignored,
+                                   "updates": t.totals["updates"],
+                                   "replay_episodes_stored": self.episodes_stored})
 
     # ---- callbacks (executor thread) -----------------------------------------------------
 
@@ -95,6 +115,7 @@ class LearnerNode(Node):
             episode, _ = admit_episode_msg(self.admission, msg)
         except EpisodeRejected as err:
             self.get_logger().warn(f"ignored episode {msg.sequence} from {msg.source!r}: {err}")
+            self.ignored += 1
             return
         with self.lock:
             self.new_episodes.append(episode)
@@ -122,6 +143,8 @@ class LearnerNode(Node):
         with self.lock:
             while self.episodes_received < total:
                 self.check_running()
+                self.doing = f"waiting for episodes ({self.episodes_received}/{total} arrived)"
+                self.health.beat()
                 self.arrived.wait(timeout=0.5)
                 if time.monotonic() - waited_since > 30:
                     self.get_logger().info(
@@ -136,6 +159,8 @@ class LearnerNode(Node):
 
     def next_batch(self, batch_size: int) -> Batch:
         """The prefetched batch; the request for the following one goes out first."""
+        self.doing = "training"
+        self.health.beat()
         while True:
             future = self.pending_batch or self.request_batch(batch_size)
             self.pending_batch = self.request_batch(batch_size)
@@ -147,7 +172,9 @@ class LearnerNode(Node):
                 self.get_logger().warn(f"no SampleBatch answer within {timeout} s; asking "
                                        "again once the replay node serves (restarting?)")
                 self.pending_batch = self.pending_refit = None
+                self.doing = "waiting for the replay node's sample_batch service"
                 while not self.sample_client.wait_for_service(timeout_sec=1.0):
+                    self.health.beat()
                     self.check_running()
                 continue
             response = future.result()
@@ -161,6 +188,8 @@ class LearnerNode(Node):
                 # The replay node may not have stored the episodes this learner has seen yet.
                 self.get_logger().warn(f"SampleBatch unusable: {err}; retrying",
                                        throttle_duration_sec=5.0)
+                self.doing = f"waiting for a usable batch: {err}"
+            self.health.beat()
             self.check_running()
             time.sleep(0.05)
 
@@ -223,6 +252,8 @@ class LearnerNode(Node):
         with self.lock:
             while sum(r.episodes for r in self.test_results[epoch]) < episodes:
                 self.check_running()
+                self.doing = f"waiting for epoch {epoch}'s test results"
+                self.health.beat()
                 if time.monotonic() > deadline:
                     self.get_logger().warn(f"epoch {epoch}: test results incomplete after "
                                            f"{self.node_config.test_timeout_s} s")
@@ -242,7 +273,9 @@ class LearnerNode(Node):
     def run(self) -> None:
         self.get_logger().info("waiting for the replay node's sample_batch service")
         waited = 0
+        self.doing = "waiting for the replay node's sample_batch service"
         while not self.sample_client.wait_for_service(timeout_sec=1.0):
+            self.health.beat()
             self.check_running()
             waited += 1
             if waited == 15:

@@ -6,6 +6,7 @@ ReplayStats, answered with success=false, and never touches the buffer.
 from __future__ import annotations
 
 import threading
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +26,7 @@ from cdp_bridge.convert import (EPISODE_QOS, REPORT_QOS, admit_episode_msg, fill
                                read_f32)
 from cdp_bridge.nodeutil import (check_params_files, declare_config, ignore_further_interrupts,
                                  limit_blas_threads, shutdown_quietly)
+from cdp_bridge.health import Health
 
 
 @dataclass
@@ -60,13 +62,13 @@ class ReplayNode(Node):
             # A fresh run replays nothing of an earlier one.
             self.memory.attach_log(EpisodeLog(self.checkpoint_path + ".episodes", self.spec,
                                               fresh=not node_config.resume))
+        self.admission = EpisodeAdmission(self.spec)
         if node_config.resume:
             self.restore()
         self.accepted = 0
         self.rejected = 0
         self.rejected_requests = 0
         self.last_rejection = ""
-        self.admission = EpisodeAdmission(self.spec)
 
         # Sampling and the epoch refit in separate groups: a long refit never blocks sampling.
         self.create_subscription(Episode, node_config.episodes_topic, self.on_episode,
@@ -80,6 +82,9 @@ class ReplayNode(Node):
         self.stats_pub = self.create_publisher(ReplayStats, "replay_stats", REPORT_QOS)
         self.density_pub = self.create_publisher(DensityStats, "density_stats", REPORT_QOS)
         self.create_timer(node_config.stats_period_s, self.publish_stats)
+        self.refitting_since: float | None = None
+        # In the episode callback's group: a stuck episode callback silences it too.
+        self.health = Health(self, self.health_report)
         self.get_logger().info(
             f"{env_id}: capacity {self.memory.buffer.capacity} episodes "
             f"({config.capacity_transitions} transitions), method {config.replay_method}, "
@@ -95,6 +100,10 @@ class ReplayNode(Node):
             self.get_logger().warn("resume: no checkpoint_path; starting with an empty buffer")
             return
         meta, logged = self.memory.recover(path)  # a mismatch (CheckpointMismatch) stops it
+        # The duplicate filter: the snapshot's, plus the keys of the episodes logged after it.
+        self.admission.restore((meta or {}).get("extra", {}).get("admission", []))
+        for _, source, incarnation, sequence in self.memory.log.keys():
+            self.admission.mark(source, incarnation, sequence)
         if meta is not None:
             self.get_logger().info(f"resume: {meta['size']} episodes from {path} "
                                    f"(saved at epoch {meta['epoch']})")
@@ -115,7 +124,8 @@ class ReplayNode(Node):
         if not self.checkpoint_path:
             return
         try:
-            n = self.memory.save(self.checkpoint_path, epoch)
+            n = self.memory.save(self.checkpoint_path, epoch,
+                                 lambda: {"admission": self.admission.state()})
             self.get_logger().info(f"epoch {epoch}: saved {n} episodes to {self.checkpoint_path}")
         except OSError as err:  # a full disk must not stop training
             self.get_logger().error(f"could not save the replay checkpoint: {err}")
@@ -133,7 +143,7 @@ class ReplayNode(Node):
             return
         if note:
             self.get_logger().warn(note)
-        self.memory.add_episode(episode)
+        self.memory.add_episode(episode, (msg.source, msg.incarnation, msg.sequence))
         self.accepted += 1
 
     def on_sample(self, request, response):
@@ -162,8 +172,22 @@ class ReplayNode(Node):
             response.success, response.message, response.updated = False, str(err), 0
         return response
 
+    def health_report(self):
+        self.health.beat()  # the executor runs: this node's loop is its executor
+        b = self.memory.buffer
+        doing = (f"refitting the density model ({time.monotonic() - self.refitting_since:.0f} s)"
+                 if self.refitting_since is not None else
+                 f"serving {b.size} episodes" if b.size else "waiting for episodes")
+        return ("ok", doing, {"stored_episodes": b.size, "stored_transitions": b.transitions,
+                              "accepted_episodes": self.accepted,
+                              "rejected_episodes": self.rejected,
+                              "rejected_requests": self.rejected_requests,
+                              "batches_served": self.memory.batches_served,
+                              "last_rejection": self.last_rejection})
+
     def on_refit(self, request, response):
         self.save_checkpoint(int(request.epoch))
+        self.refitting_since = time.monotonic()
         try:
             report = self.memory.refit(int(request.epoch))
         except (RequestRefused, ValueError) as err:
@@ -173,6 +197,8 @@ class ReplayNode(Node):
             response.stored_episodes = self.memory.buffer.size
             response.stored_transitions = self.memory.buffer.transitions
             return response
+        finally:
+            self.refitting_since = None
         response.success, response.message = True, report.message
         response.stored_episodes, response.stored_transitions = (report.stored_episodes,
                                                                  report.stored_transitions)

@@ -15,6 +15,11 @@ A node that exits more than --max-restarts times within --window-s seconds ends 
 reason is printed), as do Ctrl-C / SIGTERM (every node is stopped) and the learner finishing
 (exit 0). Exit status: 0 when training finished, 1 when a node kept failing, 130 when
 interrupted. RUN_DIR/pids lists every process started, a line per start (the newest wins).
+
+Hangs: every node reports on /diagnostics once a second (cdp_bridge.health). A node that has
+sent nothing for --hang-timeout-s (--startup-timeout-s after a start), or whose report says
+its main loop has not stepped for that long, is hung (a stopped process, a deadlock): it is
+killed with SIGKILL and restarted like a crashed one.
 """
 from __future__ import annotations
 
@@ -45,8 +50,97 @@ def say(text: str, err: bool = False) -> None:
     print(f"[run] {text}", file=sys.stderr if err else sys.stdout, flush=True)
 
 
+class HangDetector:
+    """Which nodes have shown no progress for too long. A node's progress time is (report
+    time - its loop age) of its latest report; until its first report after a (re)start, the
+    start time plus the start-up allowance."""
+
+    def __init__(self, timeout_s: float, startup_s: float):
+        self.timeout_s = timeout_s
+        self.startup_s = startup_s
+        self.progress: dict[str, float] = {}
+        self.heard: dict[str, bool] = {}
+
+    def started(self, node: str, now: float) -> None:
+        self.progress[node] = now + max(0.0, self.startup_s - self.timeout_s)
+        self.heard[node] = False
+
+    def report(self, node: str, now: float, loop_age_s: float | None) -> None:
+        if node not in self.progress:
+            return  # not one of this supervisor's nodes (another host's, a test client)
+        if loop_age_s is None or loop_age_s != loop_age_s or loop_age_s < 0:
+            loop_age_s = 0.0
+        # The first report ends the start-up allowance; later ones can only move progress on.
+        first = not self.heard[node]
+        self.heard[node] = True
+        self.progress[node] = now - loop_age_s if first else max(self.progress[node],
+                                                                 now - loop_age_s)
+
+    def hung(self, now: float) -> dict[str, str]:
+        """node -> why it counts as hung."""
+        out = {}
+        for node, t in self.progress.items():
+            silent = now - t
+            if silent > self.timeout_s:
+                out[node] = (f"no progress on /diagnostics for {silent:.0f} s" if self.heard[node]
+                             else f"no report on /diagnostics {self.startup_s:.0f} s after its start")
+        return out
+
+
+class DiagnosticsWatch:
+    """Feeds /diagnostics into a HangDetector from a background thread (its own rclpy context)."""
+
+    def __init__(self, detector: HangDetector, lock):
+        import threading
+
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from cdp_bridge.health import DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, loop_age_of
+
+        self.detector, self.lock = detector, lock
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, args=["--ros-args", "--disable-rosout-logs"])
+        self.node = rclpy.create_node(f"run_supervisor_{os.getpid()}", context=self.context,
+                                      enable_rosout=False)
+
+        def on_diagnostics(msg):
+            now = time.monotonic()
+            with self.lock:
+                for status in msg.status:
+                    self.detector.report(status.name.lstrip("/"), now, loop_age_of(status))
+
+        self.node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics,
+                                      DIAGNOSTICS_QOS)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self.executor.spin()
+        except Exception:  # the context shut down
+            pass
+
+    def close(self) -> None:
+        import rclpy
+
+        try:
+            self.executor.shutdown(timeout_sec=1.0)
+            self.node.destroy_node()
+            rclpy.shutdown(context=self.context)
+        except Exception:
+            pass
+        self.thread.join(timeout=2.0)
+
+
 class Supervisor:
-    def __init__(self, run_dir: str, nodes: list[str], max_restarts: int, window_s: float):
+    def __init__(self, run_dir: str, nodes: list[str], max_restarts: int, window_s: float,
+                 hang_timeout_s: float = 0.0, startup_timeout_s: float = 180.0):
+        import threading
+
         self.run_dir = run_dir
         self.nodes = nodes
         self.max_restarts = max_restarts
@@ -56,6 +150,17 @@ class Supervisor:
         self.count: dict[str, int] = {n: 0 for n in nodes}
         self.due: dict[str, float] = {}  # node -> when to restart it
         self.stopping = False
+        self.lock = threading.Lock()
+        self.hangs = HangDetector(hang_timeout_s, startup_timeout_s) if hang_timeout_s > 0 else None
+        self.hung_reason: dict[str, str] = {}
+        self.watch = None
+        if self.hangs is not None:
+            try:
+                self.watch = DiagnosticsWatch(self.hangs, self.lock)
+            except Exception as err:  # no ROS here: crashes are still seen, hangs are not
+                say(f"cannot watch /diagnostics ({err!r}); hung nodes will not be detected",
+                    err=True)
+                self.hangs = None
 
     def extra_params(self, node: str) -> list[str]:
         """What a restart changes: resume from saved state; an env node's seed stream."""
@@ -86,6 +191,25 @@ class Supervisor:
         log.close()
         with open(os.path.join(self.run_dir, "pids"), "a") as f:
             f.write(f"{node} {self.procs[node].pid}\n")
+        if self.hangs is not None:
+            with self.lock:
+                self.hangs.started(node, time.monotonic())
+
+    def kill_hung(self) -> None:
+        if self.hangs is None:
+            return
+        with self.lock:
+            hung = self.hangs.hung(time.monotonic())
+        for node, why in hung.items():
+            proc = self.procs.get(node)
+            if node in self.due or proc is None or proc.poll() is not None:
+                continue
+            self.hung_reason[node] = why
+            say(f"{node} (pid {proc.pid}) is hung: {why}; killing it", err=True)
+            proc.kill()  # SIGKILL ends a stopped process too
+            proc.wait()
+            with self.lock:
+                self.hangs.progress.pop(node, None)
 
     def stop_all(self, grace_s: float = 5.0) -> None:
         self.stopping = True
@@ -110,15 +234,17 @@ class Supervisor:
         while recent and now - recent[0] > self.window_s:
             recent.popleft()
         tail = self.log_tail(node)
+        how = (f"was killed as hung ({self.hung_reason.pop(node)})" if node in self.hung_reason
+               else f"exited with code {code}")
         if len(recent) >= self.max_restarts:
-            say(f"{node} exited with code {code} and has failed {len(recent) + 1} times in "
+            say(f"{node} {how} and has failed {len(recent) + 1} times in "
                 f"{self.window_s:.0f} s; giving up. See {self.run_dir}/logs/{node}.log", err=True)
             print(tail, file=sys.stderr, flush=True)
             return 1
         recent.append(now)
         self.count[node] += 1
         delay = min(30.0, 2.0 ** (len(recent) - 1))
-        say(f"{node} exited with code {code}; restarting it in {delay:.0f} s "
+        say(f"{node} {how}; restarting it in {delay:.0f} s "
             f"(restart {self.count[node]}); the other nodes go on", err=True)
         print(tail, file=sys.stderr, flush=True)
         self.due[node] = now + delay
@@ -138,6 +264,7 @@ class Supervisor:
             self.start(node)
         say(f"started {' '.join(self.nodes)}")
         while True:
+            self.kill_hung()
             for node, proc in list(self.procs.items()):
                 if node in self.due:
                     continue
@@ -163,9 +290,14 @@ def main(argv=None) -> int:
                     help="restarts of one node allowed within --window-s (default 3)")
     ap.add_argument("--window-s", type=float, default=600.0,
                     help="the window of --max-restarts, in seconds (default 600)")
+    ap.add_argument("--hang-timeout-s", type=float, default=60.0,
+                    help="a node without progress on /diagnostics this long is killed and "
+                         "restarted (default 60; 0: off)")
+    ap.add_argument("--startup-timeout-s", type=float, default=180.0,
+                    help="the allowance for a node's first report after a start (default 180)")
     args = ap.parse_args(argv)
     supervisor = Supervisor(os.path.abspath(args.run_dir), args.nodes, args.max_restarts,
-                            args.window_s)
+                            args.window_s, args.hang_timeout_s, args.startup_timeout_s)
 
     signals = []
 
@@ -185,6 +317,9 @@ def main(argv=None) -> int:
         say("interrupted; stopping all nodes", err=True)
         supervisor.stop_all()
         return 130
+    finally:
+        if supervisor.watch is not None:
+            supervisor.watch.close()
 
 
 if __name__ == "__main__":
