@@ -40,6 +40,12 @@ METHOD_LABELS = {"her": "DDPG+HER", "cdp": "DDPG+HER+CDP", "per": "DDPG+HER+PER"
                  "ddpg": "DDPG"}
 
 
+# Sizes of a smoke run: 3 cycles of 4 episodes and 4 small updates an epoch, 4 test episodes.
+SMOKE_SETS = ("--set", "env_node.n_envs=4", "--set", "learner_node.n_cycles=3",
+              "--set", "learner_node.n_batches=4", "--set", "learner_node.batch_size=256",
+              "--set", "learner_node.test_episodes=4", "--set", "learner_node.torch_threads=1")
+
+
 @dataclass(frozen=True)
 class Suite:
     name: str
@@ -48,6 +54,10 @@ class Suite:
     seeds: tuple[int, ...]
     max_env_steps: int
     config_dir: str = "config"
+    epochs: int = 0
+    """Epochs a run gets; 0: the config's, capped by max_env_steps."""
+    run_args: tuple[str, ...] = ()
+    """Extra scripts/run.sh arguments for every run (e.g. a smoke suite's small sizes)."""
 
     def config(self, task: str, method: str) -> tuple[str, ...]:
         """The run's layered config files: the task's base (DDPG+HER) and the method's."""
@@ -66,6 +76,14 @@ SUITES = {
                    ("her", "cdp", "per"), (0, 1, 2, 3, 4), 10**12, "config/paper"),
     # A few minutes: checks the runner and the report end to end.
     "smoke": Suite("smoke", ("FetchReach-v4",), ("her", "cdp"), (0, 1), 4_000),
+    # Every paper task x method through the stack for 2 tiny epochs (one env node, small
+    # batches, CDP's refits on 153-dim Fetch and 707-dim Hand trajectories included): fails
+    # if any run does not finish. About an hour on this machine.
+    "paper-smoke": Suite("paper-smoke", ("FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4",
+                                         "HandManipulateEgg-v1", "HandManipulateBlock-v1",
+                                         "HandManipulatePen-v1"),
+                         ("her", "cdp", "per"), (0,), 10**12, "config/paper", epochs=2,
+                         run_args=("--workers", "1", *SMOKE_SETS)),
 }
 
 
@@ -96,6 +114,8 @@ def steps_per_epoch(config_paths: tuple[str, ...]) -> tuple[int, int]:
 def planned_epochs(suite: Suite, config_paths: tuple[str, ...]) -> int:
     """Epochs a run of this config gets: the config's own, capped by the suite's env steps.
     Cached: a report asks for every run, and each answer reads YAML and the task registry."""
+    if suite.epochs:
+        return suite.epochs
     per_epoch, configured = steps_per_epoch(config_paths)
     return max(1, min(configured, suite.max_env_steps // per_epoch))
 
@@ -105,6 +125,14 @@ def run_progress(suite: Suite, task: str, method: str, seed: int) -> tuple[list[
     path = os.path.join(run_dir(suite, task, method, seed), "progress.csv")
     rows = read_csv(path) if os.path.exists(path) else []
     return rows, planned_epochs(suite, suite.config(task, method))
+
+
+def run_command(suite: Suite, task: str, method: str, seed: int, epochs: int,
+                resume: bool) -> list[str]:
+    cmd = [os.path.join(ROOT, "scripts", "run.sh"), *suite.config(task, method),
+           "--run-dir", run_dir(suite, task, method, seed), *suite.run_args,
+           "--set", f"all.seed={seed}", "--set", f"learner_node.n_epochs={epochs}"]
+    return cmd + (["--resume"] if resume else [])
 
 
 def run_suite(suite: Suite, only: list[str], max_runs: int | None) -> int:
@@ -122,11 +150,7 @@ def run_suite(suite: Suite, only: list[str], max_runs: int | None) -> int:
         resume = os.path.exists(os.path.join(folder, "checkpoints", "latest.pt"))
         print(f"[suite] {task} {method} seed {seed}: {'resuming' if resume else 'starting'}"
               f" ({epochs} epochs) in {folder}", flush=True)
-        cmd = [os.path.join(ROOT, "scripts", "run.sh"), *config, "--run-dir", folder,
-               "--set", f"all.seed={seed}", "--set", f"learner_node.n_epochs={epochs}"]
-        if resume:
-            cmd.append("--resume")
-        code = subprocess.call(cmd)
+        code = subprocess.call(run_command(suite, task, method, seed, epochs, resume))
         if code != 0:
             print(f"[suite] run failed (exit {code}); rerun the suite to retry it",
                   file=sys.stderr)

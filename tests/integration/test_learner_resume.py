@@ -110,3 +110,51 @@ def test_resume_refuses_a_checkpoint_of_another_network_size(start_learner, tmp_
     with pytest.raises(ValueError, match="does not fit this learner: checkpoint actor network "
                                          "has other layer sizes .*hidden_size=64.*here 3, 32"):
         start_learner(tmp_path)
+
+
+def test_learner_writes_off_lost_episodes_only_when_every_env_node_waits(start_learner,
+                                                                          tmp_path):
+    """The learner's side of a deadlock on episodes lost in transit: it trains on without
+    them only once no episode has come for lost_episode_wait_s and every env node reporting
+    on /diagnostics holds the newest policy and waits for a newer one."""
+    import threading
+    import time
+
+    from cdp_msgs.msg import Episode
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    from cdp_bridge.convert import fill_episode_msg
+    from cdp_core.rollout import RolloutWorker
+
+    node = start_learner(tmp_path / "stall", resume="false", episodes_per_cycle=4,
+                         lost_episode_wait_s=1.0)
+    worker = RolloutWorker(TASK, 2, seed=3)
+    batch = worker.collect(None)
+    for i in range(2):  # 2 of the cycle's 4 arrive; the other 2 were lost on the way
+        node.on_episode(fill_episode_msg(Episode(), worker.spec, batch.episode(i), "env_node_0",
+                                         i, -1, 99))
+    worker.close()
+    state = {"waiting": "true", "version": -1}  # waits, but for a policy it has not got yet
+
+    def report():
+        values = [KeyValue(key="waiting_for_policy", value=state["waiting"]),
+                  KeyValue(key="policy_version", value=str(state["version"]))]
+        node.on_diagnostics(DiagnosticArray(status=[DiagnosticStatus(name="/env_node_0",
+                                                                     values=values)]))
+
+    result = []
+    waiter = threading.Thread(target=lambda: result.append(node.wait_for(4)), daemon=True)
+    waiter.start()
+    for phase in ({"waiting": "true", "version": -1}, {"waiting": "false", "version": 0}):
+        state.update(phase)
+        for _ in range(8):  # 2.4 s, over twice lost_episode_wait_s
+            report()
+            time.sleep(0.3)
+        assert waiter.is_alive() and node.written_off == 0, phase
+    state.update(waiting="true", version=node.trainer.version)
+    deadline = time.monotonic() + 10
+    while waiter.is_alive() and time.monotonic() < deadline:
+        report()
+        time.sleep(0.3)
+    assert not waiter.is_alive(), "the learner still waits"
+    assert len(result[0]) == 2 and node.written_off == 2

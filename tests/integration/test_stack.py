@@ -364,3 +364,29 @@ def test_every_node_reports_on_diagnostics_and_a_stopped_env_node_is_restarted(
     # The update-to-data ratio held through the stop: each epoch took its cycles' episodes.
     assert all(abs(n - CYCLES * 4) <= 4 for n in episodes_per_epoch(rows)), rows
     assert_all_stopped(run_dir, names)
+
+
+def test_a_hand_cdp_smoke_run_refits_on_707_dim_trajectories_and_finishes(processes, tmp_path,
+                                                                           monkeypatch):
+    """The paper's HandManipulateEgg config with CDP at the paper-smoke suite's sizes."""
+    import importlib.util
+    import sys
+
+    spec = importlib.util.spec_from_file_location("suite", os.path.join(ROOT, "bench", "suite.py"))
+    suite = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "suite", suite)
+    spec.loader.exec_module(suite)
+    smoke = suite.SUITES["paper-smoke"]
+    run_dir = tmp_path / "hand"
+    result = run_script(processes, run_dir, *smoke.run_args, "--set", "learner_node.n_epochs=2",
+                        configs=smoke.config("HandManipulateEgg-v1", "cdp"), timeout=600)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    rows = read_csv(run_dir / "progress.csv")
+    assert [r["epoch"] for r in rows] == [0, 1]
+    # 3 cycles x 4 episodes an epoch, give or take the env node's one batch of lead
+    assert all(abs(n - 12) <= 4 for n in episodes_per_epoch(rows)), rows
+    learner_log = (run_dir / "logs" / "learner_node.log").read_text()
+    fits = re.findall(r"density refit: (\d+) trajectories", learner_log)
+    assert fits and int(fits[0]) >= 12, learner_log[-2000:]
+    replay_log = (run_dir / "logs" / "replay_node.log").read_text()
+    assert "HandManipulateEgg-v1" in replay_log and "method cdp" in replay_log

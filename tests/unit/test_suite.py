@@ -62,6 +62,25 @@ def test_paper_suite_has_a_config_for_every_task_and_method(suite_module):
         assert merged.nodes["replay_node"]["replay_method"] == {"her": "uniform"}.get(method, method)
 
 
+def test_paper_smoke_suite_runs_every_task_and_method_small(suite_module):
+    suite = suite_module.SUITES["paper-smoke"]
+    runs = list(suite_module.planned_runs(suite))
+    assert {(t, m) for t, m, _ in runs} == {(t, m) for t in suite_module.SUITES["paper"].tasks
+                                            for m in ("her", "cdp", "per")}
+    task, method, seed = "HandManipulateEgg-v1", "cdp", 0
+    epochs = suite_module.planned_epochs(suite, suite.config(task, method))
+    assert epochs == 2
+    cmd = suite_module.run_command(suite, task, method, seed, epochs, resume=False)
+    assert cmd[1].endswith("config/paper/HandManipulateEgg-v1.yaml")
+    assert cmd[2].endswith("config/methods/cdp.yaml")
+    assert cmd[cmd.index("--workers") + 1] == "1"
+    assert "learner_node.test_episodes=4" in cmd and "learner_node.n_epochs=2" in cmd
+    # The overrides are ones the run script accepts for this config.
+    sets = [cmd[i + 1] for i, a in enumerate(cmd) if a == "--set"]
+    merged = suite_module.load_config(list(suite.config(task, method)), sets)
+    assert merged.learner("batch_size") == 256 and merged.param("env_node", "n_envs", 0) == 4
+
+
 def test_run_skips_finished_runs_and_resumes_stopped_ones(suite_module, monkeypatch):
     suite = suite_module.Suite("t", ("FetchPush-v4",), ("her", "cdp"), (0,), 80_000)
     finished = suite_module.run_dir(suite, "FetchPush-v4", "her", 0)

@@ -77,3 +77,22 @@ def test_density_td_correlation_per_trajectory():
     anti = DensityTdCorrelation()
     anti.add(np.arange(10), np.arange(10.0)[::-1], np.arange(10.0))
     assert anti.pearson() == pytest.approx(-1.0)
+
+
+def test_lost_episode_stall_needs_silence_and_every_recent_env_node_waiting():
+    from cdp_core.training import LostEpisodeStall
+
+    stall = LostEpisodeStall(after_s=10, report_max_age_s=5)
+    stall.arrived(0.0)
+    stall.env_report("/env_node_0", 8.0, True, 3)
+    assert not stall.stalled(9.0, 3, waiting_since=0.0)        # not silent long enough
+    assert stall.stalled(11.0, 3, waiting_since=0.0)
+    assert not stall.stalled(11.0, 3, waiting_since=5.0)       # this wait began 6 s ago
+    assert not stall.stalled(11.0, 4, waiting_since=0.0)       # it has not got version 4 yet
+    stall.env_report("/env_node_1", 10.5, False, 3)            # another one still collects
+    assert not stall.stalled(11.0, 3, waiting_since=0.0)
+    # Reports older than 5 s (a node gone) do not count; no recent report: no stall.
+    assert stall.stalled(15.7, 3, waiting_since=0.0) is False  # env_node_1's is 5.2 s old, env_node_0's 7.7
+    stall.env_report("/env_node_0", 15.0, True, 3)
+    assert stall.stalled(15.7, 3, waiting_since=0.0)
+    assert not LostEpisodeStall(after_s=0).stalled(1e9, 0, 0.0)  # 0: off

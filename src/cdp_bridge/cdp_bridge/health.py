@@ -23,6 +23,7 @@ DIAGNOSTICS_QOS = QoSProfile(depth=20, history=HistoryPolicy.KEEP_LAST,
 LEVELS = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN,
           "error": DiagnosticStatus.ERROR}
 LOOP_AGE_KEY = "loop_age_s"
+WAITING_FOR_POLICY_KEY = "waiting_for_policy"  # env nodes: "true" while blocked on the lead
 
 # A node's report: (level "ok" / "warn" / "error", message, counters).
 Report = tuple[str, str, dict[str, object]]
@@ -69,11 +70,15 @@ class Health:
             self.publisher.publish(msg)
 
 
-def loop_age_of(status: DiagnosticStatus) -> float | None:
+def value_of(status: DiagnosticStatus, key: str) -> str | None:
     for kv in status.values:
-        if kv.key == LOOP_AGE_KEY:
-            try:
-                return float(kv.value)
-            except ValueError:
-                return None
+        if kv.key == key:
+            return kv.value
     return None
+
+
+def loop_age_of(status: DiagnosticStatus) -> float | None:
+    try:
+        return float(value_of(status, LOOP_AGE_KEY))
+    except (TypeError, ValueError):
+        return None

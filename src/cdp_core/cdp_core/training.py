@@ -66,6 +66,37 @@ class CycleGate:
         return episodes_received >= self.episodes_due(cycles_done)
 
 
+class LostEpisodeStall:
+    """Tells a wait on episodes lost in transit (which no node sends again) from a slow cycle.
+
+    The learner waits for a cycle's episodes; each env node may run only max_policy_lag
+    batches ahead of the newest policy. If episodes are lost on the way, both sides wait for
+    ever. A stall is: no episode has arrived for `after_s`, and every env node that reported
+    in the last `report_max_age_s` holds the newest policy and waits for a newer one. The
+    learner then writes the missing episodes off and trains on (see LearnerNodeConfig).
+    """
+
+    def __init__(self, after_s: float, report_max_age_s: float = 5.0):
+        self.after_s = after_s
+        self.report_max_age_s = report_max_age_s
+        self.last_arrival = -math.inf
+        self.reports: dict[str, tuple[float, bool, int]] = {}
+
+    def arrived(self, now: float) -> None:
+        self.last_arrival = now
+
+    def env_report(self, node: str, now: float, waiting_for_policy: bool, version: int) -> None:
+        self.reports[node] = (now, waiting_for_policy, version)
+
+    def stalled(self, now: float, newest_version: int, waiting_since: float) -> bool:
+        if self.after_s <= 0 or now - max(self.last_arrival, waiting_since) < self.after_s:
+            return False
+        recent = [(waiting, version) for t, waiting, version in self.reports.values()
+                  if now - t <= self.report_max_age_s]
+        return bool(recent) and all(waiting and version >= newest_version
+                                    for waiting, version in recent)
+
+
 @dataclass
 class EpochRecord:
     """One row of the learner's CSV and one EpochStats message."""

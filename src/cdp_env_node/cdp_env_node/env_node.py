@@ -24,7 +24,7 @@ from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, fill_episod
 from cdp_bridge.nodeutil import (BackgroundSpin, check_params_files, declare_config,
                                  discovery_hint, ignore_further_interrupts, limit_blas_threads,
                                  shutdown_quietly)
-from cdp_bridge.health import Health
+from cdp_bridge.health import WAITING_FOR_POLICY_KEY, Health
 
 
 class EnvNode(Node):
@@ -51,6 +51,7 @@ class EnvNode(Node):
         # name, whose sequence numbers this one repeats.
         self.incarnation = time.time_ns()
         self.doing = "starting"
+        self.waiting_for_policy = False
         self.policies_refused = 0
         self.tests_run = 0
         self.health = Health(self, self.health_report)
@@ -78,6 +79,9 @@ class EnvNode(Node):
     def health_report(self):
         return ("ok", self.doing, {"episodes_published": self.sequence,
                                    "policy_version": self.version,
+                                   # The learner reads this to tell a deadlock on lost
+                                   # episodes (both sides waiting) from a slow cycle.
+                                   WAITING_FOR_POLICY_KEY: str(self.waiting_for_policy).lower(),
                                    "policies_refused": self.policies_refused,
                                    "test_rollouts_run": self.tests_run})
 
@@ -88,8 +92,10 @@ class EnvNode(Node):
             with self.lock:
                 while not self.lag.may_collect() and rclpy.ok() and not self.pending_tests:
                     self.doing = f"waiting for a policy newer than version {self.version}"
+                    self.waiting_for_policy = True
                     self.health.beat()
                     self.policy_changed.wait(timeout=0.5)
+                self.waiting_for_policy = False
                 if self.pending_tests:
                     continue
                 actor, version = self.actor, self.version

@@ -33,12 +33,14 @@ from cdp_core.policy import PolicySnapshot
 from cdp_core.replay import Batch
 from cdp_core.rewards import GoalReward
 from cdp_core.trainer import Trainer, TrainerConfig
-from cdp_core.training import EpochRecord
+from cdp_core.training import EpochRecord, LostEpisodeStall
 from cdp_msgs.msg import Episode, EpochStats, PolicyParams, TestResult
+from diagnostic_msgs.msg import DiagnosticArray
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
 from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, admit_episode_msg,
                                batch_from_response, f32, fill_policy_msg, u32)
-from cdp_bridge.health import Health
+from cdp_bridge.health import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, WAITING_FOR_POLICY_KEY,
+                               Health, value_of)
 from cdp_bridge.nodeutil import (BackgroundSpin, check_params_files, declare_config,
                                  discovery_hint, ignore_further_interrupts, limit_blas_threads,
                                  shutdown_quietly, wait_future)
@@ -58,6 +60,11 @@ class LearnerNodeConfig:
     service_timeout_s: float = 15.0
     """Longest wait for a SampleBatch answer (normally milliseconds) before asking again: a
     replay node that died and restarted answers only new requests."""
+    lost_episode_wait_s: float = 20.0
+    """When no episode has arrived for this long and every env node reports (on
+    /diagnostics) that it holds the newest policy and waits for a newer one, the episodes
+    still missing for the cycle were lost in transit: they are written off (logged, counted
+    in the learner's diagnostics) and training goes on. 0: wait for ever."""
 
 
 class LearnerNode(Node):
@@ -86,6 +93,8 @@ class LearnerNode(Node):
         self.incarnation = time.time_ns()  # tells env nodes when this learner restarted
         self.doing = "starting"
         self.ignored = 0
+        self.written_off = 0  # episodes lost in transit that the pacing no longer waits for
+        self.stall = LostEpisodeStall(self.node_config.lost_episode_wait_s)
 
         self.trainer = Trainer(config, ddpg, self.spec, reward_fn, self, self, self,
                                self.get_logger())
@@ -93,6 +102,8 @@ class LearnerNode(Node):
         self.stats_pub = self.create_publisher(EpochStats, "epoch_stats", REPORT_QOS)
         self.create_subscription(Episode, "episodes", self.on_episode, EPISODE_QOS)
         self.create_subscription(TestResult, "test_results", self.on_test_result, REPORT_QOS)
+        self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self.on_diagnostics,
+                                 DIAGNOSTICS_QOS)
         self.sample_client = self.create_client(SampleBatch, "sample_batch")
         self.refit_client = self.create_client(RefitDensity, "refit_density")
         self.priority_client = self.create_client(UpdatePriorities, "update_priorities")
@@ -105,6 +116,7 @@ class LearnerNode(Node):
                                    "policy_version": t.version,
                                    "episodes_received": self.episodes_received,
                                    "episodes_ignored": self.ignored,
+                                   "episodes_written_off": self.written_off,
                                    "updates": t.totals["updates"],
                                    "replay_episodes_stored": self.episodes_stored})
 
@@ -120,7 +132,21 @@ class LearnerNode(Node):
         with self.lock:
             self.new_episodes.append(episode)
             self.episodes_received += 1
+            self.stall.arrived(time.monotonic())
             self.arrived.notify_all()
+
+    def on_diagnostics(self, msg: DiagnosticArray) -> None:
+        now = time.monotonic()
+        with self.lock:
+            for status in msg.status:
+                waiting = value_of(status, WAITING_FOR_POLICY_KEY)
+                if waiting is None:
+                    continue  # not an env node
+                try:
+                    version = int(value_of(status, "policy_version"))
+                except (TypeError, ValueError):
+                    continue
+                self.stall.env_report(status.name, now, waiting == "true", version)
 
     def on_test_result(self, msg: TestResult) -> None:
         if msg.episodes == 0 or not 0.0 <= msg.success_rate <= 1.0 or msg.epoch < 0:
@@ -139,13 +165,24 @@ class LearnerNode(Node):
     # ---- EpisodeSource --------------------------------------------------------------
 
     def wait_for(self, total: int) -> list[EpisodeArrays]:
-        waited_since = time.monotonic()
+        waited_since = started = time.monotonic()
         with self.lock:
-            while self.episodes_received < total:
+            while self.episodes_received + self.written_off < total:
                 self.check_running()
-                self.doing = f"waiting for episodes ({self.episodes_received}/{total} arrived)"
+                have = self.episodes_received + self.written_off
+                self.doing = f"waiting for episodes ({have}/{total} arrived)"
                 self.health.beat()
                 self.arrived.wait(timeout=0.5)
+                now = time.monotonic()
+                if self.stall.stalled(now, self.trainer.version, started):
+                    missing = total - self.episodes_received - self.written_off
+                    self.written_off += missing
+                    self.get_logger().warn(
+                        f"{missing} episodes of this cycle have not arrived for "
+                        f"{self.node_config.lost_episode_wait_s:.0f} s and every env node "
+                        "waits for a newer policy: lost in transit; training on without them "
+                        f"({self.written_off} written off in all)")
+                    break
                 if time.monotonic() - waited_since > 30:
                     self.get_logger().info(
                         f"waiting for episodes: {self.episodes_received}/{total} arrived "
