@@ -20,6 +20,14 @@
             <sec>0</sec>
             <nanosec>500000000</nanosec>
           </leaseAnnouncement>
+          <!-- A peer unheard of for 60 s (default 20 s) is dropped, and with it the samples
+               its readers had not yet acknowledged. 60 s lets reliable delivery carry
+               episodes and policies across a link cut of up to a minute (tested with a 30 s
+               cut between network namespaces); a killed node is still seen at once by
+               its supervisor, which restarts it. -->
+          <leaseDuration>
+            <sec>60</sec>
+          </leaseDuration>
         </discovery_config>
       </builtin>
     </rtps>

@@ -178,6 +178,9 @@ def main(args=None):
         if spin is not None:
             spin.stop()
         if node is not None:
+            # The count a run over several hosts compares with what the replay node holds.
+            rclpy.logging.get_logger(node.get_name()).info(
+                f"stopping: published {node.sequence} episodes (incarnation {node.incarnation})")
             node.worker.close()
             node.destroy_node()
         shutdown_quietly()
