@@ -33,7 +33,7 @@ while [[ $# -gt 0 ]]; do
     --hang-timeout-s) SUPERVISE+=(--hang-timeout-s "$2"); shift 2 ;;
     --nodes) ONLY="$2"; shift 2 ;;
     --resume) RESUME=1; shift ;;
-    -h|--help) sed -n '2,21p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,18p' "$0"; exit 0 ;;
     -*) echo "unknown option $1" >&2; exit 2 ;;
     *) CONFIGS+=("$1"); shift ;;
   esac
