@@ -226,6 +226,104 @@ def fmt_ratio(pair: tuple[float, float]) -> str:
     return f"{her / cdp:.2f}"
 
 
+def success_auc(run: list[dict], epochs: int) -> float:
+    """Normalised area under test success against environment steps over the first `epochs`
+    epochs (steps are even per epoch, so this is the mean success of those epochs)."""
+    return float(np.nanmean([r["test_success_rate"] for r in run[:epochs]]))
+
+
+def permutation_p(a, b, rng: np.random.Generator | None = None, draws: int = 20000) -> float:
+    """Two-sided p-value of the difference in means under random relabelling of the pooled
+    values: exact (every split) up to 20000 splits, else `draws` random ones."""
+    import itertools
+
+    pooled = np.asarray(list(a) + list(b), float)
+    n, observed = len(a), abs(np.mean(a) - np.mean(b))
+    total = math.comb(len(pooled), n)
+    if total <= draws:
+        splits = (list(c) for c in itertools.combinations(range(len(pooled)), n))
+    else:
+        rng = rng or np.random.default_rng(0)
+        splits = (rng.choice(len(pooled), n, replace=False) for _ in range(draws))
+        total = draws
+    hits = 0
+    for idx in splits:
+        mask = np.zeros(len(pooled), bool)
+        mask[idx] = True
+        hits += abs(pooled[mask].mean() - pooled[~mask].mean()) >= observed - 1e-12
+    return hits / total
+
+
+def welch_p(a, b) -> float:
+    """Two-sided p-value of Welch's t-test (nan with fewer than 2 values a side)."""
+    from scipy import stats
+
+    if len(a) < 2 or len(b) < 2:
+        return math.nan
+    return float(stats.ttest_ind(a, b, equal_var=False).pvalue)
+
+
+def bootstrap_ratio(her: list[list[dict]], cdp: list[list[dict]], level: float,
+                    n: int = 2000, seed: int = 0) -> tuple[float, float, float, float]:
+    """HER's steps over CDP's to first reach `level` on the mean curve, with a 95% percentile
+    bootstrap interval over seeds (seeds resampled within each method): (ratio, low, high,
+    share of resamples in which a mean curve never reached the level, left out)."""
+    rng = np.random.default_rng(seed)
+    point = first_reach(her, level) / first_reach(cdp, level)
+    ratios, missed = [], 0
+    for _ in range(n):
+        h = [her[i] for i in rng.integers(0, len(her), len(her))]
+        c = [cdp[i] for i in rng.integers(0, len(cdp), len(cdp))]
+        r = first_reach(h, level) / first_reach(c, level)
+        if math.isfinite(r):
+            ratios.append(r)
+        else:
+            missed += 1
+    if not ratios:
+        return point, math.nan, math.nan, 1.0
+    low, high = np.percentile(ratios, [2.5, 97.5])
+    return point, float(low), float(high), missed / n
+
+
+def comparison_lines(task: str, her: list[list[dict]], cdp: list[list[dict]]) -> list[str]:
+    """The HER/CDP statistics of one task, in words and figures."""
+    epochs = min(len(r) for r in her + cdp)
+    auc_h = [success_auc(r, epochs) for r in her]
+    auc_c = [success_auc(r, epochs) for r in cdp]
+    p_perm, p_welch = permutation_p(auc_c, auc_h), welch_p(auc_c, auc_h)
+    lines = [f"**{task}** ({len(her)} HER and {len(cdp)} CDP seeds, first {epochs} epochs):",
+             "",
+             f"- Area under test success vs steps (normalised, mean ± sd): HER {fmt_pm(auc_h)}, "
+             f"CDP {fmt_pm(auc_c)}; difference CDP - HER {np.mean(auc_c) - np.mean(auc_h):+.3f}, "
+             f"permutation p = {p_perm:.3f}, Welch p = "
+             + (f"{p_welch:.3f}" if math.isfinite(p_welch) else "n/a") + "."]
+    established = []
+    for level in (0.5, 0.9, 0.99):
+        point, low, high, missed = bootstrap_ratio(her, cdp, level)
+        if not math.isfinite(point):
+            lines.append(f"- Steps to {level:.0%}: {fmt_ratio((first_reach(her, level), first_reach(cdp, level)))}.")
+            continue
+        lines.append(f"- HER's steps over CDP's to {level:.0%}: {point:.2f}, 95% bootstrap "
+                     f"interval over seeds {low:.2f}-{high:.2f}"
+                     + (f" ({missed:.0%} of resamples never reached {level:.0%}, left out)"
+                        if missed else "") + ".")
+        established.append(math.isfinite(low) and low > 1.0)
+    significant = p_perm < 0.05
+    verdict = ("CDP's advantage is established at this scale: the area under its curve is "
+               "larger with p < 0.05 and "
+               if significant and any(established) else
+               "CDP's advantage is not established at this scale: ")
+    if not (significant and any(established)):
+        verdict += ("the area difference has permutation p = "
+                    f"{p_perm:.3f} and no steps-ratio interval lies wholly above 1."
+                    if not significant else
+                    "the area difference is significant but no steps-ratio interval lies "
+                    "wholly above 1.")
+    else:
+        verdict += "a steps-ratio interval lies wholly above 1."
+    return lines + ["", verdict, ""]
+
+
 def evaluate_final(folder: str, episodes: int, video: str | None = None) -> float:
     """Success rate of a run's last checkpoint over `episodes` test episodes (the learner's
     per-epoch test uses 10, too few to rank methods), through the evaluate executable. Cached
@@ -314,10 +412,12 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
     clips = []
     eff = ["| task | method | seeds | steps to 50% | steps to 90% | steps to 99% |",
            "|---|---|---|---|---|---|"]
-    per_run = ["| task | method | seed | epochs | steps to 50% | steps to 90% | best | final "
-               f"| final policy, {eval_episodes} episodes | s/epoch (mean) | wall time (h) |",
-               "|---|---|---|---|---|---|---|---|---|---|---|"]
+    per_run = ["| task | method | seed | epochs | steps to 50% | steps to 90% | steps to 99% "
+               f"| best | final | final policy, {eval_episodes} episodes | s/epoch (mean) "
+               "| wall time (h) |",
+               "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     ratios = []
+    stats_lines: list[str] = []
     for task in suite.tasks:
         groups = OrderedDict((METHOD_LABELS[m], list(runs[(task, m)].values()))
                              for m in suite.methods if (task, m) in runs)
@@ -349,7 +449,7 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
                 per_run.append(
                     f"| {task} | {METHOD_LABELS[method]} | {seed} | {len(run)} | "
                     f"{fmt_steps(first_reach([run], 0.5))} | {fmt_steps(first_reach([run], 0.9))}"
-                    f" | {np.nanmax([r['test_success_rate'] for r in run]):.1f} | "
+                    f" | {fmt_steps(first_reach([run], 0.99))} | {np.nanmax([r['test_success_rate'] for r in run]):.1f} | "
                     f"{run[-1]['test_success_rate']:.1f} | "
                     + (f"{score:.2f}" if math.isfinite(score) else "n/a")
                     + f" | {np.mean([r['epoch_time_s'] for r in run]):.1f} | "
@@ -368,6 +468,9 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
                        + " | ".join(fmt_steps(x) for x in reach[method]) + " |")
         if "her" in reach and "cdp" in reach:
             ratios.append((task, list(zip(reach["her"], reach["cdp"]))))
+            her_runs = [runs[(task, "her")][k] for k in common] or list(runs[(task, "her")].values())
+            cdp_runs = [runs[(task, "cdp")][k] for k in common] or list(runs[(task, "cdp")].values())
+            stats_lines += comparison_lines(task, her_runs, cdp_runs)
         if (task, "cdp") in runs:
             fig, ax = plt.subplots(figsize=(6.4, 3.6))
             for k, run in runs[(task, "cdp")].items():
@@ -390,7 +493,8 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
             lines.append(f"\nMean correlation over all CDP epochs: {mean} "
                          "(the paper's Figure 4 reports about 0.7).\n")
     lines += ["", "## Table 1 layout", "",
-              "Best and final test success are the learner's per-epoch tests (10 episodes); the "
+              "Best and final test success are the learner's per-epoch tests (the config's "
+              "test_episodes, e.g. 100 for FetchPush); the "
               f"final policy column evaluates each run's last checkpoint on {eval_episodes} "
               "episodes (`ros2 run cdp_learner_node evaluate`). Mean ± standard deviation over "
               "seeds.", "", *table1, ""]
@@ -406,6 +510,11 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
         for task, r in ratios:
             lines.append(f"- {task}: " + ", ".join(
                 f"{level} {fmt_ratio(x)}" for level, x in zip(("50%", "90%", "99%"), r)))
+    if stats_lines:
+        lines += ["", "## HER against CDP: how sure", "",
+                  "Per-seed areas under the success curve compared with an exact permutation "
+                  "test and Welch's t; steps-to-level ratios with a percentile bootstrap over "
+                  "seeds (2000 resamples).", "", *stats_lines]
     lines += ["", "## Each run", "",
               "Seeds differ in their environment and network seeds only; wall times depend on "
               "what else the machine was doing (see the results page's notes).", "",

@@ -161,8 +161,11 @@ def test_report_tables_and_plots(suite_module, tmp_path):
     assert "Mean correlation over all CDP epochs: 0.600" in page
     assert "Runs finished: 4 of 4 planned." in page
     # Each run on its own row: HER seed 1 reaches 50% at epoch 2 (120k), best 0.8, 110 s/epoch
-    assert ("| FetchPush-v4 | DDPG+HER | 1 | 4 | 0.12M | not reached | 0.8 | 0.7 | n/a | 110.0 "
-            "| 0.12 |") in page
+    assert ("| FetchPush-v4 | DDPG+HER | 1 | 4 | 0.12M | not reached | not reached | 0.8 | 0.7 "
+            "| n/a | 110.0 | 0.12 |") in page
+    # The statistics section: 2 seeds a side cannot establish anything.
+    assert "## HER against CDP: how sure" in page and "permutation p = " in page
+    assert "CDP's advantage is not established at this scale" in page
     archived = out / "runs" / task / "cdp" / "seed1" / "progress.csv"
     assert archived.read_text() == open(os.path.join(
         suite_module.run_dir(suite, task, "cdp", 1), "progress.csv")).read()
@@ -229,3 +232,30 @@ def test_video_comes_from_the_first_seed_that_has_one_or_a_checkpoint(suite_modu
     (runs[1] / "checkpoints" / "latest.pt").write_bytes(b"x")
     os.utime(out / "T_cdp_seed1.mp4", (0, 0))  # older than the run's new checkpoint: redo it
     assert pick() == (1, str(out / "T_cdp_seed1.mp4"), True)
+
+
+def test_permutation_and_welch_p_values(suite_module):
+    low, high = [0.1, 0.2, 0.15, 0.12, 0.18], [0.6, 0.7, 0.65, 0.72, 0.68]
+    # 5 vs 5 fully separated: only the observed split and its mirror are as extreme.
+    assert suite_module.permutation_p(high, low) == pytest.approx(2 / 252)
+    assert suite_module.permutation_p(low, low) == 1.0
+    assert suite_module.welch_p(high, low) < 1e-4
+    assert math.isnan(suite_module.welch_p(high, low[:1]))  # one value: no variance
+
+
+def test_bootstrap_ratio_and_the_verdict(suite_module):
+    def run(reach_epoch, epochs=10):
+        return [{"epoch": e, "env_steps": 1000 * (e + 1),
+                 "test_success_rate": 1.0 if e >= reach_epoch else 0.1 * e / reach_epoch}
+                for e in range(epochs)]
+    her, cdp = [run(7), run(8), run(7)], [run(3), run(4), run(3)]
+    point, low, high, missed = suite_module.bootstrap_ratio(her, cdp, 0.9)
+    # Mean curves reach 90% at epoch 8 (9000 steps) and epoch 4 (5000 steps).
+    assert point == pytest.approx(9000 / 5000) and low <= point <= high and missed == 0
+    assert low > 1.0
+    text = "\n".join(suite_module.comparison_lines("T", her, cdp))
+    assert "permutation p = 0.100" in text  # 3 vs 3: the most extreme split has p = 2/20
+    assert "not established" in text        # 3 seeds cannot reach p < 0.05
+    five_her = [run(7), run(8), run(7), run(8), run(9)]
+    five_cdp = [run(3), run(4), run(3), run(4), run(2)]
+    assert "is established" in "\n".join(suite_module.comparison_lines("T", five_her, five_cdp))
