@@ -91,3 +91,33 @@ def test_a_params_file_without_a_section_for_the_node_is_found(tmp_path):
     assert params_file_problem("/env_node_0", args) == ""
     assert params_file_problem("/env_node_5", args + ["--params-file", str(shared)]) == ""
     assert params_file_problem("/env_node_5", ["x", "--ros-args", "-p", "seed:=3"]) == ""
+
+
+def test_wait_future_ticks_while_it_waits():
+    import threading
+
+    from cdp_bridge.nodeutil import wait_future
+
+    class Future:
+        def __init__(self):
+            self.callbacks = []
+
+        def add_done_callback(self, cb):
+            self.callbacks.append(cb)
+
+        def done(self):
+            return False
+
+        def finish(self):
+            for cb in self.callbacks:
+                cb(self)
+
+    ticks = []
+    never = Future()
+    assert not wait_future(never, 0.35, tick=lambda: ticks.append(1), tick_s=0.1)
+    assert ticks  # ticked while it waited
+    later = Future()
+    threading.Timer(0.25, later.finish).start()
+    ticks.clear()
+    assert wait_future(later, 5.0, tick=lambda: ticks.append(1), tick_s=0.1)
+    assert ticks

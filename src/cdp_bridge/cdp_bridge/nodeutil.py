@@ -4,6 +4,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import threading
+import time
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
@@ -76,13 +77,23 @@ def declare_config(node, cls, prefix: str = "", skip: tuple[str, ...] = ()):
     return cls(**values)
 
 
-def wait_future(future, timeout_s: float | None) -> bool:
-    """Block the calling (non-executor) thread until an rclpy future is done."""
+def wait_future(future, timeout_s: float | None, tick=None, tick_s: float = 1.0) -> bool:
+    """Block the calling (non-executor) thread until an rclpy future is done; `tick()` is
+    called every tick_s meanwhile (a health beat: a long wait is not a hang)."""
     done = threading.Event()
     future.add_done_callback(lambda _: done.set())
     if future.done():
         return True
-    return done.wait(timeout_s)
+    if tick is None:
+        return done.wait(timeout_s)
+    deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    while True:
+        left = tick_s if deadline is None else min(tick_s, deadline - time.monotonic())
+        if left <= 0:
+            return done.is_set()
+        if done.wait(left):
+            return True
+        tick()
 
 
 class BackgroundSpin:

@@ -202,7 +202,7 @@ class LearnerNode(Node):
             future = self.pending_batch or self.request_batch(batch_size)
             self.pending_batch = self.request_batch(batch_size)
             timeout = self.node_config.service_timeout_s
-            if not wait_future(future, timeout):
+            if not wait_future(future, timeout, tick=self.health.beat):
                 # A replay node that died takes its pending answers along; its restart
                 # answers new requests. The refit asked of the dead one will never come.
                 self.check_running()
@@ -252,11 +252,21 @@ class LearnerNode(Node):
             self.get_logger().warn(f"epoch {epoch}: the previous refit is still running; "
                                    "skipping this one")
             return
-        if not self.refit_client.wait_for_service(timeout_sec=self.node_config.service_timeout_s):
+        if not self.service_ready(self.refit_client, self.node_config.service_timeout_s):
             self.get_logger().warn(f"epoch {epoch}: no refit_density service (replay node "
                                    "restarting?); skipping this refit")
             return
         self.pending_refit = self.refit_client.call_async(RefitDensity.Request(epoch=epoch))
+
+    def service_ready(self, client, timeout_s: float) -> bool:
+        """client.wait_for_service in 1 s slices, beating meanwhile (a wait is not a hang)."""
+        deadline = time.monotonic() + timeout_s
+        while not client.wait_for_service(timeout_sec=min(1.0, max(0.0, deadline - time.monotonic()))):
+            self.health.beat()
+            self.check_running()
+            if time.monotonic() >= deadline:
+                return False
+        return True
 
     def collect_refit(self) -> None:
         future = self.pending_refit
