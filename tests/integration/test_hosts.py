@@ -104,7 +104,7 @@ def test_a_run_over_two_hosts_trains_and_survives_a_30_s_link_cut(processes, two
     assert host_a.wait(timeout=600) == 0, out_a.read_text()[-3000:]
     finished = time.monotonic()
     host_b.send_signal(signal.SIGINT)  # host B's part ends with Ctrl-C (README)
-    host_b.wait(timeout=60)
+    host_b.wait(timeout=180)  # 63 s once on a machine loaded with two other runs
 
     rows = read_csv(csv_path)
     assert [r["epoch"] for r in rows] == [0, 1, 2, 3]
