@@ -26,6 +26,7 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 from cdp_core.training import read_csv  # noqa: E402
+from cpu_split import latest_pids  # noqa: E402
 
 CONFIG = os.path.join(ROOT, "config", "FetchPush-v4.yaml")
 
@@ -88,18 +89,6 @@ def episodes_held(run_dir: str) -> int:
     return int(memory.buffer.stored_total)
 
 
-def pids_of(run_dir: str) -> dict[str, int]:
-    out = {}
-    try:
-        with open(os.path.join(run_dir, "pids")) as f:
-            for line in f:
-                name, pid = line.split()
-                out[name] = int(pid)
-    except (OSError, ValueError):
-        pass
-    return out
-
-
 def one_run(label: str, run_dir: str, args, recorder: DiagnosticsRecorder,
             chaos: bool) -> dict:
     recorder.clear()
@@ -117,7 +106,7 @@ def one_run(label: str, run_dir: str, args, recorder: DiagnosticsRecorder,
     while proc.poll() is None:
         time.sleep(1.0)
         if chaos and time.monotonic() >= next_fault:
-            pids = pids_of(run_dir)
+            pids = latest_pids(run_dir)
             if pids:
                 node = rng.choice(sorted(pids))
                 how = "SIGSTOP" if node.startswith("env_node") and rng.random() < 0.5 else "SIGKILL"
