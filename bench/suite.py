@@ -138,7 +138,6 @@ def run_command(suite: Suite, task: str, method: str, seed: int, epochs: int,
 def run_suite(suite: Suite, only: list[str], max_runs: int | None) -> int:
     done_now = 0
     for task, method, seed in planned_runs(suite, only):
-        config = suite.config(task, method)
         rows, epochs = run_progress(suite, task, method, seed)
         folder = run_dir(suite, task, method, seed)
         if len(rows) >= epochs:
