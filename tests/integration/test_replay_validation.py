@@ -54,14 +54,17 @@ def episode_publisher(client):
     return pub
 
 
-def publish_until_stored(client, pub, episodes, sample):
+def publish_until_stored(client, pub, episodes, sample, total=None):
+    """Publish, then wait until the node holds `total` episodes (default: len(episodes),
+    for a node that held none before)."""
+    total = len(episodes) if total is None else total
     for msg in episodes:
         pub.publish(msg)
 
     def stored():
         answer = client.call(sample, SampleBatch.Request(batch_size=1))
-        return answer.success and answer.episodes_stored >= len(episodes)
-    wait_until(stored, 30, interval=0.1, what=f"{len(episodes)} episodes stored")
+        return answer.success and answer.episodes_stored >= total
+    wait_until(stored, 30, interval=0.1, what=f"{total} episodes stored")
 
 
 def test_bad_input_is_rejected_and_the_node_keeps_serving(replay_node, ros_client, tmp_path):
@@ -246,7 +249,7 @@ def test_a_restarted_replay_node_still_refuses_what_it_had_accepted(processes, r
     second = episode(source="env_node_0", incarnation=5, sequence=1)
     publish_until_stored(client, pub, [first], sample)
     assert client.call(refit, RefitDensity.Request(epoch=0)).success  # snapshot with episode 0
-    publish_until_stored(client, pub, [second], sample)  # in the episode log only
+    publish_until_stored(client, pub, [second], sample, total=2)  # in the episode log only
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(timeout=10)
 
