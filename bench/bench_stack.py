@@ -6,9 +6,10 @@
 4. the ratio of a full-stack epoch's wall time (real processes via scripts/run.sh) to an
    in-process loop of the same core components doing the same work (target <= 1.10);
 5. where each core's time goes in a FetchPush-v4 stack epoch (bench/cpu_split.py: every
-   node's CPU-seconds per epoch and wall / (all CPU-seconds / cores)), side by side for the
-   learner's torch settings: 1 thread (the config before 2026-12-13), 2 threads with
-   OpenMP's spinning waits, and 2 threads with passive waits (the shipped config).
+   node's CPU-seconds per epoch and wall / (all CPU-seconds / cores)), side by side for
+   CORE_VARIANTS: the learner on 1 thread with gymnasium-robotics' own observation code
+   (the config before 2026-12-13), 2 threads with OpenMP's spinning or passive waits, and
+   the shipped config (2 threads, passive waits, the env nodes' indexed look-ups).
 
 Usage: scripts/bench.sh [--quick]   (or, in the stack's environment: python bench/bench_stack.py)
 Prints a table and writes bench/results/stack.json.
@@ -175,7 +176,8 @@ def in_process_epochs(tmp: str, workers: int, n_envs: int, n_cycles: int, n_batc
 
 def stack_epochs(tmp: str, workers: int, n_envs: int, n_cycles: int, n_batches: int,
                  batch_size: int, epochs: int, torch_threads: int = 1, name: str = "stack",
-                 env: dict | None = None) -> tuple[list[dict], dict]:
+                 env: dict | None = None,
+                 indexed_lookups: bool = True) -> tuple[list[dict], dict]:
     """The stack's progress.csv rows and its per-node CPU split (cpu_split.summarise)."""
     run_dir = os.path.join(tmp, name)
     cmd = [os.path.join(ROOT, "scripts", "run.sh"), os.path.join(ROOT, "config", f"{ENV_ID}.yaml"),
@@ -184,7 +186,8 @@ def stack_epochs(tmp: str, workers: int, n_envs: int, n_cycles: int, n_batches: 
            "--set", f"learner_node.n_batches={n_batches}",
            "--set", f"learner_node.batch_size={batch_size}",
            "--set", f"learner_node.n_epochs={epochs}",
-           "--set", f"learner_node.torch_threads={torch_threads}"]
+           "--set", f"learner_node.torch_threads={torch_threads}",
+           "--set", f"env_node.indexed_lookups={str(indexed_lookups).lower()}"]
     with CpuSplit(run_dir) as split:
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=3600,
                              env={**os.environ, **(env or {})})
@@ -193,19 +196,24 @@ def stack_epochs(tmp: str, workers: int, n_envs: int, n_cycles: int, n_batches: 
     return read_csv(os.path.join(run_dir, "progress.csv")), summarise(split.epochs(), os.cpu_count())
 
 
-# The learner's torch settings compared in one run: (name, torch_threads, environment).
-CORE_VARIANTS = (("1 thread (before)", 1, {}),
-                 ("2 threads, spinning waits", 2, {"OMP_WAIT_POLICY": "ACTIVE"}),
-                 ("2 threads, passive waits (shipped)", 2, {"OMP_WAIT_POLICY": "PASSIVE"}))
+# The settings compared in one run: (name, torch_threads, environment, env nodes' indexed
+# look-ups). The first is the configuration before the learner used both cores.
+CORE_VARIANTS = (("1 thread (before)", 1, {}, False),
+                 ("2 threads, spinning waits", 2, {"OMP_WAIT_POLICY": "ACTIVE"}, False),
+                 ("2 threads, passive waits", 2, {"OMP_WAIT_POLICY": "PASSIVE"}, False),
+                 ("2 threads, passive waits, indexed look-ups (shipped)", 2,
+                  {"OMP_WAIT_POLICY": "PASSIVE"}, True))
 
 
 def core_split(tmp: str, quick: bool) -> list[dict]:
     shape = dict(workers=2, n_envs=8, n_cycles=3 if quick else 8, n_batches=40,
                  batch_size=2048, epochs=3 if quick else 4)
     out = []
-    for k, (label, threads, env) in enumerate(CORE_VARIANTS):
-        _, split = stack_epochs(tmp, **shape, torch_threads=threads, name=f"cores{k}", env=env)
-        out.append({"variant": label, "torch_threads": threads, **env, **split})
+    for k, (label, threads, env, indexed) in enumerate(CORE_VARIANTS):
+        _, split = stack_epochs(tmp, **shape, torch_threads=threads, name=f"cores{k}", env=env,
+                                indexed_lookups=indexed)
+        out.append({"variant": label, "torch_threads": threads, **env,
+                    "indexed_lookups": indexed, **split})
         print(f"{label}: {split['epoch_wall_s']:.1f} s/epoch, CPU-s "
               + ", ".join(f"{n} {c:.1f}" for n, c in split["cpu_s_per_epoch"].items())
               + f"; wall/(CPU/cores) {split['wall_to_cpu_per_core']:.2f}", flush=True)

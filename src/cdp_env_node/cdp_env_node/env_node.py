@@ -34,8 +34,10 @@ class EnvNode(Node):
         c = self.config = declare_config(self, EnvNodeConfig)
         self.env_id = c.env_id
         self.lag = PolicyLag(c.max_policy_lag)
-        self.worker = RolloutWorker(c.env_id, c.n_envs, c.seed, c.noise_eps, c.random_eps)
-        self.test_worker = RolloutWorker(c.env_id, 1, c.seed + 1_000_003, 0.0, 0.0)
+        self.worker = RolloutWorker(c.env_id, c.n_envs, c.seed, c.noise_eps, c.random_eps,
+                                    c.indexed_lookups)
+        self.test_worker = RolloutWorker(c.env_id, 1, c.seed + 1_000_003, 0.0, 0.0,
+                                         c.indexed_lookups)
         self.spec = self.worker.spec
         self.episode_pub = self.create_publisher(Episode, c.episodes_topic, EPISODE_QOS)
         self.test_pub = self.create_publisher(TestResult, c.test_topic, REPORT_QOS)
