@@ -74,18 +74,9 @@ class DiagnosticsRecorder:
 
 def episodes_held(run_dir: str) -> int:
     """What a restarted replay node would hold: the last snapshot plus the episode log."""
-    from cdp_core.envs import make_env, spec_of
-    from cdp_core.episode_log import EpisodeLog
-    from cdp_core.replay import ReplayConfig, ReplayMemory
-    from cdp_core.rewards import GoalReward
+    from cdp_core.replay import read_held
 
-    env = make_env("FetchPush-v4")
-    spec = spec_of(env, "FetchPush-v4")
-    memory = ReplayMemory(spec, GoalReward.from_env(env), ReplayConfig())
-    env.close()
-    path = os.path.join(run_dir, "checkpoints", "replay.npz")
-    memory.attach_log(EpisodeLog(path + ".episodes", spec))
-    memory.recover(path)
+    memory, _ = read_held(os.path.join(run_dir, "checkpoints", "replay.npz"), "FetchPush-v4")
     return int(memory.buffer.stored_total)
 
 

@@ -1,10 +1,38 @@
 <?xml version="1.0" encoding="UTF-8"?>
-<!-- Fast DDS profile of the CDP stack: quicker discovery between processes started at
-     different times (more, faster initial announcements), and periodic
-     announcements often enough for short-lived tools. -->
+<!-- Fast DDS profile of the CDP stack (README "Networking"; measured by bench/bench_hosts.py).
+     Discovery: quicker between processes started at different times, periodic announcements
+     often enough for short-lived tools, and a lease that outlasts a short link cut.
+     Transports: shared memory between processes of one host (unchanged), and UDP sized for
+     real networks: datagrams that fit one Ethernet frame, socket buffers that hold a burst
+     of episodes or a whole policy, and a faster repair of lost fragments. -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>cdp_shm</transport_id>
+      <type>SHM</type>
+    </transport_descriptor>
+    <transport_descriptor>
+      <transport_id>cdp_udp</transport_id>
+      <type>UDPv4</type>
+      <!-- The default 64 KB datagram is ~44 Ethernet frames: lose one and the whole datagram
+           is lost, so at 5% frame loss nine in ten 64 KB datagrams never arrive and a
+           545 KB policy almost never does. 1400 bytes fit one frame (1500 MTU less IP, UDP
+           and RTPS headers): a lost frame costs one fragment, which is resent alone. -->
+      <maxMessageSize>1400</maxMessageSize>
+      <!-- 4 MB (default 212 KB, which overflowed on a clean link when a policy and a burst of
+           episodes met). Linux caps this at net.core.rmem_max / wmem_max; README says how
+           to raise them. -->
+      <sendBufferSize>4194304</sendBufferSize>
+      <receiveBufferSize>4194304</receiveBufferSize>
+    </transport_descriptor>
+  </transport_descriptors>
   <participant profile_name="cdp_participant" is_default_profile="true">
     <rtps>
+      <userTransports>
+        <transport_id>cdp_shm</transport_id>
+        <transport_id>cdp_udp</transport_id>
+      </userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
       <builtin>
         <discovery_config>
           <initialAnnouncements>
@@ -32,4 +60,15 @@
       </builtin>
     </rtps>
   </participant>
+  <!-- Reliable writers (episodes, policies, service replies) announce what they hold every
+       100 ms (default 3 s), so a reader learns of a lost fragment and asks for it within
+       a tenth of a second instead of seconds. -->
+  <data_writer profile_name="cdp_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod>
+        <sec>0</sec>
+        <nanosec>100000000</nanosec>
+      </heartbeatPeriod>
+    </times>
+  </data_writer>
 </profiles>

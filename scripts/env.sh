@@ -7,7 +7,8 @@ export CDP_ROOT="$_cdp_root"
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-42}"
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
-# More, faster initial discovery announcements and a larger shared-memory segment.
+# Faster discovery, a lease that outlasts short link cuts, and UDP sized for real networks
+# (config/fastdds.xml, README "Networking").
 export FASTRTPS_DEFAULT_PROFILES_FILE="${FASTRTPS_DEFAULT_PROFILES_FILE:-$_cdp_root/config/fastdds.xml}"
 export PATH="$_cdp_root/.venv/bin:$PATH"
 _cdp_install="$_cdp_root/${CDP_INSTALL_BASE:-install}"

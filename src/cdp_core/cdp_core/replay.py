@@ -19,7 +19,7 @@ import numpy as np
 
 from .buffer import EpisodeBuffer
 from .density import DensityConfig, TrajectoryDensityModel, complementary_density, log_sum_density
-from .episode import EpisodeArrays
+from .episode import EpisodeAdmission, EpisodeArrays
 from .episode_log import EpisodeLog
 from .her import RewardFn, future_probability, sample_transitions, sample_uniform
 from .priorities import RankPrioritizer
@@ -486,3 +486,36 @@ class ReplayMemory:
             self.rng.bit_generator.state = meta["rng"]
             self.sampler.restore(arrays, meta, n)
         return meta
+
+
+def recover_with_filter(memory: ReplayMemory, admission: EpisodeAdmission,
+                        snapshot_path: str) -> tuple[dict | None, int]:
+    """A replay node's restart: `memory.recover` (the snapshot, then the episode log's
+    episodes stored after it), and into `admission` the duplicate filter of every episode
+    the memory then holds (the snapshot's filter plus the log's keys). Returns recover's
+    (the snapshot's metadata or None, the number of episodes taken from the log)."""
+    meta, logged = memory.recover(snapshot_path)
+    admission.restore((meta or {}).get("extra", {}).get("admission", []))
+    if memory.log is not None:
+        for _, source, incarnation, sequence in memory.log.keys():
+            admission.mark(source, incarnation, sequence)
+    return meta, logged
+
+
+def read_held(snapshot_path: str, env_id: str,
+              config: ReplayConfig | None = None) -> tuple[ReplayMemory, EpisodeAdmission]:
+    """What a replay node restarted on snapshot_path (and its episode log) would hold: its
+    memory and its duplicate filter, read back the same way (for benches and tests)."""
+    from .envs import make_env, spec_of
+    from .rewards import GoalReward
+
+    env = make_env(env_id)
+    try:
+        memory = ReplayMemory(spec_of(env, env_id), GoalReward.from_env(env),
+                              config or ReplayConfig())
+    finally:
+        env.close()
+    memory.attach_log(EpisodeLog(snapshot_path + ".episodes", memory.spec))
+    admission = EpisodeAdmission(memory.spec)
+    recover_with_filter(memory, admission, snapshot_path)
+    return memory, admission

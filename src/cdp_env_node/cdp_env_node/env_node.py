@@ -111,6 +111,8 @@ class EnvNode(Node):
                                        self.incarnation)
                 self.episode_pub.publish(msg)
                 self.sequence += 1
+            if self.sequence == self.worker.n_envs:
+                self.get_logger().info(f"published the first {self.sequence} episodes")
             with self.lock:
                 self.lag.collected()
             if self.config.max_batches and self.sequence >= self.config.max_batches * self.worker.n_envs:
@@ -137,6 +139,9 @@ class EnvNode(Node):
                                        + discovery_hint())
                 hinted = True
             time.sleep(0.05)
+        if logged:
+            self.get_logger().info(f"{', '.join(self.config.episode_subscribers)} subscribed "
+                                   f"after {time.monotonic() - since:.1f} s")
 
     def run_pending_tests(self) -> None:
         with self.lock:

@@ -18,7 +18,8 @@ from rclpy.node import Node
 from cdp_core.envs import make_env, spec_of
 from cdp_core.episode import EpisodeAdmission, EpisodeRejected
 from cdp_core.episode_log import EpisodeLog
-from cdp_core.replay import CheckpointMismatch, ReplayConfig, ReplayMemory, RequestRefused
+from cdp_core.replay import (CheckpointMismatch, ReplayConfig, ReplayMemory, RequestRefused,
+                              recover_with_filter)
 from cdp_core.rewards import GoalReward
 from cdp_msgs.msg import DensityStats, Episode, ReplayStats
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
@@ -99,11 +100,8 @@ class ReplayNode(Node):
         if not path:
             self.get_logger().warn("resume: no checkpoint_path; starting with an empty buffer")
             return
-        meta, logged = self.memory.recover(path)  # a mismatch (CheckpointMismatch) stops it
-        # The duplicate filter: the snapshot's, plus the keys of the episodes logged after it.
-        self.admission.restore((meta or {}).get("extra", {}).get("admission", []))
-        for _, source, incarnation, sequence in self.memory.log.keys():
-            self.admission.mark(source, incarnation, sequence)
+        # A mismatch (CheckpointMismatch) stops the node.
+        meta, logged = recover_with_filter(self.memory, self.admission, path)
         if meta is not None:
             self.get_logger().info(f"resume: {meta['size']} episodes from {path} "
                                    f"(saved at epoch {meta['epoch']})")
