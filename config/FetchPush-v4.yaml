@@ -27,6 +27,7 @@ learner_node:
     n_batches: 40
     batch_size: 2048
     test_episodes: 100          # 50 per env node: a success rate +-0.05 (1 s.e.) near 50%
-    # 2 threads, with the learner's passive OpenMP waits: 1.46x faster epochs than 1 thread
-    # on 2 cores shared with the env nodes (bench/bench_stack.py, 2026-12-13).
+    # 2 threads, with the learner's passive OpenMP waits: 1.31x faster epochs than 1 thread
+    # on 2 cores shared with the env nodes, 1.43x with the env nodes' indexed look-ups
+    # (bench/bench_stack.py, 2026-12-13).
     torch_threads: 2

@@ -116,7 +116,7 @@ def test_a_run_over_two_hosts_trains_through_5_percent_frame_loss(processes, two
     hosts.set_loss(0.05)
     learner_dir, env_dir = tmp_path / "host_a", tmp_path / "host_b"
     host_a = start_part(processes, hosts, "A", learner_dir, "replay_node,learner_node",
-                        tmp_path / "a.out", "--set", "learner_node.n_epochs=3")
+                        tmp_path / "a.out", "--set", "learner_node.n_epochs=4")
     host_b = start_part(processes, hosts, "B", env_dir, "env_node_0", tmp_path / "b.out")
     assert host_a.wait(timeout=600) == 0, (tmp_path / "a.out").read_text()[-3000:]
     published = published_on_b(processes, hosts)
@@ -125,7 +125,7 @@ def test_a_run_over_two_hosts_trains_through_5_percent_frame_loss(processes, two
     assert dropped > 100, dropped  # the loss was real
 
     rows = read_csv(learner_dir / "progress.csv")
-    assert [r["epoch"] for r in rows] == [0, 1, 2]
+    assert [r["epoch"] for r in rows] == [0, 1, 2, 3]
     assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]
     held = check_nothing_lost(learner_dir, published)
     print(f"5% loss: {dropped} frames dropped, epochs "

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from cdp_msgs.msg import DensityStats, EpochStats
 
+from cdp_core.replay import read_held
 from cdp_core.training import read_csv
 from conftest import ROOT, wait_until
 
@@ -261,6 +262,17 @@ def test_a_killed_node_of_each_kind_is_restarted_and_the_run_finishes(processes,
     assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]
     assert all(abs(n - CYCLES * 2) <= 2 for n in episodes_per_epoch(rows)), rows
     assert_all_stopped(run_dir, ["replay_node", "learner_node", "env_node_0"])
+    # Nothing published was lost either: the episodes the env node sent while the replay
+    # node was down (to its dead subscription) were sent again to the restarted one. Each
+    # env node incarnation's episodes are held without a gap, and the last one's all of them.
+    _, admission = read_held(str(run_dir / "checkpoints" / "replay.npz"), "FetchReach-v4")
+    held = {key: (seen.prefix, seen.above) for key, seen in admission.seen.items()}
+    assert len(held) == 2 and all(not above for _, above in held.values()), held
+    assert "resending the last" in env_log.split("restart 1 of env_node_0")[1]
+    last_published = re.findall(r"stopping: published (\d+) episodes \(incarnation (\d+)\)",
+                                env_log)[-1]
+    published, incarnation = int(last_published[0]), int(last_published[1])
+    assert 0 <= published - held[("env_node_0", incarnation)][0] <= 2, (published, held)
 
 
 def test_a_node_that_keeps_failing_ends_the_run_with_the_reason(processes, tmp_path):

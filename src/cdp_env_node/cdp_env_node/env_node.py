@@ -8,6 +8,7 @@ episodes are never collected with an arbitrarily stale policy.
 """
 from __future__ import annotations
 
+import collections
 import threading
 import time
 
@@ -49,6 +50,10 @@ class EnvNode(Node):
         self.version = -1
         self.pending_tests: list[tuple[int, NumpyActor, int]] = []
         self.sequence = 0
+        self.recent: collections.deque[Episode] = collections.deque(
+            maxlen=max(0, c.resend_batches) * c.n_envs)
+        self.subscriptions_seen: set[bytes] = set()
+        self.episodes_resent = 0
         # Tells this process's episodes apart from those of an earlier process of the same
         # name, whose sequence numbers this one repeats.
         self.incarnation = time.time_ns()
@@ -84,6 +89,7 @@ class EnvNode(Node):
                                    # The learner reads this to tell a deadlock on lost
                                    # episodes (both sides waiting) from a slow cycle.
                                    WAITING_FOR_POLICY_KEY: str(self.waiting_for_policy).lower(),
+                                   "episodes_resent": self.episodes_resent,
                                    "policies_refused": self.policies_refused,
                                    "test_rollouts_run": self.tests_run})
 
@@ -96,6 +102,7 @@ class EnvNode(Node):
                     self.doing = f"waiting for a policy newer than version {self.version}"
                     self.waiting_for_policy = True
                     self.health.beat()
+                    self.resend_to_new_subscriptions()
                     self.policy_changed.wait(timeout=0.5)
                 self.waiting_for_policy = False
                 if self.pending_tests:
@@ -105,11 +112,13 @@ class EnvNode(Node):
                           else f"collecting with policy version {version}")
             batch = self.worker.collect(actor, explore=True)
             self.wait_for_subscribers()
+            self.resend_to_new_subscriptions()
             for i in range(self.worker.n_envs):
                 msg = fill_episode_msg(Episode(), self.spec, batch.episode(i), self.get_name(),
                                        self.sequence, version if actor is not None else -1,
                                        self.incarnation)
                 self.episode_pub.publish(msg)
+                self.recent.append(msg)
                 self.sequence += 1
             if self.sequence == self.worker.n_envs:
                 self.get_logger().info(f"published the first {self.sequence} episodes")
@@ -118,6 +127,28 @@ class EnvNode(Node):
             if self.config.max_batches and self.sequence >= self.config.max_batches * self.worker.n_envs:
                 self.get_logger().info(f"published {self.sequence} episodes; max_batches reached")
                 return
+
+    def resend_to_new_subscriptions(self) -> None:
+        """Publish the kept episodes again if a subscription of a required subscriber has
+        appeared since the last look (a restarted node, or one back after its DDS lease ran
+        out): episodes sent while it was gone are not lost."""
+        topic = self.episode_pub.topic_name
+        current = {bytes(info.endpoint_gid) for info in
+                   self.get_subscriptions_info_by_topic(topic)
+                   if info.node_name in self.config.episode_subscribers}
+        new = current - self.subscriptions_seen
+        self.subscriptions_seen = current
+        if not new or not self.recent:
+            return
+        names = sorted({info.node_name for info in self.get_subscriptions_info_by_topic(topic)
+                        if bytes(info.endpoint_gid) in new})
+        self.get_logger().info(
+            f"resending the last {len(self.recent)} episodes (sequence "
+            f"{self.recent[0].sequence}-{self.recent[-1].sequence}): a new or returning "
+            f"subscription of {', '.join(names) or 'a subscriber that has left again'}")
+        for msg in list(self.recent):
+            self.episode_pub.publish(msg)
+        self.episodes_resent += len(self.recent)
 
     def missing_subscribers(self) -> list[str]:
         topic = self.episode_pub.topic_name
