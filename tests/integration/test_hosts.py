@@ -32,8 +32,9 @@ def two_hosts():
         pytest.skip(str(err))
 
 
-def start_part(processes, hosts, host, run_dir, nodes, out, *args):
-    env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}
+def start_part(processes, hosts, host, run_dir, nodes, out, *args, profile=None):
+    env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET",
+           **({"FASTRTPS_DEFAULT_PROFILES_FILE": str(profile)} if profile else {})}
     return processes.popen(hosts.exec(host) + [RUN, REACH, "--workers", "1", "--nodes", nodes,
                                                "--run-dir", str(run_dir), *args],
                            env=env, stdout=open(out, "w"), stderr=subprocess.STDOUT)
@@ -130,3 +131,38 @@ def test_a_run_over_two_hosts_trains_through_5_percent_frame_loss(processes, two
     held = check_nothing_lost(learner_dir, published)
     print(f"5% loss: {dropped} frames dropped, epochs "
           f"{[round(r['epoch_time_s'], 1) for r in rows]} s; published {published}, held {held}")
+
+
+def test_a_cut_longer_than_the_dds_lease_loses_no_episode(processes, two_hosts, tmp_path):
+    """With the participant lease shortened to 8 s, a 25 s cut makes each side drop the
+    other. When the link is back they find each other again, the env node sees the replay
+    node's subscription return and resends its last batches, so the episodes that were in
+    flight are held and the learner, which had missed them too, trains on without writing
+    any off."""
+    hosts = two_hosts
+    shipped = open(os.path.join(ROOT, "config", "fastdds.xml")).read()
+    assert "<sec>60</sec>" in shipped
+    profile = tmp_path / "short_lease.xml"
+    profile.write_text(shipped.replace("<sec>60</sec>", "<sec>8</sec>"))
+    learner_dir, env_dir = tmp_path / "host_a", tmp_path / "host_b"
+    host_a = start_part(processes, hosts, "A", learner_dir, "replay_node,learner_node",
+                        tmp_path / "a.out", "--set", "learner_node.n_epochs=3",
+                        profile=profile)
+    host_b = start_part(processes, hosts, "B", env_dir, "env_node_0", tmp_path / "b.out",
+                        profile=profile)
+    csv_path = learner_dir / "progress.csv"
+    wait_until(lambda: csv_path.exists() and len(read_csv(csv_path)) >= 1, 300,
+               what="epoch 0 across the link")
+    hosts.cut()
+    time.sleep(25)
+    hosts.reconnect()
+    assert host_a.wait(timeout=600) == 0, (tmp_path / "a.out").read_text()[-3000:]
+    published = published_on_b(processes, hosts)
+    host_b.send_signal(signal.SIGINT)
+
+    rows = read_csv(csv_path)
+    assert [r["epoch"] for r in rows] == [0, 1, 2]
+    env_log = (env_dir / "logs" / "env_node_0.log").read_text()
+    assert "resending the last" in env_log, env_log[-3000:]
+    held = check_nothing_lost(learner_dir, published)
+    print(f"cut beyond the lease: published {published}, held {held}")

@@ -39,11 +39,15 @@ class EnvNodeConfig:
     """Episodes are published only once these nodes subscribe to the episodes topic, so that
     none is lost to a late starter (other subscribers, e.g. `ros2 topic echo`, do not count)."""
     resend_batches: int = 4
-    """Batches of episodes kept after publishing and published again when a subscriber of
-    episode_subscribers has a new subscription (a restarted node) or one back (after a
-    link cut longer than the DDS lease): what it missed meanwhile arrives, and what it
-    already holds is refused as a duplicate. At most max_policy_lag + 1 batches go out
-    while no policy comes, so the default covers a lag of up to 3. 0: never resend."""
+    """Batches of episodes kept after publishing and published again when `resend_to` has a
+    new subscription (it was restarted) or one back (after a link cut longer than the DDS
+    lease): what it missed meanwhile arrives, and what it already holds is refused as a
+    duplicate. At most max_policy_lag + 1 batches go out while no policy comes, so the
+    default covers a lag of up to 3. 0: never resend."""
+    resend_to: str = "replay_node"
+    """The node whose new or returning subscription triggers a resend: the one that stores
+    episodes. Not the learner: a restarted learner resumes from its checkpoint and counts
+    only the episodes that come after it."""
     episodes_topic: str = "episodes"
     """Topic for finished episodes."""
     policy_topic: str = "policy"

@@ -129,23 +129,20 @@ class EnvNode(Node):
                 return
 
     def resend_to_new_subscriptions(self) -> None:
-        """Publish the kept episodes again if a subscription of a required subscriber has
-        appeared since the last look (a restarted node, or one back after its DDS lease ran
-        out): episodes sent while it was gone are not lost."""
-        topic = self.episode_pub.topic_name
+        """Publish the kept episodes again if `resend_to` has a subscription it did not have
+        at the last look (restarted, or back after its DDS lease ran out): episodes sent
+        while it was gone are not lost."""
         current = {bytes(info.endpoint_gid) for info in
-                   self.get_subscriptions_info_by_topic(topic)
-                   if info.node_name in self.config.episode_subscribers}
+                   self.get_subscriptions_info_by_topic(self.episode_pub.topic_name)
+                   if info.node_name == self.config.resend_to}
         new = current - self.subscriptions_seen
         self.subscriptions_seen = current
         if not new or not self.recent:
             return
-        names = sorted({info.node_name for info in self.get_subscriptions_info_by_topic(topic)
-                        if bytes(info.endpoint_gid) in new})
         self.get_logger().info(
             f"resending the last {len(self.recent)} episodes (sequence "
-            f"{self.recent[0].sequence}-{self.recent[-1].sequence}): a new or returning "
-            f"subscription of {', '.join(names) or 'a subscriber that has left again'}")
+            f"{self.recent[0].sequence}-{self.recent[-1].sequence}): {self.config.resend_to} "
+            "has a new or returning subscription")
         for msg in list(self.recent):
             self.episode_pub.publish(msg)
         self.episodes_resent += len(self.recent)
@@ -161,6 +158,7 @@ class EnvNode(Node):
         while rclpy.ok() and (missing := self.missing_subscribers()):
             self.doing = f"waiting for {', '.join(missing)} to subscribe"
             self.health.beat()
+            self.resend_to_new_subscriptions()  # notes the absence, so the return is seen
             if not logged:
                 self.get_logger().info(
                     f"waiting for {', '.join(missing)} to subscribe to {self.episode_pub.topic_name}")
