@@ -53,6 +53,7 @@ class EnvNode(Node):
         self.recent: collections.deque[Episode] = collections.deque(
             maxlen=max(0, c.resend_batches) * c.n_envs)
         self.subscriptions_seen: set[bytes] = set()
+        self.known_subscribers: dict[bytes, str] = {}
         self.episodes_resent = 0
         # Tells this process's episodes apart from those of an earlier process of the same
         # name, whose sequence numbers this one repeats.
@@ -128,13 +129,28 @@ class EnvNode(Node):
                 self.get_logger().info(f"published {self.sequence} episodes; max_batches reached")
                 return
 
+    def subscriber_names(self) -> dict[bytes, str]:
+        """The episodes topic's subscriptions: {endpoint gid: node name}.
+
+        A participant that comes back after its DDS lease ran out (a link cut longer than
+        the lease) comes back with its endpoints but without its node names: rmw_fastrtps
+        does not receive its participant info again (seen with Jazzy's wheels, 2026-12-13;
+        `ros2 node list` in the same process misses it too). So the names of the
+        subscribers this node waits for are remembered by gid once seen."""
+        names = {}
+        for info in self.get_subscriptions_info_by_topic(self.episode_pub.topic_name):
+            gid = bytes(info.endpoint_gid)
+            if info.node_name in self.config.episode_subscribers:
+                self.known_subscribers[gid] = info.node_name
+            names[gid] = self.known_subscribers.get(gid, info.node_name)
+        return names
+
     def resend_to_new_subscriptions(self) -> None:
         """Publish the kept episodes again if `resend_to` has a subscription it did not have
         at the last look (restarted, or back after its DDS lease ran out): episodes sent
         while it was gone are not lost."""
-        current = {bytes(info.endpoint_gid) for info in
-                   self.get_subscriptions_info_by_topic(self.episode_pub.topic_name)
-                   if info.node_name == self.config.resend_to}
+        current = {gid for gid, name in self.subscriber_names().items()
+                   if name == self.config.resend_to}
         new = current - self.subscriptions_seen
         self.subscriptions_seen = current
         if not new or not self.recent:
@@ -148,8 +164,7 @@ class EnvNode(Node):
         self.episodes_resent += len(self.recent)
 
     def missing_subscribers(self) -> list[str]:
-        topic = self.episode_pub.topic_name
-        present = {info.node_name for info in self.get_subscriptions_info_by_topic(topic)}
+        present = set(self.subscriber_names().values())
         return [name for name in self.config.episode_subscribers if name not in present]
 
     def wait_for_subscribers(self) -> None:
