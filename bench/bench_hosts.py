@@ -120,7 +120,7 @@ def split_run(tmp: str, name: str, profile: str, loss: float, delay_s: float, ar
         dropped = hosts.dropped()
     rows = read_csv(os.path.join(dir_a, "progress.csv")) if os.path.exists(
         os.path.join(dir_a, "progress.csv")) else []
-    held = read_held(os.path.join(dir_a, "checkpoints", "replay.npz"), "FetchReach-v4")
+    held, _ = read_held(os.path.join(dir_a, "checkpoints", "replay.npz"), "FetchReach-v4")
     # Epoch 0 includes start-up and discovery: later epochs give the steady s/cycle.
     steady = [r["epoch_time_s"] / args.cycles for r in rows[1:]]
     return {"finished": finished and part_a.returncode == 0, "elapsed_s": elapsed,
@@ -173,7 +173,7 @@ def many_env_nodes(tmp: str, n: int, cycles: int) -> dict:
         found = re.findall(r"stopping: published (\d+) episodes", open(path).read())
         published += int(found[-1]) if found else 0
     rows = read_csv(os.path.join(run_dir, "progress.csv"))
-    held = read_held(os.path.join(run_dir, "checkpoints", "replay.npz"), "FetchReach-v4")
+    held, _ = read_held(os.path.join(run_dir, "checkpoints", "replay.npz"), "FetchReach-v4")
     return {"env_nodes": n, "all_publishing_after_s": (max(first) - start
                                                        if len(first) == n else None),
             "env_nodes_publishing": len(first),
@@ -193,6 +193,13 @@ def main() -> int:
     args = ap.parse_args()
     parts = args.only or ["split", "one-host", "many"]
     results: dict = {"machine": f"{os.cpu_count()} cores", "date": time.strftime("%Y-%m-%d")}
+    out_path = os.path.join(ROOT, "bench", "results", "hosts.json")
+    os.makedirs(os.path.dirname(out_path), exist_ok=True)
+
+    def save():  # after each part: a later failure keeps what was measured
+        with open(out_path, "w") as f:
+            json.dump(results, f, indent=2)
+
     with tempfile.TemporaryDirectory() as tmp:
         before = os.path.join(tmp, "fastdds-before.xml")
         profile_before(before)
@@ -207,6 +214,7 @@ def main() -> int:
                           f"({r['cycles_done']} cycles, finished {r['finished']}), success "
                           f"{r['test_success']}, published {r['published']}, held {r['held']}, "
                           f"frames dropped {r['frames_dropped']}", flush=True)
+                    save()
         if "one-host" in parts:
             results["one_host"] = {}
             for label, path in profiles:
@@ -216,15 +224,14 @@ def main() -> int:
             results["one_host"]["shipped_over_before"] = (
                 results["one_host"]["shipped"]["s_per_epoch"]
                 / results["one_host"]["before"]["s_per_epoch"])
+            save()
         if "many" in parts:
             r = many_env_nodes(tmp, args.many, args.cycles)
             results["many_env_nodes"] = r
             print(f"{args.many} env nodes: all publishing after {r['all_publishing_after_s']} s, "
                   f"{r['episodes_per_s']:.2f} episodes/s, published {r['published']}, "
                   f"held {r['held']}, success {r['test_success']}", flush=True)
-    os.makedirs(os.path.join(ROOT, "bench", "results"), exist_ok=True)
-    with open(os.path.join(ROOT, "bench", "results", "hosts.json"), "w") as f:
-        json.dump(results, f, indent=2)
+    save()
     return 0
 
 
