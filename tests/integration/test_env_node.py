@@ -61,3 +61,29 @@ def test_env_node_follows_accepted_policies_and_refuses_others(processes, ros_cl
     assert 0.0 <= results[0].success_rate <= 1.0
     actions = np.frombuffer(episodes[-1].actions, np.float32)
     assert np.abs(actions).max() <= 1.0
+
+
+def test_env_node_resends_its_last_batches_to_a_new_subscription_of_resend_to(
+        processes, ros_client, tmp_path):
+    """A subscription of `resend_to` that appears after episodes went out (a restarted replay
+    node) gets the kept batches, with their original sequence numbers."""
+    first = ros_client.subscribe(Episode, "episodes")
+    log = tmp_path / "env.log"
+    processes.popen(["ros2", "run", "cdp_env_node", "env_node", "--ros-args",
+                     "-p", "env_id:=FetchReach-v4", "-p", "n_envs:=1", "-p", "max_policy_lag:=1",
+                     "-p", "resend_batches:=4", "-p", "episode_subscribers:=[cdp_test_client]",
+                     "-p", "resend_to:=cdp_test_client"],
+                    stdout=open(log, "w"), stderr=-2, cwd=ROOT)
+    # No policy comes: 2 batches of random actions, then the node waits (and keeps looking).
+    wait_until(lambda: len(first) >= 2, 120, what="the first episodes")
+    assert [e.sequence for e in first] == [0, 1]
+    assert "resending" not in log.read_text()  # the first subscription saw them live
+
+    later = ros_client.subscribe(Episode, "episodes")  # a new gid of the same node
+    wait_until(lambda: len(later) >= 2, 60, what="the resent episodes")
+    assert [e.sequence for e in later] == [0, 1]
+    assert [e.incarnation for e in later] == [first[0].incarnation] * 2
+    assert np.array_equal(np.frombuffer(later[1].actions, np.float32),
+                          np.frombuffer(first[1].actions, np.float32))
+    wait_until(lambda: "resending the last 2 episodes (sequence 0-1)" in log.read_text(), 30,
+               what="the resend in the log")
