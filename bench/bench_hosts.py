@@ -190,10 +190,14 @@ def main() -> int:
     ap.add_argument("--many", type=int, default=16, help="env nodes of the many-node run")
     ap.add_argument("--only", choices=("split", "one-host", "many"), action="append",
                     help="run only these parts (default: all)")
+    ap.add_argument("--links", choices=[name for name, _, _ in LINKS], action="append",
+                    help="split runs on these links only (default: all)")
+    ap.add_argument("--out", default=os.path.join(ROOT, "bench", "results", "hosts.json"),
+                    help="results file")
     args = ap.parse_args()
     parts = args.only or ["split", "one-host", "many"]
     results: dict = {"machine": f"{os.cpu_count()} cores", "date": time.strftime("%Y-%m-%d")}
-    out_path = os.path.join(ROOT, "bench", "results", "hosts.json")
+    out_path = args.out
     os.makedirs(os.path.dirname(out_path), exist_ok=True)
 
     def save():  # after each part: a later failure keeps what was measured
@@ -207,6 +211,8 @@ def main() -> int:
         if "split" in parts:
             results["split"] = []
             for k, (link, loss, delay) in enumerate(LINKS):
+                if args.links and link not in args.links:
+                    continue
                 for j, (label, path) in enumerate(profiles):
                     r = split_run(tmp, f"split{k}{j}", path, loss, delay, args, 240 + 2 * k + j)
                     results["split"].append({"link": link, "profile": label, **r})
