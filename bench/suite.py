@@ -69,6 +69,12 @@ class Suite:
 SUITES = {
     # Sized for this 2-core machine: about 40 minutes a run, 9 runs.
     "push": Suite("push", ("FetchPush-v4",), ("her", "cdp", "per"), (0, 1, 2), 600_000),
+    # The results issue's comparison on this machine: HER against CDP over 5 seeds, with 100
+    # test episodes an epoch (about 70 minutes a run), and PickAndPlace at its own budget.
+    "push-5seeds": Suite("push-5seeds", ("FetchPush-v4",), ("her", "cdp"), (0, 1, 2, 3, 4),
+                         600_000),
+    "pickandplace": Suite("pickandplace", ("FetchPickAndPlace-v4",), ("her", "cdp"), (0, 1, 2),
+                          2_000_000),
     # The paper's scale (19 workers, 200 epochs, six tasks): for bigger machines / several hosts.
     "paper": Suite("paper", ("FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4",
                              "HandManipulateEgg-v1", "HandManipulateBlock-v1",

@@ -71,3 +71,17 @@ def test_a_layer_with_an_unknown_section_or_no_task_is_refused(tmp_path):
         load_config([PUSH, str(typo)])
     with pytest.raises(ConfigError, match="names no task"):
         load_config([CDP])
+
+
+TASK_CONFIGS = sorted(
+    os.path.join(folder, name)
+    for folder in (os.path.join(ROOT, "config"), os.path.join(ROOT, "config", "paper"))
+    for name in os.listdir(folder) if name.endswith(".yaml"))
+
+
+@pytest.mark.parametrize("path", TASK_CONFIGS, ids=os.path.basename)
+def test_every_task_config_loads_with_every_method_and_names_its_task(path):
+    for method in ((), (CDP,), (PER,), (os.path.join(ROOT, "config", "methods", "ddpg.yaml"),)):
+        cfg = load_config([path, *method])
+        assert cfg.shared["env_id"] == os.path.basename(path)[:-len(".yaml")]
+        assert cfg.episodes_per_cycle > 0 and cfg.learner("test_episodes") >= 10
