@@ -84,7 +84,7 @@ SUITES = {
     "smoke": Suite("smoke", ("FetchReach-v4",), ("her", "cdp"), (0, 1), 4_000),
     # Every paper task x method through the stack for 2 tiny epochs (one env node, small
     # batches, CDP's refits on 153-dim Fetch and 707-dim Hand trajectories included): fails
-    # if any run does not finish. About an hour on this machine.
+    # if any run does not finish. About 6 minutes on this machine (2026-12-13).
     "paper-smoke": Suite("paper-smoke", ("FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4",
                                          "HandManipulateEgg-v1", "HandManipulateBlock-v1",
                                          "HandManipulatePen-v1"),
