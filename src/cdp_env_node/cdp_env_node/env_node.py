@@ -112,8 +112,7 @@ class EnvNode(Node):
             self.doing = ("collecting with random actions" if actor is None
                           else f"collecting with policy version {version}")
             batch = self.worker.collect(actor, explore=True)
-            self.wait_for_subscribers()
-            self.resend_to_new_subscriptions()
+            self.wait_for_subscribers()  # and resends to a new subscription of resend_to
             for i in range(self.worker.n_envs):
                 msg = fill_episode_msg(Episode(), self.spec, batch.episode(i), self.get_name(),
                                        self.sequence, version if actor is not None else -1,
@@ -145,12 +144,12 @@ class EnvNode(Node):
             names[gid] = self.known_subscribers.get(gid, info.node_name)
         return names
 
-    def resend_to_new_subscriptions(self) -> None:
+    def resend_to_new_subscriptions(self, names: dict[bytes, str] | None = None) -> None:
         """Publish the kept episodes again if `resend_to` has a subscription it did not have
         at the last look (restarted, or back after its DDS lease ran out): episodes sent
         while it was gone are not lost."""
-        current = {gid for gid, name in self.subscriber_names().items()
-                   if name == self.config.resend_to}
+        names = self.subscriber_names() if names is None else names
+        current = {gid for gid, name in names.items() if name == self.config.resend_to}
         new = current - self.subscriptions_seen
         self.subscriptions_seen = current
         if not new or not self.recent:
@@ -163,17 +162,20 @@ class EnvNode(Node):
             self.episode_pub.publish(msg)
         self.episodes_resent += len(self.recent)
 
-    def missing_subscribers(self) -> list[str]:
-        present = set(self.subscriber_names().values())
+    def missing_subscribers(self, names: dict[bytes, str]) -> list[str]:
+        present = set(names.values())
         return [name for name in self.config.episode_subscribers if name not in present]
 
     def wait_for_subscribers(self) -> None:
         since = time.monotonic()
         logged = hinted = False
-        while rclpy.ok() and (missing := self.missing_subscribers()):
+        while rclpy.ok():
+            names = self.subscriber_names()
+            self.resend_to_new_subscriptions(names)  # notes an absence, so the return is seen
+            if not (missing := self.missing_subscribers(names)):
+                break
             self.doing = f"waiting for {', '.join(missing)} to subscribe"
             self.health.beat()
-            self.resend_to_new_subscriptions()  # notes the absence, so the return is seen
             if not logged:
                 self.get_logger().info(
                     f"waiting for {', '.join(missing)} to subscribe to {self.episode_pub.topic_name}")
