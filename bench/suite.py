@@ -202,6 +202,40 @@ def run_status(suite: Suite) -> list[str]:
     return lines
 
 
+def code_versions(folder: str) -> list[str]:
+    """The commits a run's starts and resumes used (scripts/run.sh writes code_version)."""
+    path = os.path.join(folder, "code_version")
+    if not os.path.exists(path):
+        return ["not recorded"]
+    with open(path) as f:
+        commits = [line.split(maxsplit=2)[2].strip() for line in f if len(line.split()) >= 3]
+    return list(dict.fromkeys(commits)) or ["not recorded"]
+
+
+def code_lines(suite: Suite) -> list[str]:
+    """Which code the suite's runs used; more than one version is called out."""
+    used = OrderedDict()
+    for task, method, seed in planned_runs(suite):
+        folder = run_dir(suite, task, method, seed)
+        if os.path.exists(os.path.join(folder, "progress.csv")):
+            for commit in code_versions(folder):
+                used.setdefault(commit, []).append(f"{task} {method} seed {seed}")
+    if len(used) == 1:
+        return [f"Code: every run, from its start to its last resume, at commit `{next(iter(used))}`."]
+    return ["Code: the runs used more than one code version, so their comparison mixes them: "
+            + "; ".join(f"`{c}` ({', '.join(names)})" for c, names in used.items()) + "."]
+
+
+def test_share(run: list[dict]) -> str:
+    """Mean seconds an epoch spent testing and their share of the epoch (runs from before the
+    learner timed its tests have no test_s)."""
+    tested = [r for r in run if math.isfinite(r.get("test_s", math.nan))]
+    if not tested:
+        return "n/a"
+    seconds = np.mean([r["test_s"] for r in tested])
+    return f"{seconds:.1f} s ({seconds / np.mean([r['epoch_time_s'] for r in tested]):.1%})"
+
+
 def first_reach(runs: list[list[dict]], level: float) -> float:
     """Environment steps at which the mean test success over seeds first reaches level."""
     n = min(len(r) for r in runs)
@@ -359,7 +393,7 @@ def evaluate_final(folder: str, episodes: int, video: str | None = None) -> floa
     return float(found.group(1))
 
 
-ARCHIVED = ("progress.csv", "config.yaml")
+ARCHIVED = ("progress.csv", "config.yaml", "code_version")
 
 
 def clip_for(out: str, task: str, method: str, seeds: list[int],
@@ -410,7 +444,7 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
     lines = [f"# Suite `{suite.name}`: results on this machine", "",
              f"Produced by `scripts/bench.sh suite all --suite {suite.name}` (`suite run`, "
              "then `suite report`).", "",
-             *run_status(suite), ""]
+             *run_status(suite), "", *code_lines(suite), ""]
     table1 = ["| task | method | seeds | epochs | best test success | final test success "
               f"| final policy, {eval_episodes} episodes | training wall time (h) |",
               "|---|---|---|---|---|---|---|---|"]
@@ -418,9 +452,9 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
     eff = ["| task | method | seeds | steps to 50% | steps to 90% | steps to 99% |",
            "|---|---|---|---|---|---|"]
     per_run = ["| task | method | seed | epochs | steps to 50% | steps to 90% | steps to 99% "
-               f"| best | final | final policy, {eval_episodes} episodes | s/epoch (mean) "
-               "| wall time (h) |",
-               "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+               f"| best | final | final policy, {eval_episodes} episodes | s/epoch (mean) | of it testing "
+               "| wall time (h) | commit |",
+               "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     ratios = []
     stats_lines: list[str] = []
     for task in suite.tasks:
@@ -454,11 +488,13 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
                 per_run.append(
                     f"| {task} | {METHOD_LABELS[method]} | {seed} | {len(run)} | "
                     f"{fmt_steps(first_reach([run], 0.5))} | {fmt_steps(first_reach([run], 0.9))}"
-                    f" | {fmt_steps(first_reach([run], 0.99))} | {np.nanmax([r['test_success_rate'] for r in run]):.1f} | "
-                    f"{run[-1]['test_success_rate']:.1f} | "
+                    f" | {fmt_steps(first_reach([run], 0.99))} | {np.nanmax([r['test_success_rate'] for r in run]):.2f} | "
+                    f"{run[-1]['test_success_rate']:.2f} | "
                     + (f"{score:.2f}" if math.isfinite(score) else "n/a")
                     + f" | {np.mean([r['epoch_time_s'] for r in run]):.1f} | "
-                    f"{run[-1]['wall_time_s'] / 3600:.2f} |")
+                    + test_share(run) + " | "
+                    f"{run[-1]['wall_time_s'] / 3600:.2f} | "
+                    + ", ".join(code_versions(run_dir(suite, task, method, seed))) + " |")
             if video and os.path.exists(video):
                 clips.append(f"[{task} {METHOD_LABELS[method]}, seed {video_seed}]"
                              f"({os.path.basename(video)})")

@@ -69,6 +69,14 @@ if [[ -n "$ONLY" ]]; then
   NODES=("${WANTED[@]}")
 fi
 export ROS_LOG_DIR="$RUN_DIR/logs/ros"
+# Which code each start of this run used (a resumed run adds a line): results name their commit.
+if commit="$(git -C "$ROOT" rev-parse --short=12 HEAD 2>/dev/null)"; then
+  git -C "$ROOT" diff --quiet HEAD -- 2>/dev/null || commit="$commit+uncommitted-changes"
+else
+  commit="unknown (not a git checkout)"
+fi
+echo "$(date -u +%Y-%m-%dT%H:%M:%SZ) $([[ $RESUME == 1 ]] && echo resume || echo start) $commit" \
+  >> "$RUN_DIR/code_version"
 
 echo "[run] config ${CONFIGS[*]}"
 echo "[run] results in $RUN_DIR (progress.csv, checkpoints/, logs/)"

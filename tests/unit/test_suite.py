@@ -22,15 +22,19 @@ def suite_module(tmp_path, monkeypatch):
     return module
 
 
-def write_run(folder, success, steps_per_epoch=40_000, correlation=math.nan, epoch_s=100.0):
+def write_run(folder, success, steps_per_epoch=40_000, correlation=math.nan, epoch_s=100.0,
+              test_s=2.0, commit="0123456789ab"):
     log = CsvLog(os.path.join(folder, "progress.csv"))
+    with open(os.path.join(folder, "code_version"), "w") as f:  # as scripts/run.sh writes it
+        f.write(f"2026-12-13T10:00:00Z start {commit}\n2026-12-13T11:00:00Z resume {commit}\n")
     for epoch, rate in enumerate(success):
         log.append(EpochRecord(epoch=epoch, test_success_rate=rate, test_episodes=10,
                                critic_loss=0.1, actor_loss=-1.0, mean_q=-2.0,
                                episodes=800 * (epoch + 1), env_steps=steps_per_epoch * (epoch + 1),
                                updates=2000 * (epoch + 1), epoch_time_s=epoch_s,
                                wall_time_s=epoch_s * (epoch + 1), buffer_episodes=800 * (epoch + 1),
-                               policy_version=50 * (epoch + 1), density_td_correlation=correlation))
+                               policy_version=50 * (epoch + 1), density_td_correlation=correlation,
+                               test_s=test_s))
 
 
 def test_push_suite_is_capped_at_0_6m_steps_and_runs_seed_major(suite_module):
@@ -161,8 +165,9 @@ def test_report_tables_and_plots(suite_module, tmp_path):
     assert "Mean correlation over all CDP epochs: 0.600" in page
     assert "Runs finished: 4 of 4 planned." in page
     # Each run on its own row: HER seed 1 reaches 50% at epoch 2 (120k), best 0.8, 110 s/epoch
-    assert ("| FetchPush-v4 | DDPG+HER | 1 | 4 | 0.12M | not reached | not reached | 0.8 | 0.7 "
-            "| n/a | 110.0 | 0.12 |") in page
+    assert ("| FetchPush-v4 | DDPG+HER | 1 | 4 | 0.12M | not reached | not reached | 0.80 | 0.70 "
+            "| n/a | 110.0 | 2.0 s (1.8%) | 0.12 | 0123456789ab |") in page
+    assert "Code: every run, from its start to its last resume, at commit `0123456789ab`." in page
     # The statistics section: 2 seeds a side cannot establish anything.
     assert "## HER against CDP: how sure" in page and "permutation p = " in page
     assert "CDP's advantage is not established at this scale" in page
@@ -174,9 +179,13 @@ def test_report_tables_and_plots(suite_module, tmp_path):
 def test_report_says_what_has_not_run(suite_module, tmp_path):
     suite = suite_module.Suite("t", ("FetchPush-v4",), ("her", "cdp"), (0, 1), 160_000)
     write_run(suite_module.run_dir(suite, "FetchPush-v4", "her", 0), [0.1, 0.2, 0.3, 0.4])
-    write_run(suite_module.run_dir(suite, "FetchPush-v4", "cdp", 0), [0.1, 0.2])
+    write_run(suite_module.run_dir(suite, "FetchPush-v4", "cdp", 0), [0.1, 0.2],
+              commit="ba9876543210+uncommitted-changes", test_s=math.nan)
     assert suite_module.report(suite, str(tmp_path / "out")) == 0
     page = (tmp_path / "out" / "results.md").read_text()
+    assert ("more than one code version" in page and "`0123456789ab` (FetchPush-v4 her seed 0)"
+            in page and "`ba9876543210+uncommitted-changes` (FetchPush-v4 cdp seed 0)" in page)
+    assert "| 100.0 | n/a | " in page  # a run from before test_s: no testing share
     assert "Runs finished: 1 of 4 planned." in page
     assert "DDPG+HER+CDP seed 0 (2 of 4 epochs)" in page
     assert "Not run yet: FetchPush-v4 DDPG+HER seed 1; FetchPush-v4 DDPG+HER+CDP seed 1." in page

@@ -41,6 +41,8 @@ def test_trainer_learns_fetch_reach_in_process_and_resumes(tmp_path):
     assert [r["episodes"] for r in rows] == [20 * (e + 1) for e in range(len(rows))]
     assert rows[-1]["updates"] == 400 * len(rows)
     assert rows[-1]["policy_version"] == 10 * len(rows)
+    # Testing is timed apart from training, and inside the epoch's time.
+    assert all(0 < r["test_s"] < r["epoch_time_s"] - r["train_s"] for r in rows), rows
     assert (tmp_path / "checkpoints" / "latest.pt").exists()
 
     resumed, stack = make(tmp_path, resume=True, n_epochs=len(rows) + 1)

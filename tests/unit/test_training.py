@@ -42,6 +42,25 @@ def test_csv_resume_drops_epochs_after_the_checkpoint(tmp_path):
     assert rows[2]["test_success_rate"] == 0.9
 
 
+def test_csv_resume_of_a_file_with_older_columns(tmp_path):
+    """A run started before test_s existed resumes into today's columns, NaN where unknown."""
+    path = str(tmp_path / "progress.csv")
+    old_columns = [c for c in EpochRecord.columns() if c != "test_s"]
+    CsvLog(path).append(record(0, 0.5))
+    CsvLog(path, start_epoch=1).append(record(1, 0.6))
+    rows = read_csv(path)
+    with open(path, "w") as f:  # as the older code wrote it
+        f.write(",".join(old_columns) + "\n")
+        for row in rows:
+            f.write(",".join(repr(row[c]) for c in old_columns) + "\n")
+    CsvLog(path, start_epoch=2).append(record(2, 0.7))
+    rows = read_csv(path)
+    assert [r["epoch"] for r in rows] == [0, 1, 2]
+    assert [r["test_success_rate"] for r in rows] == [0.5, 0.6, 0.7]
+    assert math.isnan(rows[0]["test_s"]) and math.isnan(rows[1]["test_s"])
+    assert rows[2]["test_s"] == 0.0 and rows[1]["env_steps"] == 3200
+
+
 def test_csv_of_a_fresh_run_refuses_an_existing_run(tmp_path):
     path = str(tmp_path / "progress.csv")
     CsvLog(path).append(record(0, 0.5))

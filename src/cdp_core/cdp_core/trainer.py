@@ -176,9 +176,11 @@ class Trainer:
                         f"epoch {epoch} cycle {cycle + 1}/{c.n_cycles}: "
                         f"{time.monotonic() - epoch_start:.0f} s, train {times['train_s']:.0f} s, "
                         f"waiting for episodes {times['wait_episodes_s']:.0f} s")
+            test_start = time.monotonic()
             self.publish_policy(test_epoch=epoch)
             self.batches.start_refit(epoch)
             success, test_episodes = self.outlet.test_success(epoch, c.test_episodes)
+            times["test_s"] = time.monotonic() - test_start
             n = max(sums["n"], 1)
             self.totals["wall_time_s"] = time.monotonic() - run_start
             record = EpochRecord(

@@ -117,6 +117,7 @@ class EpochRecord:
     wait_episodes_s: float = 0.0  # time the rate limiter waited for env nodes this epoch
     wait_batches_s: float = 0.0   # time spent waiting for SampleBatch answers this epoch
     train_s: float = 0.0          # time in DDPG updates this epoch
+    test_s: float = 0.0           # time from the test policy's publication to its results
     density_td_correlation: float = float("nan")  # CDP: Pearson r of complementary density
     refit_time_s: float = 0.0                     # and mean |TD| per trajectory; last refit
     mean_importance_weight: float = 1.0  # PER: mean weight in the critic loss (1 otherwise)
@@ -131,7 +132,8 @@ class EpochRecord:
                 f"critic {self.critic_loss:.4f} actor {self.actor_loss:.4f} Q {self.mean_q:.2f} | "
                 f"episodes {self.episodes} steps {self.env_steps} updates {self.updates} | "
                 f"{self.epoch_time_s:.1f} s/epoch (train {self.train_s:.1f}, wait episodes "
-                f"{self.wait_episodes_s:.1f}, wait batches {self.wait_batches_s:.1f}), "
+                f"{self.wait_episodes_s:.1f}, wait batches {self.wait_batches_s:.1f}, test "
+                f"{self.test_s:.1f}), "
                 f"{self.wall_time_s:.0f} s total")
 
 
@@ -141,7 +143,8 @@ class CsvLog:
     A resumed run continues the file from its checkpoint's epoch: rows at or after
     `start_epoch` (written after the checkpoint it resumes from, before a crash) are
     dropped so no epoch appears twice. A fresh run (start_epoch None) refuses a file that
-    already holds epochs rather than mixing two runs in one CSV.
+    already holds epochs rather than mixing two runs in one CSV. A file written before a
+    column was added is rewritten with today's columns, the new ones NaN in its old rows.
     """
 
     def __init__(self, path: str, start_epoch: int | None = None):
@@ -153,9 +156,15 @@ class CsvLog:
                 f"{path} already holds {len(rows)} epochs of another run: resume it or use "
                 "another run folder")
         kept = [r for r in rows if start_epoch is not None and r["epoch"] < start_epoch]
+        columns = EpochRecord.columns()
         if not rows:
             with open(path, "w", newline="") as f:
-                csv.writer(f).writerow(EpochRecord.columns())
+                csv.writer(f).writerow(columns)
+        elif list(rows[0]) != columns:
+            with open(path, "w", newline="") as f:
+                writer = csv.writer(f)
+                writer.writerow(columns)
+                writer.writerows([repr(r.get(c, math.nan)) for c in columns] for r in kept)
         elif len(kept) < len(rows):
             with open(path, newline="") as f:
                 lines = f.read().splitlines(keepends=True)

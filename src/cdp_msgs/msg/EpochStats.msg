@@ -23,10 +23,12 @@ uint64 buffer_episodes
 # Policy version at the end of this epoch.
 int64 policy_version
 # Where this epoch's time went: waiting for the cycle's episodes (rate limiter), waiting for
-# SampleBatch answers, and DDPG updates.
+# SampleBatch answers, DDPG updates, and testing (from the test policy's publication to the
+# last TestResult counted, or the learner's test_timeout_s; the CDP refit runs meanwhile).
 float64 wait_episodes_s
 float64 wait_batches_s
 float64 train_s
+float64 test_s
 # Pearson correlation, over the trajectories trained on this epoch, between each trajectory's
 # complementary density and its mean |TD error| (the paper's Figure 4); NaN when not available
 # (replay methods other than cdp, or no density model yet).
