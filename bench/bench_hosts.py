@@ -20,7 +20,6 @@ import argparse
 import json
 import os
 import re
-import signal
 import subprocess
 import sys
 import tempfile
@@ -31,7 +30,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 from cdp_core.replay import read_held  # noqa: E402
 from cdp_core.training import read_csv  # noqa: E402
-from cdp_tools.netns import TwoHosts  # noqa: E402
+from cdp_tools.netns import TwoHosts, episodes_published  # noqa: E402
+from cdp_tools.processes import stop_group  # noqa: E402
 
 RUN = os.path.join(ROOT, "scripts", "run.sh")
 REACH = os.path.join(ROOT, "config", "FetchReach-v4.yaml")
@@ -68,22 +68,11 @@ def cycles_done(run_dir: str, n_cycles: int) -> int:
     return epochs * n_cycles + (max(last) if last else 0)
 
 
-def stop_group(proc: subprocess.Popen, grace_s: float = 30.0) -> None:
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGINT)
-        try:
-            proc.wait(timeout=grace_s)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-
-
 def published_on(hosts: TwoHosts, host: str, env: dict) -> int | None:
     """episodes_published from the env node's /diagnostics, read on its own host."""
     out = subprocess.run(hosts.exec(host) + ["ros2", "topic", "echo", "/diagnostics", "--once"],
                          capture_output=True, text=True, timeout=120, env=env)
-    found = re.search(r"key: episodes_published\s+value: '(\d+)'", out.stdout)
-    return int(found.group(1)) if found else None
+    return episodes_published(out.stdout)
 
 
 def split_run(tmp: str, name: str, profile: str, loss: float, delay_s: float, args,
@@ -114,9 +103,9 @@ def split_run(tmp: str, name: str, profile: str, loss: float, delay_s: float, ar
             finished = False
         elapsed = time.monotonic() - start
         done = cycles_done(dir_a, args.cycles)
-        stop_group(part_a)
+        stop_group(part_a, timeout=30)
         published = published_on(hosts, "B", env)
-        stop_group(part_b)
+        stop_group(part_b, timeout=30)
         dropped = hosts.dropped()
     rows = read_csv(os.path.join(dir_a, "progress.csv")) if os.path.exists(
         os.path.join(dir_a, "progress.csv")) else []

@@ -16,6 +16,8 @@ import uuid
 
 import pytest
 
+from cdp_tools.processes import stop_group  # tests import it from here too
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # ROS documents domain ids 0-101 as safe on Linux (higher ones can collide with ephemeral
 # ports). 0 is the default of every other ROS user, 42 the stack's own default.
@@ -98,27 +100,6 @@ def marked_pids(token: str) -> list[int]:
             continue
         found.append(int(name))
     return found
-
-
-def stop_group(proc: subprocess.Popen, timeout: float = 10.0) -> int | None:
-    """SIGINT to the process's whole group (Ctrl-C), SIGKILL to the group after timeout."""
-    try:
-        pgid = os.getpgid(proc.pid)
-    except ProcessLookupError:
-        pgid = None
-    if proc.poll() is None and pgid is not None:
-        os.killpg(pgid, signal.SIGINT)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            pass
-    if pgid is not None:
-        try:
-            os.killpg(pgid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-    proc.wait()
-    return proc.returncode
 
 
 class Processes:

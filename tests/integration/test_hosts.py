@@ -14,7 +14,7 @@ import pytest
 
 from cdp_core.replay import read_held
 from cdp_core.training import read_csv
-from cdp_tools.netns import NamespacesUnavailable, TwoHosts
+from cdp_tools.netns import NamespacesUnavailable, TwoHosts, episodes_published
 from conftest import ROOT, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]
@@ -56,9 +56,9 @@ def published_on_b(processes, hosts) -> int:
     is idle once host A's part has ended: its lead is spent and no new policy comes)."""
     echo = processes.run(hosts.exec("B") + ["ros2", "topic", "echo", "/diagnostics", "--once"],
                          timeout=120, env={"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"})
-    found = re.search(r"key: episodes_published\s+value: '(\d+)'", echo.stdout)
-    assert found, echo.stdout[-2000:] + echo.stderr[-2000:]
-    return int(found.group(1))
+    published = episodes_published(echo.stdout)
+    assert published is not None, echo.stdout[-2000:] + echo.stderr[-2000:]
+    return published
 
 
 def check_learned(rows):

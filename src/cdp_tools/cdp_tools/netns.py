@@ -9,11 +9,19 @@ nothing (pfifo limit 0), on both ends of the link.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
 
 MULTICAST = "224.0.0.0/4"  # DDS discovery is multicast: routed over the veth
+
+
+def episodes_published(diagnostics_echo: str) -> int | None:
+    """An env node's episodes_published from `ros2 topic echo /diagnostics --once` output
+    (None when the echo holds none: no env node answered)."""
+    found = re.search(r"key: episodes_published\s+value: '(\d+)'", diagnostics_echo)
+    return int(found.group(1)) if found else None
 
 
 class NamespacesUnavailable(RuntimeError):
