@@ -347,19 +347,22 @@ def comparison_lines(task: str, her: list[list[dict]], cdp: list[list[dict]]) ->
                      + (f" ({missed:.0%} of resamples never reached {level:.0%}, left out)"
                         if missed else "") + ".")
         established.append(math.isfinite(low) and low > 1.0)
+    ahead = np.mean(auc_c) > np.mean(auc_h)
     significant = p_perm < 0.05
-    verdict = ("CDP's advantage is established at this scale: the area under its curve is "
-               "larger with p < 0.05 and "
-               if significant and any(established) else
-               "CDP's advantage is not established at this scale: ")
-    if not (significant and any(established)):
-        verdict += ("the area difference has permutation p = "
-                    f"{p_perm:.3f} and no steps-ratio interval lies wholly above 1."
-                    if not significant else
-                    "the area difference is significant but no steps-ratio interval lies "
-                    "wholly above 1.")
+    if significant and ahead and any(established):
+        verdict = ("CDP's advantage is established at this scale: the area under its curve is "
+                   "larger with p < 0.05 and a steps-ratio interval lies wholly above 1.")
+    elif significant and not ahead:
+        verdict = ("CDP's advantage is not established at this scale: HER's area under the "
+                   f"curve is the larger (permutation p = {p_perm:.3f}).")
+    elif significant:
+        verdict = ("CDP's advantage is not established at this scale: the area difference is "
+                   "significant but no steps-ratio interval lies wholly above 1.")
     else:
-        verdict += "a steps-ratio interval lies wholly above 1."
+        verdict = ("CDP's advantage is not established at this scale: the area difference has "
+                   f"permutation p = {p_perm:.3f}"
+                   + (" and no steps-ratio interval lies wholly above 1." if not any(established)
+                      else ", though a steps-ratio interval lies wholly above 1."))
     return lines + ["", verdict, ""]
 
 

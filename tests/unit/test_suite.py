@@ -268,3 +268,7 @@ def test_bootstrap_ratio_and_the_verdict(suite_module):
     five_her = [run(7), run(8), run(7), run(8), run(9)]
     five_cdp = [run(3), run(4), run(3), run(4), run(2)]
     assert "is established" in "\n".join(suite_module.comparison_lines("T", five_her, five_cdp))
+    # The other way round: HER's curve is significantly ahead, whatever the ratios say.
+    reversed_text = "\n".join(suite_module.comparison_lines("T", five_cdp, five_her))
+    assert "not established" in reversed_text and "HER's area under the curve is the larger" \
+        in reversed_text
