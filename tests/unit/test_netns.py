@@ -1,10 +1,10 @@
-"""The pieces of cdp_tools.netns that need no root: the loss filter and the forwarder's
-checksum rewrite."""
+"""The pieces of cdp_tools.netns that need no root: the loss filter, the forwarder's
+checksum rewrite and reading an env node's published count."""
 import struct
 
 import pytest
 
-from cdp_tools.netns import loss_filter, without_udp_checksum
+from cdp_tools.netns import episodes_published, loss_filter, without_udp_checksum
 
 
 def test_loss_filter_matches_the_asked_share_of_the_random_range():
@@ -33,3 +33,12 @@ def test_the_udp_checksum_is_cleared_only_where_a_udp_header_is():
     assert len(out) == len(frame())
     for untouched in (frame(protocol=6), frame(fragment_offset=185), frame()[:30]):
         assert without_udp_checksum(untouched) == untouched
+
+
+def test_episodes_published_is_read_from_a_diagnostics_echo():
+    echo = ("header:\n  stamp:\n    sec: 1\nstatus:\n- level: 0\n  name: env_node_0\n  values:\n"
+            "  - key: episodes_sent\n    value: '7'\n  - key: episodes_published\n"
+            "    value: '1234'\n---\n")
+    assert episodes_published(echo) == 1234
+    assert episodes_published(echo.replace("episodes_published", "episodes_resent")) is None
+    assert episodes_published("") is None
