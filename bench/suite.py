@@ -256,6 +256,16 @@ def fmt_steps(x: float) -> str:
     return "not reached" if math.isnan(x) else f"{x / 1e6:.2f}M"
 
 
+def fmt_seed_steps(steps: list[float]) -> str:
+    """Per-seed steps to a level: "0.42M ± 0.05M (4 of 5)"; seeds that never reached it are
+    counted, not averaged in."""
+    reached = [x for x in steps if math.isfinite(x)]
+    if not reached:
+        return f"not reached (0 of {len(steps)})"
+    spread = f" ± {np.std(reached) / 1e6:.2f}M" if len(reached) > 1 else ""
+    return f"{np.mean(reached) / 1e6:.2f}M{spread} ({len(reached)} of {len(steps)})"
+
+
 def fmt_ratio(pair: tuple[float, float]) -> str:
     her, cdp = pair
     if math.isnan(cdp):
@@ -454,6 +464,8 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
     clips = []
     eff = ["| task | method | seeds | steps to 50% | steps to 90% | steps to 99% |",
            "|---|---|---|---|---|---|"]
+    eff_seeds = ["| task | method | seeds | steps to 50% | steps to 90% | steps to 99% |",
+                 "|---|---|---|---|---|---|"]
     per_run = ["| task | method | seed | epochs | steps to 50% | steps to 90% | steps to 99% "
                f"| best | final | final policy, {eval_episodes} episodes | s/epoch (mean) | of it testing "
                "| wall time (h) | commit |",
@@ -510,6 +522,10 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
             eff.append(f"| {task} | {METHOD_LABELS[method]} | "
                        + (", ".join(map(str, common)) if common else "all so far") + " | "
                        + " | ".join(fmt_steps(x) for x in reach[method]) + " |")
+            eff_seeds.append(f"| {task} | {METHOD_LABELS[method]} | "
+                             + (", ".join(map(str, common)) if common else "all so far") + " | "
+                             + " | ".join(fmt_seed_steps([first_reach([r], level) for r in compared])
+                                          for level in (0.5, 0.9, 0.99)) + " |")
         if "her" in reach and "cdp" in reach:
             ratios.append((task, list(zip(reach["her"], reach["cdp"]))))
             her_runs = [runs[(task, "her")][k] for k in common] or list(runs[(task, "her")].values())
@@ -548,7 +564,9 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
               "Environment steps at which the mean test success over seeds first reaches a "
               "level; each method over the same seeds, those every method of the task has "
               "finished.",
-              "", *eff, ""]
+              "", *eff, "",
+              "Each seed's own steps to the level: mean ± standard deviation over the seeds that "
+              "reached it within the budget, and how many did.", "", *eff_seeds, ""]
     if ratios:
         lines += ["HER's environment steps over CDP's (above 1: CDP is more sample-efficient):", ""]
         for task, r in ratios:

@@ -160,6 +160,12 @@ def test_report_tables_and_plots(suite_module, tmp_path):
     assert "| FetchPush-v4 | DDPG+HER | 0, 1 | 0.12M | not reached | not reached |" in page
     # mean success CDP: 0.4, 0.9, 0.95, 1.0 -> 50% and 90% at 80k, 99% at 160k
     assert "| FetchPush-v4 | DDPG+HER+CDP | 0, 1 | 0.08M | 0.08M | 0.16M |" in page
+    # per seed: HER 50% at 120k (seed 0: 0.6 at epoch 2) and 120k (seed 1), 90% by seed 0 only
+    assert ("| FetchPush-v4 | DDPG+HER | 0, 1 | 0.12M ± 0.00M (2 of 2) | 0.16M (1 of 2) "
+            "| not reached (0 of 2) |") in page
+    # CDP 50%: seed 0 at 80k (0.9), seed 1 at 40k (0.5); 99%: seed 0 at 120k, seed 1 at 160k
+    assert ("| FetchPush-v4 | DDPG+HER+CDP | 0, 1 | 0.06M ± 0.02M (2 of 2) | 0.08M ± 0.00M (2 of 2) "
+            "| 0.14M ± 0.02M (2 of 2) |") in page
     assert ("- FetchPush-v4: 50% 1.50, 90% HER did not reach it, 99% HER did not reach it"
             in page)
     assert "Mean correlation over all CDP epochs: 0.600" in page
