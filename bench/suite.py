@@ -352,6 +352,10 @@ def comparison_lines(task: str, her: list[list[dict]], cdp: list[list[dict]]) ->
         if not math.isfinite(point):
             lines.append(f"- Steps to {level:.0%}: {fmt_ratio((first_reach(her, level), first_reach(cdp, level)))}.")
             continue
+        if min(len(her), len(cdp)) < 2:  # resampling one seed gives no interval at all
+            lines.append(f"- HER's steps over CDP's to {level:.0%}: {point:.2f} (one seed a "
+                         "side: no interval).")
+            continue
         lines.append(f"- HER's steps over CDP's to {level:.0%}: {point:.2f}, 95% bootstrap "
                      f"interval over seeds {low:.2f}-{high:.2f}"
                      + (f" ({missed:.0%} of resamples never reached {level:.0%}, left out)"
