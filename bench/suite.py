@@ -503,7 +503,7 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
             evaluated = [evaluate_final(f, eval_episodes,
                                         video if render and seed == video_seed else None)
                          for seed, f in zip(seeds, folders)]
-            for seed, run, score in zip(seeds, rs, evaluated):
+            for seed, run, score, folder in zip(seeds, rs, evaluated, folders):
                 per_run.append(
                     f"| {task} | {METHOD_LABELS[method]} | {seed} | {len(run)} | "
                     f"{fmt_steps(first_reach([run], 0.5))} | {fmt_steps(first_reach([run], 0.9))}"
@@ -513,7 +513,7 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
                     + f" | {np.mean([r['epoch_time_s'] for r in run]):.1f} | "
                     + test_share(run) + " | "
                     f"{run[-1]['wall_time_s'] / 3600:.2f} | "
-                    + ", ".join(code_versions(run_dir(suite, task, method, seed))) + " |")
+                    + ", ".join(code_versions(folder)) + " |")
             if video and os.path.exists(video):
                 clips.append(f"[{task} {METHOD_LABELS[method]}, seed {video_seed}]"
                              f"({os.path.basename(video)})")
@@ -523,12 +523,10 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
                           f"{fmt_pm(hours)} |")
             compared = [runs[(task, method)][k] for k in common] or rs
             reach[method] = [first_reach(compared, level) for level in (0.5, 0.9, 0.99)]
-            eff.append(f"| {task} | {METHOD_LABELS[method]} | "
-                       + (", ".join(map(str, common)) if common else "all so far") + " | "
-                       + " | ".join(fmt_steps(x) for x in reach[method]) + " |")
-            eff_seeds.append(f"| {task} | {METHOD_LABELS[method]} | "
-                             + (", ".join(map(str, common)) if common else "all so far") + " | "
-                             + " | ".join(fmt_seed_steps([first_reach([r], level) for r in compared])
+            row_start = (f"| {task} | {METHOD_LABELS[method]} | "
+                         + (", ".join(map(str, common)) if common else "all so far") + " | ")
+            eff.append(row_start + " | ".join(fmt_steps(x) for x in reach[method]) + " |")
+            eff_seeds.append(row_start + " | ".join(fmt_seed_steps([first_reach([r], level) for r in compared])
                                           for level in (0.5, 0.9, 0.99)) + " |")
         if "her" in reach and "cdp" in reach:
             ratios.append((task, list(zip(reach["her"], reach["cdp"]))))
