@@ -171,6 +171,7 @@ def test_a_cut_longer_than_the_dds_lease_loses_no_episode(processes, two_hosts, 
     rows = read_csv(csv_path)
     assert [r["epoch"] for r in rows] == [0, 1, 2]
     env_log = (env_dir / "logs" / "env_node_0.log").read_text()
-    assert "resending the last" in env_log, env_log[-3000:]
+    resends = re.findall(r"resending the last \d+ episodes \(sequence [\d-]+\)", env_log)
+    assert resends, env_log[-3000:]
     held = check_nothing_lost(learner_dir, published)
-    print(f"cut beyond the lease: published {published}, held {held}")
+    print(f"cut beyond the lease: published {published}, held {held}; {'; '.join(resends)}")

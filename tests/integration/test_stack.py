@@ -268,7 +268,10 @@ def test_a_killed_node_of_each_kind_is_restarted_and_the_run_finishes(processes,
     _, admission = read_held(str(run_dir / "checkpoints" / "replay.npz"), "FetchReach-v4")
     held = {key: (seen.prefix, seen.above) for key, seen in admission.seen.items()}
     assert len(held) == 2 and all(not above for _, above in held.values()), held
-    assert "resending the last" in env_log.split("restart 1 of env_node_0")[1]
+    resends = re.findall(r"resending the last \d+ episodes \(sequence [\d-]+\)",
+                         env_log.split("restart 1 of env_node_0")[1])
+    assert resends, env_log[-3000:]
+    print("after the replay node's restart:", "; ".join(resends))
     last_published = re.findall(r"stopping: published (\d+) episodes \(incarnation (\d+)\)",
                                 env_log)[-1]
     published, incarnation = int(last_published[0]), int(last_published[1])
