@@ -26,6 +26,24 @@ LOCK_DIR = "/tmp/cdp-test-domains"
 _held_locks: list = []
 
 
+@pytest.fixture
+def measured(request):
+    """measured(text): a figure the test observed (episodes published, held, resent...),
+    listed under "measured" at the end of the run, so that CI logs carry them."""
+    return lambda text: request.node.user_properties.append(("measured", text))
+
+
+def pytest_terminal_summary(terminalreporter):
+    lines = [f"{report.nodeid.split('::')[-1]}: {text}"
+             for reports in terminalreporter.stats.values() for report in reports
+             if report.__class__.__name__ == "TestReport" and report.when == "call"
+             for key, text in getattr(report, "user_properties", ()) if key == "measured"]
+    if lines:
+        terminalreporter.section("measured")
+        for line in lines:
+            terminalreporter.line(line)
+
+
 def pytest_sessionstart(session):
     """CI (scripts/test.sh sets CDP_REQUIRE_ROS) fails at once without the ROS environment,
     instead of turning a missing set-up into skipped or green tests."""

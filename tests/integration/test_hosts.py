@@ -85,7 +85,7 @@ def check_nothing_lost(learner_dir, published):
 
 
 def test_a_run_over_two_hosts_trains_and_survives_a_30_s_link_cut(processes, two_hosts,
-                                                                 tmp_path):
+                                                                 tmp_path, measured):
     hosts = two_hosts
     learner_dir, env_dir = tmp_path / "host_a", tmp_path / "host_b"
     host_a = start_part(processes, hosts, "A", learner_dir, "replay_node,learner_node",
@@ -112,12 +112,12 @@ def test_a_run_over_two_hosts_trains_and_survives_a_30_s_link_cut(processes, two
     check_learned(rows)
     # Reliable delivery bridged the cut (the participants' lease outlasts it).
     held = check_nothing_lost(learner_dir, published)
-    print(f"finished {finished - cut_at:.0f} s after the cut began; published {published}, "
-          f"held {held}")
+    measured(f"finished {finished - cut_at:.0f} s after the cut began; published {published}, "
+             f"held {held}")
 
 
 def test_a_run_over_two_hosts_trains_through_5_percent_frame_loss(processes, two_hosts,
-                                                                  tmp_path):
+                                                                  tmp_path, measured):
     """5% of the frames leaving either end of the link dropped, from the start: the shipped
     DDS profile repairs them (one-frame UDP messages, 100 ms heartbeats) and FetchReach
     trains as on a clean link, with every episode delivered."""
@@ -137,11 +137,12 @@ def test_a_run_over_two_hosts_trains_through_5_percent_frame_loss(processes, two
     assert [r["epoch"] for r in rows] == [0, 1, 2, 3]
     check_learned(rows)
     held = check_nothing_lost(learner_dir, published)
-    print(f"5% loss: {dropped} frames dropped, epochs "
-          f"{[round(r['epoch_time_s'], 1) for r in rows]} s; published {published}, held {held}")
+    measured(f"5% loss: {dropped} frames dropped, epochs "
+             f"{[round(r['epoch_time_s'], 1) for r in rows]} s; published {published}, held {held}")
 
 
-def test_a_cut_longer_than_the_dds_lease_loses_no_episode(processes, two_hosts, tmp_path):
+def test_a_cut_longer_than_the_dds_lease_loses_no_episode(processes, two_hosts, tmp_path,
+                                                          measured):
     """With the participant lease shortened to 8 s, a 25 s cut makes each side drop the
     other. When the link is back they find each other again, the env node sees the replay
     node's subscription return and resends its last batches, so the episodes that were in
@@ -174,4 +175,4 @@ def test_a_cut_longer_than_the_dds_lease_loses_no_episode(processes, two_hosts, 
     resends = re.findall(r"resending the last \d+ episodes \(sequence [\d-]+\)", env_log)
     assert resends, env_log[-3000:]
     held = check_nothing_lost(learner_dir, published)
-    print(f"cut beyond the lease: published {published}, held {held}; {'; '.join(resends)}")
+    measured(f"cut beyond the lease: published {published}, held {held}; {'; '.join(resends)}")

@@ -222,7 +222,7 @@ def test_sigterm_to_the_run_script_alone_stops_every_node(processes, tmp_path):
 
 
 def test_a_killed_node_of_each_kind_is_restarted_and_the_run_finishes(processes, ros_client,
-                                                                      tmp_path):
+                                                                      tmp_path, measured):
     from cdp_msgs.msg import ReplayStats
 
     stats = ros_client.subscribe(ReplayStats, "replay_stats")
@@ -275,7 +275,7 @@ def test_a_killed_node_of_each_kind_is_restarted_and_the_run_finishes(processes,
     resends = re.findall(r"resending the last \d+ episodes \(sequence [\d-]+\)",
                          env_log.split("restart 1 of env_node_0")[1])
     assert resends, env_log[-3000:]
-    print("after the replay node's restart:", "; ".join(resends))
+    measured("after the replay node's restart: " + "; ".join(resends))
     last_published = re.findall(r"stopping: published (\d+) episodes \(incarnation (\d+)\)",
                                 env_log)[-1]
     published, incarnation = int(last_published[0]), int(last_published[1])
