@@ -36,7 +36,7 @@ def measured(request):
 def pytest_terminal_summary(terminalreporter):
     lines = [f"{report.nodeid.split('::')[-1]}: {text}"
              for reports in terminalreporter.stats.values() for report in reports
-             if report.__class__.__name__ == "TestReport" and report.when == "call"
+             if getattr(report, "when", None) == "call"
              for key, text in getattr(report, "user_properties", ()) if key == "measured"]
     if lines:
         terminalreporter.section("measured")

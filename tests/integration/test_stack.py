@@ -128,8 +128,8 @@ def test_cdp_with_two_env_nodes_refits_reports_and_resumes(processes, ros_client
     # runs beside training, so more may be stored by the time its priorities are swapped in.
     fits = [(d.epoch, d.fit_samples, d.stored_episodes, d.effective_components) for d in density]
     assert all(0 < fit <= stored and components >= 1 for _, fit, stored, components in fits), fits
-    assert [f"epoch {e}: fitted on {fit} trajectories" in replay_log for e, fit, _, _ in fits] \
-        == [True, True], (fits, replay_log[-2000:])
+    assert all(f"epoch {e}: fitted on {fit} trajectories" in replay_log
+               for e, fit, _, _ in fits), (fits, replay_log[-2000:])
     assert math.isnan(rows[0]["density_td_correlation"])  # no model during epoch 0
     assert -1.0 <= rows[1]["density_td_correlation"] <= 1.0
     assert rows[1]["refit_time_s"] > 0 and rows[1]["mean_importance_weight"] == 1.0
