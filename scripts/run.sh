@@ -83,7 +83,8 @@ echo "[run] results in $RUN_DIR (progress.csv, checkpoints/, logs/)"
 echo "[run] ROS_DOMAIN_ID=$ROS_DOMAIN_ID, discovery $ROS_AUTOMATIC_DISCOVERY_RANGE"
 # Console: the learner's progress lines (every node's full output is in logs/).
 touch "$RUN_DIR/logs/learner_node.log"
-tail -n 0 -F "$RUN_DIR/logs/learner_node.log" 2>/dev/null \
+# --pid: tail ends with this script however it ends (a SIGKILL included); grep then sees EOF.
+tail --pid=$$ -n 0 -F "$RUN_DIR/logs/learner_node.log" 2>/dev/null \
   | grep --line-buffered -E "epoch|finished|failed|waiting|resumed|Error" &
 TAIL=$!
 # The supervisor starts every node and restarts one that dies (cdp_tools/supervise.py).
