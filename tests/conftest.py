@@ -8,6 +8,7 @@ outlives it.
 """
 import fcntl
 import os
+import re
 import signal
 import subprocess
 import threading
@@ -23,6 +24,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # ports). 0 is the default of every other ROS user, 42 the stack's own default.
 SAFE_DOMAINS = [d for d in range(1, 102) if d != 42]
 LOCK_DIR = "/tmp/cdp-test-domains"
+# An env node's log line for each resend of its kept episodes (cdp_env_node).
+RESENDS = re.compile(r"resending the last \d+ episodes \(sequence [\d-]+\)")
 _held_locks: list = []
 
 

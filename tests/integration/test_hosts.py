@@ -15,7 +15,7 @@ import pytest
 from cdp_core.replay import read_held
 from cdp_core.training import read_csv
 from cdp_tools.netns import NamespacesUnavailable, TwoHosts, episodes_published
-from conftest import ROOT, wait_until
+from conftest import RESENDS, ROOT, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]
 RUN = os.path.join(ROOT, "scripts", "run.sh")
@@ -172,7 +172,7 @@ def test_a_cut_longer_than_the_dds_lease_loses_no_episode(processes, two_hosts, 
     rows = read_csv(csv_path)
     assert [r["epoch"] for r in rows] == [0, 1, 2]
     env_log = (env_dir / "logs" / "env_node_0.log").read_text()
-    resends = re.findall(r"resending the last \d+ episodes \(sequence [\d-]+\)", env_log)
+    resends = RESENDS.findall(env_log)
     assert resends, env_log[-3000:]
     held = check_nothing_lost(learner_dir, published)
     measured(f"cut beyond the lease: published {published}, held {held}; {'; '.join(resends)}")

@@ -17,7 +17,7 @@ from cdp_msgs.msg import DensityStats, EpochStats
 
 from cdp_core.replay import read_held
 from cdp_core.training import read_csv
-from conftest import ROOT, wait_until
+from conftest import RESENDS, ROOT, wait_until
 
 RUN = os.path.join(ROOT, "scripts", "run.sh")
 REACH = os.path.join(ROOT, "config", "FetchReach-v4.yaml")
@@ -272,8 +272,7 @@ def test_a_killed_node_of_each_kind_is_restarted_and_the_run_finishes(processes,
     _, admission = read_held(str(run_dir / "checkpoints" / "replay.npz"), "FetchReach-v4")
     held = {key: (seen.prefix, seen.above) for key, seen in admission.seen.items()}
     assert len(held) == 2 and all(not above for _, above in held.values()), held
-    resends = re.findall(r"resending the last \d+ episodes \(sequence [\d-]+\)",
-                         env_log.split("restart 1 of env_node_0")[1])
+    resends = RESENDS.findall(env_log.split("restart 1 of env_node_0")[1])
     assert resends, env_log[-3000:]
     measured("after the replay node's restart: " + "; ".join(resends))
     last_published = re.findall(r"stopping: published (\d+) episodes \(incarnation (\d+)\)",
