@@ -41,6 +41,21 @@ def start_part(processes, hosts, host, run_dir, nodes, out, *args, profile=None)
                            env=env, stdout=open(out, "w"), stderr=subprocess.STDOUT)
 
 
+def stop_host_b(proc, limit_s: float = 60.0) -> str:
+    """Ctrl-C to host B's part (it ends that way, README), timed: that stop has taken from
+    seconds to minutes after a link cut, not yet understood, so each test reports it, and
+    past limit_s which of the part's processes were still there (teardown then stops them)."""
+    sent = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=limit_s)
+        return f"host B stopped {time.monotonic() - sent:.1f} s after Ctrl-C"
+    except subprocess.TimeoutExpired:
+        group = subprocess.run(["ps", "-o", "pid,stat,wchan:24,etime,args", "-g",
+                                str(os.getpgid(proc.pid))], capture_output=True, text=True)
+        return f"host B not stopped {limit_s:.0f} s after Ctrl-C; its group:\n{group.stdout}"
+
+
 def stored_sequences(run_dir) -> dict:
     """{(source, incarnation): (count below which all are held, the numbers held above it)}
     of the episodes the replay node holds, read back the way its restart reads them."""
@@ -104,8 +119,7 @@ def test_a_run_over_two_hosts_trains_and_survives_a_30_s_link_cut(processes, two
     assert host_a.wait(timeout=600) == 0, (tmp_path / "a.out").read_text()[-3000:]
     finished = time.monotonic()
     published = published_on_b(processes, hosts)
-    host_b.send_signal(signal.SIGINT)  # host B's part ends with Ctrl-C (README); teardown
-    # stops what is left of it (its stop has taken from seconds to minutes, not understood)
+    stopped = stop_host_b(host_b)
 
     rows = read_csv(csv_path)
     assert [r["epoch"] for r in rows] == [0, 1, 2, 3]
@@ -113,7 +127,7 @@ def test_a_run_over_two_hosts_trains_and_survives_a_30_s_link_cut(processes, two
     # Reliable delivery bridged the cut (the participants' lease outlasts it).
     held = check_nothing_lost(learner_dir, published)
     measured(f"finished {finished - cut_at:.0f} s after the cut began; published {published}, "
-             f"held {held}")
+             f"held {held}; {stopped}")
 
 
 def test_a_run_over_two_hosts_trains_through_5_percent_frame_loss(processes, two_hosts,
@@ -129,7 +143,7 @@ def test_a_run_over_two_hosts_trains_through_5_percent_frame_loss(processes, two
     host_b = start_part(processes, hosts, "B", env_dir, "env_node_0", tmp_path / "b.out")
     assert host_a.wait(timeout=600) == 0, (tmp_path / "a.out").read_text()[-3000:]
     published = published_on_b(processes, hosts)
-    host_b.send_signal(signal.SIGINT)
+    stopped = stop_host_b(host_b)
     dropped = hosts.dropped()
     assert dropped > 100, dropped  # the loss was real
 
@@ -138,7 +152,8 @@ def test_a_run_over_two_hosts_trains_through_5_percent_frame_loss(processes, two
     check_learned(rows)
     held = check_nothing_lost(learner_dir, published)
     measured(f"5% loss: {dropped} frames dropped, epochs "
-             f"{[round(r['epoch_time_s'], 1) for r in rows]} s; published {published}, held {held}")
+             f"{[round(r['epoch_time_s'], 1) for r in rows]} s; published {published}, "
+             f"held {held}; {stopped}")
 
 
 def test_a_cut_longer_than_the_dds_lease_loses_no_episode(processes, two_hosts, tmp_path,
@@ -167,7 +182,7 @@ def test_a_cut_longer_than_the_dds_lease_loses_no_episode(processes, two_hosts, 
     hosts.reconnect()
     assert host_a.wait(timeout=600) == 0, (tmp_path / "a.out").read_text()[-3000:]
     published = published_on_b(processes, hosts)
-    host_b.send_signal(signal.SIGINT)
+    stopped = stop_host_b(host_b)
 
     rows = read_csv(csv_path)
     assert [r["epoch"] for r in rows] == [0, 1, 2]
@@ -175,4 +190,5 @@ def test_a_cut_longer_than_the_dds_lease_loses_no_episode(processes, two_hosts, 
     resends = RESENDS.findall(env_log)
     assert resends, env_log[-3000:]
     held = check_nothing_lost(learner_dir, published)
-    measured(f"cut beyond the lease: published {published}, held {held}; {'; '.join(resends)}")
+    measured(f"cut beyond the lease: published {published}, held {held}; {'; '.join(resends)}; "
+             f"{stopped}")
