@@ -73,8 +73,10 @@ SUITES = {
     # test episodes an epoch (about 70 minutes a run), and PickAndPlace at its own budget.
     "push-5seeds": Suite("push-5seeds", ("FetchPush-v4",), ("her", "cdp"), (0, 1, 2, 3, 4),
                          600_000),
+    # The budget: twice the steps HER's seed 0 took to first reach 50% test success (0.6M at
+    # epoch 14, 2026-12-14), so that HER reaches it with margin and CDP has room to be ahead.
     "pickandplace": Suite("pickandplace", ("FetchPickAndPlace-v4",), ("her", "cdp"), (0, 1, 2),
-                          2_000_000),
+                          1_200_000),
     # The paper's scale (19 workers, 200 epochs, six tasks): for bigger machines / several hosts.
     "paper": Suite("paper", ("FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4",
                              "HandManipulateEgg-v1", "HandManipulateBlock-v1",
