@@ -42,11 +42,12 @@ def start_part(processes, hosts, host, run_dir, nodes, out, *args, profile=None)
 
 
 def stop_host_b(proc, limit_s: float = 60.0) -> str:
-    """Ctrl-C to host B's part (it ends that way, README), timed: that stop has taken from
-    seconds to minutes after a link cut, not yet understood, so each test reports it, and
-    past limit_s which of the part's processes were still there (teardown then stops them)."""
+    """Ctrl-C to host B's part (it ends that way, README): SIGINT to its whole process group,
+    as a terminal sends it. (SIGINT to run.sh alone is no stop: a test run started in the
+    background hands its children SIGINT ignored, which bash cannot trap.) Timed, and past
+    limit_s which of the part's processes were still there (teardown then stops them)."""
     sent = time.monotonic()
-    proc.send_signal(signal.SIGINT)
+    os.killpg(os.getpgid(proc.pid), signal.SIGINT)
     try:
         proc.wait(timeout=limit_s)
         return f"host B stopped {time.monotonic() - sent:.1f} s after Ctrl-C"
