@@ -44,17 +44,19 @@ def start_part(processes, hosts, host, run_dir, nodes, out, *args, profile=None)
 def stop_host_b(proc, limit_s: float = 60.0) -> str:
     """Ctrl-C to host B's part (it ends that way, README): SIGINT to its whole process group,
     as a terminal sends it. (SIGINT to run.sh alone is no stop: a test run started in the
-    background hands its children SIGINT ignored, which bash cannot trap.) Timed, and past
-    limit_s which of the part's processes were still there (teardown then stops them)."""
+    background hands its children SIGINT ignored, which bash cannot trap.) Fails, listing the
+    part's processes, if the part has not stopped within limit_s; else says how long it took."""
+    pgid = os.getpgid(proc.pid)
     sent = time.monotonic()
-    os.killpg(os.getpgid(proc.pid), signal.SIGINT)
+    os.killpg(pgid, signal.SIGINT)
     try:
         proc.wait(timeout=limit_s)
-        return f"host B stopped {time.monotonic() - sent:.1f} s after Ctrl-C"
     except subprocess.TimeoutExpired:
-        group = subprocess.run(["ps", "-o", "pid,stat,wchan:24,etime,args", "-g",
-                                str(os.getpgid(proc.pid))], capture_output=True, text=True)
-        return f"host B not stopped {limit_s:.0f} s after Ctrl-C; its group:\n{group.stdout}"
+        group = subprocess.run(["ps", "-o", "pid,stat,wchan:24,etime,args", "-g", str(pgid)],
+                               capture_output=True, text=True)
+        raise AssertionError(f"host B not stopped {limit_s:.0f} s after Ctrl-C; its group:\n"
+                             f"{group.stdout}") from None
+    return f"host B stopped {time.monotonic() - sent:.1f} s after Ctrl-C"
 
 
 def stored_sequences(run_dir) -> dict:
