@@ -1,8 +1,7 @@
 # FetchPickAndPlace-v4, DDPG+HER with uniform replay, sized for a 2-core machine: the
 # FetchPush-v4 config's shape (2 env nodes x 8 envs = 16 episodes a cycle, 40 updates of batch
 # 2048 a cycle, 40k environment steps an epoch). n_epochs is a first guess; the pickandplace
-# suite (bench/suite.py) runs 30 epochs (1.2M steps): twice the 0.6M steps HER first needed to
-# reach 50% test success here (seed 0, 2026-12-14).
+# suite caps it with the budget measured for this task (bench/suite.py says how).
 run:
   ros__parameters:
     workers: 2
