@@ -179,6 +179,16 @@ def processes(ros_domain):
     assert not left, f"processes outlived the test: {left}"
 
 
+def assert_reach_learned(rows):
+    """A fixed-length FetchReach run reached 90% test success and stayed near it. Were a
+    learned policy to fail 3% of test episodes, the config's 10 an epoch would show 0.8 or
+    less once in thirty epochs (a fault test's run once ended on 0.8 after two epochs at
+    1.0), so the last epoch needs 0.7: missed about once in 7000 runs at 3% (less often with
+    the namespace tests' 20), and far above what a policy corrupted by a fault scores."""
+    success = [r["test_success_rate"] for r in rows]
+    assert max(success) >= 0.9 and success[-1] >= 0.7, success
+
+
 def wait_until(predicate, timeout: float, interval: float = 0.05, what: str = "condition"):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

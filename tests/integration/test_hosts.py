@@ -15,7 +15,7 @@ import pytest
 from cdp_core.replay import read_held
 from cdp_core.training import read_csv
 from cdp_tools.netns import NamespacesUnavailable, TwoHosts, episodes_published
-from conftest import RESENDS, ROOT, wait_until
+from conftest import RESENDS, ROOT, assert_reach_learned, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]
 RUN = os.path.join(ROOT, "scripts", "run.sh")
@@ -79,13 +79,6 @@ def published_on_b(processes, hosts) -> int:
     return published
 
 
-def check_learned(rows):
-    """FetchReach reached 90% test success and stayed near it (20 test episodes an epoch:
-    one epoch's rate carries about +-0.07 of noise at 90%)."""
-    success = [r["test_success_rate"] for r in rows]
-    assert max(success) >= 0.9 and success[-1] >= 0.75, success
-
-
 def check_nothing_lost(learner_dir, published):
     """Every episode host B published is held, with no gap; none was written off."""
     learner_log = (learner_dir / "logs" / "learner_node.log").read_text()
@@ -126,7 +119,7 @@ def test_a_run_over_two_hosts_trains_and_survives_a_30_s_link_cut(processes, two
 
     rows = read_csv(csv_path)
     assert [r["epoch"] for r in rows] == [0, 1, 2, 3]
-    check_learned(rows)
+    assert_reach_learned(rows)
     # Reliable delivery bridged the cut (the participants' lease outlasts it).
     held = check_nothing_lost(learner_dir, published)
     measured(f"finished {finished - cut_at:.0f} s after the cut began; published {published}, "
@@ -152,7 +145,7 @@ def test_a_run_over_two_hosts_trains_through_5_percent_frame_loss(processes, two
 
     rows = read_csv(learner_dir / "progress.csv")
     assert [r["epoch"] for r in rows] == [0, 1, 2, 3]
-    check_learned(rows)
+    assert_reach_learned(rows)
     held = check_nothing_lost(learner_dir, published)
     measured(f"5% loss: {dropped} frames dropped, epochs "
              f"{[round(r['epoch_time_s'], 1) for r in rows]} s; published {published}, "

@@ -17,7 +17,7 @@ from cdp_msgs.msg import DensityStats, EpochStats
 
 from cdp_core.replay import read_held
 from cdp_core.training import read_csv
-from conftest import RESENDS, ROOT, wait_until
+from conftest import RESENDS, ROOT, assert_reach_learned, wait_until
 
 RUN = os.path.join(ROOT, "scripts", "run.sh")
 REACH = os.path.join(ROOT, "config", "FetchReach-v4.yaml")
@@ -263,7 +263,7 @@ def test_a_killed_node_of_each_kind_is_restarted_and_the_run_finishes(processes,
     assert "seed:=" in env_log.split("restart 1 of env_node_0")[1].splitlines()[0]
     rows = read_csv(csv_path)
     assert [r["epoch"] for r in rows] == [0, 1, 2, 3]
-    assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]
+    assert_reach_learned(rows)
     assert all(abs(n - CYCLES * 2) <= 2 for n in episodes_per_epoch(rows)), rows
     assert_all_stopped(run_dir, ["replay_node", "learner_node", "env_node_0"])
     # Nothing published was lost either: the episodes the env node sent while the replay
@@ -378,7 +378,7 @@ def test_every_node_reports_on_diagnostics_and_a_stopped_env_node_is_restarted(
     assert "env_node_1 was killed as hung" in text and "training finished" in text
     rows = read_csv(csv_path)
     assert [r["epoch"] for r in rows] == [0, 1, 2]
-    assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]
+    assert_reach_learned(rows)
     # The update-to-data ratio held through the stop: each epoch took its cycles' episodes.
     assert all(abs(n - CYCLES * 4) <= 4 for n in episodes_per_epoch(rows)), rows
     assert_all_stopped(run_dir, names)
