@@ -197,7 +197,8 @@ def run_status(suite: Suite) -> list[str]:
     total = len(finished) + len(partial) + len(missing)
     lines = [f"Runs finished: {len(finished)} of {total} planned."]
     if partial:
-        lines.append("Stopped part-way (included in the tables with the epochs they have): "
+        lines.append("Stopped part-way (in the per-run table with the epochs they have; the "
+                     "curves and Table 1 summarise finished runs only, once a method has one): "
                      + "; ".join(partial) + ".")
     if missing:
         lines.append("Not run yet: " + "; ".join(missing) + ".")
@@ -479,22 +480,25 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
     ratios = []
     stats_lines: list[str] = []
     for task in suite.tasks:
-        groups = OrderedDict((METHOD_LABELS[m], list(runs[(task, m)].values()))
-                             for m in suite.methods if (task, m) in runs)
-        if not groups:
+        methods = [m for m in suite.methods if (task, m) in runs]
+        if not methods:
             continue
+        finished = {m: [seed for seed, rows in runs[(task, m)].items()
+                        if len(rows) >= planned_epochs(suite, suite.config(task, m))]
+                    for m in methods}
+        # A mean curve is cut to its shortest run, so a run stopped after a few epochs would
+        # cut a method's curve and summary down to those: summarise finished runs once a
+        # method has any.
+        summarised = {m: finished[m] or list(runs[(task, m)]) for m in methods}
+        groups = OrderedDict((METHOD_LABELS[m], [runs[(task, m)][k] for k in summarised[m]])
+                             for m in methods)
         for path in plot_groups(groups, os.path.join(out, f"{task}_curves"), title=task):
             lines.append(f"![{task}]({os.path.basename(path)})")
         # Sample efficiency compares mean curves, so every method gets the same seeds: those
         # finished by all of the task's methods (all seeds so far if none is common yet).
-        done = [{seed for seed, rows in runs[(task, m)].items()
-                 if len(rows) >= planned_epochs(suite, suite.config(task, m))}
-                for m in suite.methods if (task, m) in runs]
-        common = sorted(set.intersection(*done)) if done else []
+        common = sorted(set.intersection(*(set(finished[m]) for m in methods)))
         reach = {}
-        for method in suite.methods:
-            if (task, method) not in runs:
-                continue
+        for method in methods:
             seeds, rs = list(runs[(task, method)]), list(runs[(task, method)].values())
             best = [np.nanmax([r["test_success_rate"] for r in run]) for run in rs]
             final = [run[-1]["test_success_rate"] for run in rs]
@@ -519,10 +523,12 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
             if video and os.path.exists(video):
                 clips.append(f"[{task} {METHOD_LABELS[method]}, seed {video_seed}]"
                              f"({os.path.basename(video)})")
-            table1.append(f"| {task} | {METHOD_LABELS[method]} | {len(rs)} | "
-                          f"{min(len(r) for r in rs)} | {fmt_pm(best)} | {fmt_pm(final)} | "
-                          f"{fmt_pm([e for e in evaluated if math.isfinite(e)])} | "
-                          f"{fmt_pm(hours)} |")
+            kept = [i for i, seed in enumerate(seeds) if seed in summarised[method]]
+            table1.append(f"| {task} | {METHOD_LABELS[method]} | {len(kept)} | "
+                          f"{min(len(rs[i]) for i in kept)} | {fmt_pm([best[i] for i in kept])} | "
+                          f"{fmt_pm([final[i] for i in kept])} | "
+                          f"{fmt_pm([evaluated[i] for i in kept if math.isfinite(evaluated[i])])} | "
+                          f"{fmt_pm([hours[i] for i in kept])} |")
             compared = [runs[(task, method)][k] for k in common] or rs
             reach[method] = [first_reach(compared, level) for level in (0.5, 0.9, 0.99)]
             row_start = (f"| {task} | {METHOD_LABELS[method]} | "

@@ -202,6 +202,28 @@ def test_report_says_what_has_not_run(suite_module, tmp_path):
     assert not (archive / "cdp").exists()  # unfinished: not continuable from an archive
 
 
+def test_a_stopped_run_stays_out_of_the_curves_and_table_1(suite_module, tmp_path, monkeypatch):
+    import cdp_tools.plot
+
+    suite = suite_module.Suite("t", ("FetchPush-v4",), ("her", "cdp"), (0, 1), 160_000)
+    task = "FetchPush-v4"
+    write_run(suite_module.run_dir(suite, task, "her", 0), [0.0, 0.4, 0.6, 0.9])
+    write_run(suite_module.run_dir(suite, task, "her", 1), [0.2, 0.4, 0.8, 0.7])
+    write_run(suite_module.run_dir(suite, task, "cdp", 0), [0.3, 0.9, 1.0, 1.0])
+    write_run(suite_module.run_dir(suite, task, "cdp", 1), [0.1])  # stopped after one epoch
+    plotted = {}
+    monkeypatch.setattr(cdp_tools.plot, "plot_groups",
+                        lambda groups, prefix, title="": plotted.update(groups) or [])
+    assert suite_module.report(suite, str(tmp_path / "out")) == 0
+    # Averaged with it, CDP's curve would be cut to one epoch.
+    assert [len(run) for run in plotted["DDPG+HER+CDP"]] == [4]
+    assert [len(run) for run in plotted["DDPG+HER"]] == [4, 4]
+    page = (tmp_path / "out" / "results.md").read_text()
+    assert "| FetchPush-v4 | DDPG+HER+CDP | 1 | 4 | 1.000 | 1.000 | n/a |" in page
+    assert "| FetchPush-v4 | DDPG+HER+CDP | 1 | 1 | not reached |" in page  # still in its own row
+    assert "DDPG+HER+CDP seed 1 (1 of 4 epochs)" in page
+
+
 def test_report_without_results_says_so(suite_module, tmp_path, capsys):
     suite = suite_module.Suite("t", ("FetchPush-v4",), ("her",), (0,), 1)
     assert suite_module.report(suite, str(tmp_path / "out")) == 1
