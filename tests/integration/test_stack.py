@@ -387,13 +387,9 @@ def test_every_node_reports_on_diagnostics_and_a_stopped_env_node_is_restarted(
 def test_a_hand_cdp_smoke_run_refits_on_707_dim_trajectories_and_finishes(processes, tmp_path,
                                                                            monkeypatch):
     """The paper's HandManipulateEgg config with CDP at the paper-smoke suite's sizes."""
-    import importlib.util
-    import sys
+    from cdp_tools import suite
 
-    spec = importlib.util.spec_from_file_location("suite", os.path.join(ROOT, "bench", "suite.py"))
-    suite = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, "suite", suite)
-    spec.loader.exec_module(suite)
+    monkeypatch.setattr(suite, "ROOT", ROOT)
     smoke = suite.SUITES["paper-smoke"]
     run_dir = tmp_path / "hand"
     result = run_script(processes, run_dir, *smoke.run_args, "--set", "learner_node.n_epochs=2",

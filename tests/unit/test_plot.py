@@ -3,7 +3,8 @@ import math
 import pytest
 
 from cdp_core.training import CsvLog, EpochRecord
-from cdp_tools.plot import main, mean_curve
+from cdp_tools.plot import main
+from cdp_tools.results import mean_curve_band
 from conftest import C0, C1, pixels_of_color
 
 
@@ -22,10 +23,13 @@ def test_mean_curve_over_seeds_uses_common_epochs(tmp_path):
     (tmp_path / "b").mkdir()
     write_run(tmp_path / "a", [0.0, 0.5, 1.0])
     write_run(tmp_path / "b", [0.2, 0.7])
-    xs, mean, low, high = mean_curve([load(str(tmp_path / "a")), load(str(tmp_path / "b"))],
-                                     "env_steps")
+    xs, mean, low, high, lowest, highest = mean_curve_band(
+        [load(str(tmp_path / "a")), load(str(tmp_path / "b"))], "env_steps")
     assert list(xs) == [500, 1000]
-    assert mean == pytest.approx([0.1, 0.6]) and list(low) == [0.0, 0.5] and list(high) == [0.2, 0.7]
+    assert mean == pytest.approx([0.1, 0.6])
+    assert list(lowest) == [0.0, 0.5] and list(highest) == [0.2, 0.7]
+    # Two seeds: the mean's bootstrap resamples are a, (a+b)/2 and b; the 95% band spans them.
+    assert list(low) == [0.0, 0.5] and list(high) == [0.2, 0.7]
 
 
 def test_plot_command_writes_pngs(tmp_path):

@@ -1,7 +1,7 @@
-"""bench/suite.py: run order, resumability decisions and the report, on synthetic run folders."""
-import importlib.util
+"""cdp_tools.suite: run order, resumability decisions and the report, on synthetic run folders."""
 import math
 import os
+import subprocess
 import sys
 
 import pytest
@@ -14,11 +14,11 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 
 @pytest.fixture()
 def suite_module(tmp_path, monkeypatch):
-    spec = importlib.util.spec_from_file_location("suite", os.path.join(ROOT, "bench", "suite.py"))
-    module = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, "suite", module)  # dataclasses look their module up
-    spec.loader.exec_module(module)
+    import cdp_tools.suite as module
+
+    monkeypatch.setattr(module, "ROOT", ROOT)
     monkeypatch.setattr(module, "RUNS_ROOT", str(tmp_path / "runs"))
+    monkeypatch.setattr(module, "ARCHIVE", None)
     return module
 
 
@@ -152,23 +152,27 @@ def test_report_tables_and_plots(suite_module, tmp_path):
                  "FetchPush-v4_correlation.png"):
         assert pixels_of_color(out / name, C0) > 50 and pixels_of_color(out / name, C1) > 50, name
     page = (out / "results.md").read_text()
-    # HER: best per seed 0.9, 0.8 -> 0.85 +- 0.05; final 0.9, 0.7 -> 0.8 +- 0.1; 400 s and 440 s of wall time
-    # no checkpoints in these synthetic runs: the final-policy column has nothing to evaluate
-    assert ("| FetchPush-v4 | DDPG+HER | 2 | 4 | 0.850 ± 0.050 | 0.800 ± 0.100 | n/a | "
-            "0.117 ± 0.006 |") in page
+    # HER: best per seed 0.9, 0.8 -> 0.85, sample SD 0.071; final 0.9, 0.7 -> 0.8 +- 0.141;
+    # 400 s and 440 s of wall time; no checkpoints in these synthetic runs: the final-policy
+    # column has nothing to evaluate
+    assert ("| FetchPush-v4 | DDPG+HER | 0, 1 | 4 | 0.850 ± 0.071 (sample SD, n = 2) | "
+            "0.800 ± 0.141 (sample SD, n = 2) | n/a | 0.12 ± 0.01 (sample SD, n = 2) |") in page
     # mean success HER: 0.1, 0.4, 0.7, 0.8 -> 50% at 120k, 90% and 99% never
     assert "| FetchPush-v4 | DDPG+HER | 0, 1 | 0.12M | not reached | not reached |" in page
     # mean success CDP: 0.4, 0.9, 0.95, 1.0 -> 50% and 90% at 80k, 99% at 160k
     assert "| FetchPush-v4 | DDPG+HER+CDP | 0, 1 | 0.08M | 0.08M | 0.16M |" in page
     # per seed: HER 50% at 120k (seed 0: 0.6 at epoch 2) and 120k (seed 1), 90% by seed 0 only
-    assert ("| FetchPush-v4 | DDPG+HER | 0, 1 | 0.12M ± 0.00M (2 of 2) | 0.16M (1 of 2) "
-            "| not reached (0 of 2) |") in page
+    assert ("| FetchPush-v4 | DDPG+HER | 0, 1 | 0.12M ± 0.00M (sample SD), 2 of 2 reached it | "
+            "0.16M, 1 of 2 reached it | not reached (0 of 2) |") in page
     # CDP 50%: seed 0 at 80k (0.9), seed 1 at 40k (0.5); 99%: seed 0 at 120k, seed 1 at 160k
-    assert ("| FetchPush-v4 | DDPG+HER+CDP | 0, 1 | 0.06M ± 0.02M (2 of 2) | 0.08M ± 0.00M (2 of 2) "
-            "| 0.14M ± 0.02M (2 of 2) |") in page
+    assert ("| FetchPush-v4 | DDPG+HER+CDP | 0, 1 | 0.06M ± 0.03M (sample SD), 2 of 2 reached it "
+            "| 0.08M ± 0.00M (sample SD), 2 of 2 reached it "
+            "| 0.14M ± 0.03M (sample SD), 2 of 2 reached it |") in page
     assert ("- FetchPush-v4: 50% 1.50, 90% HER did not reach it, 99% HER did not reach it"
             in page)
-    assert "Mean correlation over all CDP epochs: 0.600" in page
+    assert "Mean correlation over the compared CDP seeds' epochs: 0.600" in page
+    assert "Seeds compared: 0, 1 (finished by every method)." in page
+    assert "scripts/bench.sh suite report --suite t --from-archive --out " in page
     assert "Runs finished: 4 of 4 planned." in page
     # Each run on its own row: HER seed 1 reaches 50% at epoch 2 (120k), best 0.8, 110 s/epoch
     assert ("| FetchPush-v4 | DDPG+HER | 1 | 4 | 0.12M | not reached | not reached | 0.80 | 0.70 "
@@ -196,13 +200,15 @@ def test_report_says_what_has_not_run(suite_module, tmp_path):
     assert "DDPG+HER+CDP seed 0 (2 of 4 epochs)" in page
     assert "Not run yet: FetchPush-v4 DDPG+HER seed 1; FetchPush-v4 DDPG+HER+CDP seed 1." in page
     # CDP has no finished seed yet: no common seeds, each method over what it has
-    assert "| FetchPush-v4 | DDPG+HER | all so far | not reached |" in page
+    assert "| FetchPush-v4 | DDPG+HER | 0 | not reached |" in page
+    assert "no seed is finished by every method yet" in page
     archive = tmp_path / "out" / "runs" / "FetchPush-v4"
     assert (archive / "her" / "seed0" / "progress.csv").exists()
     assert not (archive / "cdp").exists()  # unfinished: not continuable from an archive
 
 
-def test_a_stopped_run_stays_out_of_the_curves_and_table_1(suite_module, tmp_path, monkeypatch):
+def test_one_comparison_uses_the_seeds_every_method_finished(suite_module, tmp_path,
+                                                             monkeypatch):
     import cdp_tools.plot
 
     suite = suite_module.Suite("t", ("FetchPush-v4",), ("her", "cdp"), (0, 1), 160_000)
@@ -215,11 +221,16 @@ def test_a_stopped_run_stays_out_of_the_curves_and_table_1(suite_module, tmp_pat
     monkeypatch.setattr(cdp_tools.plot, "plot_groups",
                         lambda groups, prefix, title="": plotted.update(groups) or [])
     assert suite_module.report(suite, str(tmp_path / "out")) == 0
-    # Averaged with it, CDP's curve would be cut to one epoch.
+    # Averaged with it, CDP's curve would be cut to one epoch; HER's seed 1 waits until CDP
+    # has finished seed 1 too, so that curves, tables and statistics compare the same seeds.
     assert [len(run) for run in plotted["DDPG+HER+CDP"]] == [4]
-    assert [len(run) for run in plotted["DDPG+HER"]] == [4, 4]
+    assert [len(run) for run in plotted["DDPG+HER"]] == [4]
     page = (tmp_path / "out" / "results.md").read_text()
-    assert "| FetchPush-v4 | DDPG+HER+CDP | 1 | 4 | 1.000 | 1.000 | n/a |" in page
+    assert "| FetchPush-v4 | DDPG+HER+CDP | 0 | 4 | 1.000 (n = 1) | 1.000 (n = 1) | n/a |" in page
+    assert "| FetchPush-v4 | DDPG+HER | 0 | 4 | 0.900 (n = 1) |" in page
+    assert "outside the comparison until every method has that seed" in page
+    assert "DDPG+HER seed 1." in page
+    assert "HER's steps over CDP's to 50%: 1.50 (one seed a side: no interval)." in page
     assert "| FetchPush-v4 | DDPG+HER+CDP | 1 | 1 | not reached |" in page  # still in its own row
     assert "DDPG+HER+CDP seed 1 (1 of 4 epochs)" in page
 
@@ -271,32 +282,27 @@ def test_video_comes_from_the_first_seed_that_has_one_or_a_checkpoint(suite_modu
     assert pick() == (1, str(out / "T_cdp_seed1.mp4"), True)
 
 
-def test_permutation_and_welch_p_values(suite_module):
-    low, high = [0.1, 0.2, 0.15, 0.12, 0.18], [0.6, 0.7, 0.65, 0.72, 0.68]
-    # 5 vs 5 fully separated: only the observed split and its mirror are as extreme.
-    assert suite_module.permutation_p(high, low) == pytest.approx(2 / 252)
-    assert suite_module.permutation_p(low, low) == 1.0
-    assert suite_module.welch_p(high, low) < 1e-4
-    assert math.isnan(suite_module.welch_p(high, low[:1]))  # one value: no variance
+def test_a_report_regenerates_from_its_archive(suite_module, tmp_path, monkeypatch):
+    """The command at the top of a results page rebuilds it from the archived runs alone."""
+    suite = suite_module.Suite("t", ("FetchPush-v4",), ("her", "cdp"), (0, 1), 160_000)
+    task = "FetchPush-v4"
+    for method, curves in (("her", ([0.0, 0.4, 0.6, 0.9], [0.2, 0.4, 0.8, 0.7])),
+                           ("cdp", ([0.3, 0.9, 1.0, 1.0], [0.5, 0.9, 0.9, 1.0]))):
+        for seed, curve in enumerate(curves):
+            write_run(suite_module.run_dir(suite, task, method, seed), curve)
+    out = tmp_path / "page"
+    assert suite_module.report(suite, str(out), videos=False) == 0
+    first = (out / "results.md").read_text()
+    (out / "results.md").unlink()
+    monkeypatch.setitem(suite_module.SUITES, "t", suite)
+    assert suite_module.main(["report", "--suite", "t", "--from-archive", "--out", str(out),
+                              "--no-videos", "--runs-root", str(tmp_path / "gone")]) == 0
+    assert (out / "results.md").read_text() == first
 
 
-def test_bootstrap_ratio_and_the_verdict(suite_module):
-    def run(reach_epoch, epochs=10):
-        return [{"epoch": e, "env_steps": 1000 * (e + 1),
-                 "test_success_rate": 1.0 if e >= reach_epoch else 0.1 * e / reach_epoch}
-                for e in range(epochs)]
-    her, cdp = [run(7), run(8), run(7)], [run(3), run(4), run(3)]
-    point, low, high, missed = suite_module.bootstrap_ratio(her, cdp, 0.9)
-    # Mean curves reach 90% at epoch 8 (9000 steps) and epoch 4 (5000 steps).
-    assert point == pytest.approx(9000 / 5000) and low <= point <= high and missed == 0
-    assert low > 1.0
-    text = "\n".join(suite_module.comparison_lines("T", her, cdp))
-    assert "permutation p = 0.100" in text  # 3 vs 3: the most extreme split has p = 2/20
-    assert "not established" in text        # 3 seeds cannot reach p < 0.05
-    five_her = [run(7), run(8), run(7), run(8), run(9)]
-    five_cdp = [run(3), run(4), run(3), run(4), run(2)]
-    assert "is established" in "\n".join(suite_module.comparison_lines("T", five_her, five_cdp))
-    # The other way round: HER's curve is significantly ahead, whatever the ratios say.
-    reversed_text = "\n".join(suite_module.comparison_lines("T", five_cdp, five_her))
-    assert "not established" in reversed_text and "HER's area under the curve is the larger" \
-        in reversed_text
+def test_bench_suite_command_line_starts_from_anywhere(tmp_path):
+    result = subprocess.run([sys.executable, os.path.join(ROOT, "bench", "suite.py"), "list",
+                             "--suite", "smoke"], capture_output=True, text=True, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "FetchReach-v4 her seed 0: " in result.stdout
+    assert os.path.join(ROOT, "runs", "suite-smoke") in result.stdout

@@ -3,7 +3,8 @@
     ros2 run cdp_tools plot RUN_DIR [RUN_DIR ...] [--out PREFIX] [--label NAME ...]
 
 With one run the curves of that run; with several runs under one label (e.g. seeds of one
-method), their mean and min-max spread. Writes PREFIX_steps.png and PREFIX_epochs.png
+method), their mean with its 95% confidence band (exact bootstrap of the mean over seeds,
+cdp_tools.results.mean_curve_band) and, dotted, the min-max range. Writes PREFIX_steps.png and PREFIX_epochs.png
 (default PREFIX: the first run's folder + /curves).
 """
 from __future__ import annotations
@@ -16,6 +17,7 @@ from collections import OrderedDict
 import numpy as np
 
 from cdp_core.training import read_csv
+from cdp_tools.results import mean_curve_band
 
 
 def load(run: str) -> list[dict[str, float]]:
@@ -24,14 +26,6 @@ def load(run: str) -> list[dict[str, float]]:
     if not rows:
         raise ValueError(f"{path} has no epochs yet")
     return rows
-
-
-def mean_curve(runs: list[list[dict]], x: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Mean, min and max test success over runs, on the epochs all of them reached."""
-    n = min(len(r) for r in runs)
-    xs = np.array([[row[x] for row in r[:n]] for r in runs]).mean(axis=0)
-    ys = np.array([[row["test_success_rate"] for row in r[:n]] for r in runs])
-    return xs, np.nanmean(ys, axis=0), np.nanmin(ys, axis=0), np.nanmax(ys, axis=0)
 
 
 def plot_groups(groups: "OrderedDict[str, list[list[dict]]]", out_prefix: str,
@@ -45,15 +39,21 @@ def plot_groups(groups: "OrderedDict[str, list[list[dict]]]", out_prefix: str,
     for x, xlabel in (("env_steps", "environment steps"), ("epoch", "epoch")):
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
         for label, runs in groups.items():
-            xs, mean, low, high = mean_curve(runs, x)
-            line, = ax.plot(xs, mean, marker=".", label=f"{label} ({len(runs)} run{'s' * (len(runs) > 1)})")
-            if len(runs) > 1:
-                ax.fill_between(xs, low, high, color=line.get_color(), alpha=0.2)
+            xs, mean, low, high, lowest, highest = mean_curve_band(runs, x)
+            many = len(runs) > 1
+            line, = ax.plot(xs, mean, marker=".",
+                            label=f"{label}: mean of {len(runs)} seeds" if many else label)
+            if many:
+                ax.fill_between(xs, low, high, color=line.get_color(), alpha=0.25,
+                                label=f"{label}: 95% CI of the mean (bootstrap over seeds)")
+                for edge in (lowest, highest):
+                    ax.plot(xs, edge, color=line.get_color(), lw=0.8, ls=":",
+                            label=f"{label}: min-max over seeds" if edge is lowest else None)
         ax.set_xlabel(xlabel)
         ax.set_ylabel("test success rate")
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
-        ax.legend(loc="lower right")
+        ax.legend(loc="upper left", fontsize="small")
         if title:
             ax.set_title(title)
         fig.tight_layout()
