@@ -23,10 +23,11 @@ import tempfile
 import threading
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-from cdp_core.training import read_csv  # noqa: E402
-from cpu_split import latest_pids  # noqa: E402
+from cdp_core.training import read_csv
+from cdp_tools.cpu_split import latest_pids
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 CONFIG = os.path.join(ROOT, "config", "FetchPush-v4.yaml")
 

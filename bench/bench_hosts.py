@@ -26,12 +26,13 @@ import tempfile
 import time
 import xml.etree.ElementTree as ET
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-from cdp_core.replay import read_held  # noqa: E402
-from cdp_core.training import read_csv  # noqa: E402
-from cdp_tools.netns import TwoHosts, episodes_published  # noqa: E402
-from cdp_tools.processes import stop_group  # noqa: E402
+from cdp_core.replay import read_held
+from cdp_core.training import read_csv
+from cdp_tools.netns import TwoHosts, episodes_published
+from cdp_tools.processes import stop_group
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 RUN = os.path.join(ROOT, "scripts", "run.sh")
 REACH = os.path.join(ROOT, "config", "FetchReach-v4.yaml")

@@ -21,13 +21,14 @@ import time
 
 import numpy as np
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-from cdp_core.density import DensityConfig, TrajectoryDensityModel  # noqa: E402
-from cdp_core.episode import EpisodeArrays  # noqa: E402
-from cdp_core.replay import ReplayConfig, ReplayMemory  # noqa: E402
-from cdp_core.spec import EpisodeSpec  # noqa: E402
-from cdp_core.training import read_csv  # noqa: E402
+from cdp_core.density import DensityConfig, TrajectoryDensityModel
+from cdp_core.episode import EpisodeArrays
+from cdp_core.replay import ReplayConfig, ReplayMemory
+from cdp_core.spec import EpisodeSpec
+from cdp_core.training import read_csv
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 FETCH = EpisodeSpec("FetchPush-v4", horizon=50, obs_dim=25, goal_dim=3, action_dim=4)
 HAND = EpisodeSpec("HandManipulateBlock-v1", horizon=100, obs_dim=61, goal_dim=7, action_dim=20)

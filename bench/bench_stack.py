@@ -26,22 +26,21 @@ import tempfile
 import time
 
 import numpy as np
+import torch
+
+from cdp_core.ddpg import DDPGAgent, DDPGConfig
+from cdp_core.envs import make_env, spec_of
+from cdp_core.local import LocalStack
+from cdp_core.policy import NumpyActor
+from cdp_core.rollout import RolloutWorker
+from cdp_core.stack import StackConfig
+from cdp_core.training import read_csv
+from cdp_tools.cpu_split import CpuSplit, summarise
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-import torch  # noqa: E402
-
-from cdp_core.ddpg import DDPGAgent, DDPGConfig  # noqa: E402
-from cdp_core.envs import make_env, spec_of  # noqa: E402
-from cdp_core.local import LocalStack  # noqa: E402
-from cdp_core.policy import NumpyActor  # noqa: E402
-from cdp_core.replay import ReplayConfig  # noqa: E402
-from cdp_core.rollout import RolloutWorker  # noqa: E402
-from cdp_core.trainer import Trainer, TrainerConfig  # noqa: E402
-from cdp_core.training import read_csv  # noqa: E402
-from cpu_split import CpuSplit, summarise  # noqa: E402
-
 ENV_ID = "FetchPush-v4"
+CONFIG = os.path.join(ROOT, "config", f"{ENV_ID}.yaml")
 
 
 def bench_rollout_in_process(n_envs: int, batches: int) -> float:
@@ -155,17 +154,25 @@ def bench_ros(tmp: str, seconds: float) -> dict:
     return results
 
 
-def in_process_epochs(tmp: str, workers: int, n_envs: int, n_cycles: int, n_batches: int,
-                      batch_size: int, epochs: int, test_episodes: int) -> list[float]:
-    """The stack's work, sequentially in one process: the same Trainer as the learner node,
-    with cdp_core.local.LocalStack in place of the env and replay nodes."""
-    config = TrainerConfig(env_id=ENV_ID, n_epochs=epochs, n_cycles=n_cycles,
-                           n_batches=n_batches, batch_size=batch_size,
-                           episodes_per_cycle=workers * n_envs, test_episodes=test_episodes,
-                           run_dir=os.path.join(tmp, "in_process"), tensorboard=False)
-    stack = LocalStack(ENV_ID, workers, n_envs, ReplayConfig())
-    trainer = Trainer(config, DDPGConfig(), stack.spec, stack.reward_fn, stack, stack, stack,
-                      logging.getLogger("bench"))
+def shape_sets(workers: int, n_envs: int, n_cycles: int, n_batches: int, batch_size: int,
+               epochs: int, torch_threads: int = 1, indexed_lookups: bool = True) -> list[str]:
+    """The --set overrides that give the FetchPush config a bench epoch's shape."""
+    sets = {"run.workers": workers, "env_node.n_envs": n_envs, "learner_node.n_cycles": n_cycles,
+            "learner_node.n_batches": n_batches, "learner_node.batch_size": batch_size,
+            "learner_node.n_epochs": epochs, "learner_node.torch_threads": torch_threads,
+            "env_node.indexed_lookups": str(indexed_lookups).lower()}
+    return [f"{key}={value}" for key, value in sets.items()]
+
+
+def in_process_epochs(tmp: str, test_episodes: int, **shape) -> list[float]:
+    """The stack's work, sequentially in one process: the same config (StackConfig) and the
+    same Trainer as the learner node, with cdp_core.local.LocalStack in place of the env and
+    replay nodes."""
+    config = StackConfig.load([CONFIG], shape_sets(**shape) + [
+        f"learner_node.test_episodes={test_episodes}", "learner_node.tensorboard=false"],
+        run_dir=os.path.join(tmp, "in_process"))
+    stack = LocalStack(config)
+    trainer = stack.trainer(logging.getLogger("bench"))
     try:
         trainer.run()
     finally:
@@ -174,20 +181,13 @@ def in_process_epochs(tmp: str, workers: int, n_envs: int, n_cycles: int, n_batc
     return [r.epoch_time_s for r in stack.records]
 
 
-def stack_epochs(tmp: str, workers: int, n_envs: int, n_cycles: int, n_batches: int,
-                 batch_size: int, epochs: int, torch_threads: int = 1, name: str = "stack",
-                 env: dict | None = None,
-                 indexed_lookups: bool = True) -> tuple[list[dict], dict]:
+def stack_epochs(tmp: str, name: str = "stack", env: dict | None = None,
+                 **shape) -> tuple[list[dict], dict]:
     """The stack's progress.csv rows and its per-node CPU split (cpu_split.summarise)."""
     run_dir = os.path.join(tmp, name)
-    cmd = [os.path.join(ROOT, "scripts", "run.sh"), os.path.join(ROOT, "config", f"{ENV_ID}.yaml"),
-           "--run-dir", run_dir, "--workers", str(workers),
-           "--set", f"env_node.n_envs={n_envs}", "--set", f"learner_node.n_cycles={n_cycles}",
-           "--set", f"learner_node.n_batches={n_batches}",
-           "--set", f"learner_node.batch_size={batch_size}",
-           "--set", f"learner_node.n_epochs={epochs}",
-           "--set", f"learner_node.torch_threads={torch_threads}",
-           "--set", f"env_node.indexed_lookups={str(indexed_lookups).lower()}"]
+    cmd = [os.path.join(ROOT, "scripts", "run.sh"), CONFIG, "--run-dir", run_dir]
+    for item in shape_sets(**shape):
+        cmd += ["--set", item]
     with CpuSplit(run_dir) as split:
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=3600,
                              env={**os.environ, **(env or {})})

@@ -170,15 +170,18 @@ def test_per_node_serves_weights_and_applies_priority_updates(processes, ros_cli
 
 def test_cdp_node_refits_publishes_density_stats_and_serves_complementary_density(
         processes, ros_client, tmp_path):
-    start_replay_node(processes, tmp_path, "replay_method:=cdp")
+    start_replay_node(processes, tmp_path, "replay_method:=cdp", "max_epoch:=5")
     client = ros_client
     density = client.subscribe(DensityStats, "density_stats")
     sample = client.node.create_client(SampleBatch, "sample_batch")
     refit = client.node.create_client(RefitDensity, "refit_density")
     pub = episode_publisher(client)
 
-    few = client.call(refit, RefitDensity.Request(epoch=0))  # an empty buffer: a clear reason
-    assert few.success and few.fit_samples == 0 and "too few" in few.message
+    empty = client.call(refit, RefitDensity.Request(epoch=0))  # nothing stored: refused
+    assert not empty.success and empty.fit_samples == 0 and "empty" in empty.message
+    for epoch, reason in ((-2**63, "negative"), (9, "past the run's last epoch 5")):
+        forged = client.call(refit, RefitDensity.Request(epoch=epoch))
+        assert not forged.success and reason in forged.message, forged.message
     publish_until_stored(client, pub, moving_episodes(60, seed=1), sample)
     before = client.call(sample, SampleBatch.Request(batch_size=64))
     assert len(before.complementary_density) == 0  # no model yet: uniform

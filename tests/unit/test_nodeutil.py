@@ -7,11 +7,7 @@ import rclpy
 
 from cdp_bridge.nodeutil import declare_config, discovery_hint
 from cdp_core.configdoc import field_docs
-from cdp_core.ddpg import DDPGConfig
-from cdp_core.density import DensityConfig
-from cdp_core.replay import ReplayConfig
-from cdp_core.rollout import EnvNodeConfig
-from cdp_core.training import TrainerConfig
+from cdp_core.config import DDPGConfig, DensityConfig, EnvNodeConfig, ReplayConfig, TrainerConfig
 
 
 @dataclass

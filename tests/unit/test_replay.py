@@ -142,12 +142,18 @@ def test_sampling_during_refits_never_sees_a_torn_distribution():
 
 def test_only_one_refit_at_a_time():
     memory, _ = filled("cdp", n_common=50, n_rare=10)
-    assert memory.sampler.refit_lock.acquire()
+    assert memory.refit_lock.acquire()  # the memory, not the sampler, owns every lock
     try:
         with pytest.raises(RequestRefused, match="already running"):
             memory.refit(0)
     finally:
-        memory.sampler.refit_lock.release()
+        memory.refit_lock.release()
+
+
+def test_a_cdp_refit_of_an_empty_buffer_fails_with_its_reason():
+    memory = ReplayMemory(SPEC, reward_fn, ReplayConfig(replay_method="cdp"))
+    report = memory.refit(0)
+    assert not report.success and "empty" in report.message and not report.fitted
 
 
 def test_per_weights_and_priority_updates():

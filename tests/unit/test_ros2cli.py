@@ -18,14 +18,14 @@ from pathlib import Path
 
 import pytest
 import yaml
-from geometry_msgs.msg import PoseWithCovariance  # noqa: E402
-from rcl_interfaces.msg import ParameterType  # noqa: E402
-from rcl_interfaces.srv import SetParameters  # noqa: E402
-from std_msgs.msg import Float32MultiArray, Header, Int8, String  # noqa: E402
+from geometry_msgs.msg import PoseWithCovariance
+from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.srv import SetParameters
+from std_msgs.msg import Float32MultiArray, Header, Int8, String
 
-from conftest import claim_domain, stop_group  # noqa: E402
-from cdp_tools import ros2cli  # noqa: E402
-from cdp_tools.ros2cli import (  # noqa: E402
+from conftest import claim_domain, stop_group
+from cdp_tools import ros2cli
+from cdp_tools.ros2cli import (
     CliError,
     FieldError,
     message_from_yaml,

@@ -43,7 +43,7 @@ def test_push_suite_is_capped_at_0_6m_steps_and_runs_seed_major(suite_module):
     assert [os.path.relpath(c, ROOT) for c in config] == ["config/FetchPush-v4.yaml",
                                                          "config/methods/cdp.yaml"]
     assert all(os.path.exists(c) for c in config)
-    assert suite_module.load_config(list(config)).nodes["replay_node"]["replay_method"] == "cdp"
+    assert suite_module.StackConfig.load(list(config)).replay.replay_method == "cdp"
     # 2 workers x 8 envs x 50 cycles x 50 steps = 40k steps an epoch: 15 epochs in 0.6M
     assert suite_module.steps_per_epoch(config) == (40_000, 15)
     assert suite_module.planned_epochs(suite, config) == 15
@@ -61,9 +61,9 @@ def test_paper_suite_has_a_config_for_every_task_and_method(suite_module):
         config = suite.config(task, method)
         assert all(os.path.exists(c) for c in config), config
         assert suite_module.planned_epochs(suite, config) == 200
-        merged = suite_module.load_config(list(config))
-        assert merged.shared["env_id"] == task
-        assert merged.nodes["replay_node"]["replay_method"] == {"her": "uniform"}.get(method, method)
+        merged = suite_module.StackConfig.load(list(config))
+        assert merged.shared.env_id == task
+        assert merged.replay.replay_method == {"her": "uniform"}.get(method, method)
 
 
 def test_paper_smoke_suite_runs_every_task_and_method_small(suite_module):
@@ -81,8 +81,8 @@ def test_paper_smoke_suite_runs_every_task_and_method_small(suite_module):
     assert "learner_node.test_episodes=4" in cmd and "learner_node.n_epochs=2" in cmd
     # The overrides are ones the run script accepts for this config.
     sets = [cmd[i + 1] for i, a in enumerate(cmd) if a == "--set"]
-    merged = suite_module.load_config(list(suite.config(task, method)), sets)
-    assert merged.learner("batch_size") == 256 and merged.param("env_node", "n_envs", 0) == 4
+    merged = suite_module.StackConfig.load(list(suite.config(task, method)), sets)
+    assert merged.trainer.batch_size == 256 and merged.env.n_envs == 4
 
 
 def test_run_skips_finished_runs_and_resumes_stopped_ones(suite_module, monkeypatch):

@@ -1,15 +1,12 @@
 """The Trainer, the one training loop, run in one process (no ROS) on FetchReach-v4: it
 learns as the nodes do, resumes, and runs each replay method's feedback path."""
-import dataclasses
 import logging
 import math
 
 import pytest
 
-from cdp_core.ddpg import DDPGConfig
 from cdp_core.local import LocalStack
-from cdp_core.replay import ReplayConfig
-from cdp_core.trainer import Trainer, TrainerConfig
+from cdp_core.stack import StackConfig
 from cdp_core.training import read_csv
 
 TASK = "FetchReach-v4"
@@ -18,13 +15,15 @@ LOG = logging.getLogger("test_trainer")
 
 def make(tmp_path, method="uniform", **overrides):
     # The FetchReach configs' shape: 1 env node x 2 envs, 10 cycles x 40 updates of 256.
-    config = TrainerConfig(env_id=TASK, n_epochs=3, n_cycles=10, n_batches=40, batch_size=256,
-                           episodes_per_cycle=2, test_episodes=10, run_dir=str(tmp_path),
-                           tensorboard=False)
-    config = dataclasses.replace(config, **overrides)
-    stack = LocalStack(TASK, workers=1, n_envs=2, replay=ReplayConfig(replay_method=method))
-    return Trainer(config, DDPGConfig(), stack.spec, stack.reward_fn, stack, stack, stack,
-                   LOG), stack
+    learner = {"n_epochs": 3, "n_cycles": 10, "n_batches": 40, "batch_size": 256,
+               "test_episodes": 10, "tensorboard": False, **overrides}
+    config = StackConfig.from_sections(
+        {"/**": {"env_id": TASK}, "env_node": {"n_envs": 2},
+         "replay_node": {"replay_method": method}, "learner_node": learner},
+        run_dir=str(tmp_path))
+    assert config.trainer.episodes_per_cycle == 2  # derived: 1 worker x 2 envs
+    stack = LocalStack(config)
+    return stack.trainer(LOG), stack
 
 
 @pytest.mark.timeout(600)

@@ -15,41 +15,8 @@ from torch import nn
 
 from cdp_core.normalizer import RunningNormalizer
 from cdp_core.policy import PolicySnapshot
+from cdp_core.config import DDPGConfig
 from cdp_core.spec import EpisodeSpec
-
-
-@dataclass
-class DDPGConfig:
-    """DDPG hyperparameters; defaults are those of baselines' HER (and the CDP paper's code)."""
-
-    hidden_size: int = 256
-    """Units per hidden layer, actor and critic."""
-    hidden_layers: int = 3
-    """Number of hidden layers, actor and critic."""
-    actor_lr: float = 1e-3
-    """Adam learning rate of the actor."""
-    critic_lr: float = 1e-3
-    """Adam learning rate of the critic."""
-    polyak: float = 0.95
-    """Target averaging: target <- polyak * target + (1 - polyak) * main."""
-    gamma: float = -1.0
-    """Discount; negative means 1 - 1/T with T the task's horizon (0.98 for Fetch's T=50)."""
-    action_l2: float = 1.0
-    """Weight of the mean squared (action / max_action) penalty in the actor loss."""
-    clip_obs: float = 5.0
-    """Normalized observations and goals are clipped to +-clip_obs."""
-    norm_eps: float = 0.01
-    """Lower bound on the normalizers' std."""
-    max_action: float = 1.0
-    """Actions lie in [-max_action, max_action]."""
-    clip_return: bool = True
-    """Clip critic targets to [-1/(1-gamma), 0], the range of returns for rewards in [-1, 0]."""
-    seed: int = 0
-    """Seed of the network initialisation."""
-    device: str = "cpu"
-    """Where the networks and optimizers live: cpu, cuda (or cuda:N), or auto (cuda when one
-    is available, else cpu, with a log line). Normalizers stay on the host; each batch goes
-    to the device in one copy from pinned memory, the policy comes back to the host."""
 
 
 @dataclass

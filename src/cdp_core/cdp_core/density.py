@@ -16,6 +16,8 @@ import numpy as np
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.mixture import BayesianGaussianMixture
 
+from .config import DensityConfig
+
 __all__ = [
     "DensityConfig",
     "FitReport",
@@ -23,58 +25,6 @@ __all__ = [
     "complementary_density",
     "log_sum_density",
 ]
-
-
-@dataclass
-class DensityConfig:
-    """Settings of the V-GMM density model (defaults: the paper's / sklearn's).
-
-    Attributes:
-        n_components: Upper bound on mixture components K; the Dirichlet prior switches
-            unneeded ones off (paper: 3).
-        weight_concentration_prior_type: 'dirichlet_distribution' (paper) or
-            'dirichlet_process'.
-        covariance_type: 'full', 'tied', 'diag' or 'spherical'. 'full' is the paper's;
-            'diag' is far cheaper at 707 dimensions if fit time matters.
-        max_iter: Maximum EM (variational) iterations per fit (sklearn default 100).
-        tol: Convergence threshold on the lower-bound change.
-        reg_covar: Added to covariance diagonals; keeps near-deterministic steps (a block
-            that never moves) from making covariances singular.
-        n_init: Independent initialisations; the best lower bound is kept.
-        init_params: 'kmeans', 'k-means++', 'random' or 'random_from_data'.
-        random_state: Seed of the mixture's initialisation and of subsampling.
-        max_fit_samples: 0 fits on every trajectory given (the paper's setting). > 0 fits
-            on a uniform random subsample of at most that many trajectories: fit cost is
-            roughly linear in N, so this bounds Hand (707-dim) fit time; densities are
-            still scored for every trajectory.
-        component_weight_threshold: A component counts as effective in FitReport when its
-            mixing weight exceeds this.
-    """
-
-    n_components: int = 3
-    weight_concentration_prior_type: str = "dirichlet_distribution"
-    covariance_type: str = "full"
-    max_iter: int = 100
-    tol: float = 1e-3
-    reg_covar: float = 1e-6
-    n_init: int = 1
-    init_params: str = "kmeans"
-    random_state: int = 0
-    max_fit_samples: int = 0
-    component_weight_threshold: float = 1e-2
-
-    def __post_init__(self) -> None:
-        if self.n_components < 1:
-            raise ValueError(f"n_components must be >= 1, got {self.n_components}")
-        if self.max_iter < 1:
-            raise ValueError(f"max_iter must be >= 1, got {self.max_iter}")
-        if self.max_fit_samples < 0:
-            raise ValueError(f"max_fit_samples must be >= 0, got {self.max_fit_samples}")
-        if self.max_fit_samples and self.max_fit_samples < self.n_components:
-            raise ValueError(
-                f"max_fit_samples ({self.max_fit_samples}) must be 0 or >= n_components "
-                f"({self.n_components})"
-            )
 
 
 @dataclass

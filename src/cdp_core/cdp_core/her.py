@@ -7,12 +7,24 @@ import numpy as np
 
 RewardFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
+REPLAY_STRATEGIES = ("future", "none")
+
 
 def future_probability(replay_k: int) -> float:
     """Fraction of relabelled transitions: replay_k relabelled per original (0 = no HER)."""
     if replay_k < 0:
         raise ValueError("replay_k must be >= 0")
     return 1.0 - 1.0 / (1.0 + replay_k)
+
+
+def relabel_probability(replay_strategy: str, replay_k: int) -> float:
+    """The share of sampled transitions whose goal is relabelled, for a run's HER settings:
+    the one place they are checked and turned into a probability (the replay node's batches
+    and the learner's normalizer statistics must agree on it)."""
+    if replay_strategy not in REPLAY_STRATEGIES:
+        raise ValueError(f"replay_strategy must be one of {REPLAY_STRATEGIES}, "
+                         f"not {replay_strategy!r}")
+    return future_probability(replay_k) if replay_strategy == "future" else 0.0
 
 
 def sample_transitions(o: np.ndarray, ag: np.ndarray, g: np.ndarray, u: np.ndarray,

@@ -3,8 +3,8 @@ nodes, a ReplayMemory for the replay node. Collecting and training take turns in
 overlapping, so an epoch costs the sum of both (the benches compare the stack against it);
 the learning is the node's: same episodes per cycle, updates, refits and tests.
 
-    stack = LocalStack(spec_env_id, workers=1, n_envs=2, replay=ReplayConfig(), seed=0)
-    trainer = Trainer(config, DDPGConfig(), stack.spec, stack.reward_fn, stack, stack, stack, log)
+    stack = LocalStack(StackConfig.load(["config/FetchReach-v4.yaml"], run_dir="runs/local"))
+    trainer = stack.trainer(log)
     trainer.run()
 """
 from __future__ import annotations
@@ -15,30 +15,40 @@ import numpy as np
 
 from .episode import EpisodeArrays
 from .policy import NumpyActor, PolicySnapshot
-from .replay import Batch, ReplayConfig, ReplayMemory
+from .replay import Batch, ReplayMemory
 from .rewards import GoalReward
 from .rollout import RolloutWorker
+from .stack import StackConfig, seed_of_tester
 from .training import EpochRecord
 
 
 class LocalStack:
-    """EpisodeSource, BatchSource and Outlet of cdp_core.trainer, in this process.
+    """EpisodeSource, BatchSource and Outlet of cdp_core.trainer, in this process, for a
+    run described by a StackConfig: worker i is env node i (its seed, envs and noise), the
+    test rollouts use env node 0's test worker's seed, the memory is the replay node's."""
 
-    Env worker i is seeded seed + 1000 (i + 1), as the run script seeds env node i; test
-    rollouts use their own env, as an env node's test worker does."""
-
-    def __init__(self, env_id: str, workers: int, n_envs: int, replay: ReplayConfig,
-                 seed: int = 0, noise_eps: float = 0.2, random_eps: float = 0.3):
-        self.workers = [RolloutWorker(env_id, n_envs, seed + 1000 * (i + 1), noise_eps,
-                                      random_eps) for i in range(workers)]
-        self.tester = RolloutWorker(env_id, 1, seed + 1_000_003, 0.0, 0.0)
+    def __init__(self, stack: StackConfig):
+        self.stack = stack
+        env = stack.env
+        self.workers = [RolloutWorker(stack.shared.env_id, env.n_envs, stack.env_seed(i),
+                                      env.noise_eps, env.random_eps, env.indexed_lookups)
+                        for i in range(stack.workers)]
+        self.tester = RolloutWorker(stack.shared.env_id, 1, seed_of_tester(stack.env_seed(0)),
+                                    0.0, 0.0, env.indexed_lookups)
         self.spec = self.workers[0].spec
         self.reward_fn = GoalReward.from_env(self.workers[0].envs[0])
-        self.memory = ReplayMemory(self.spec, self.reward_fn, replay)
+        self.memory = ReplayMemory(self.spec, self.reward_fn, stack.replay)
         self.actor: NumpyActor | None = None
         self.arrived = 0
         self.refit_time_s = 0.0
         self.records: list[EpochRecord] = []
+
+    def trainer(self, log):
+        """The Trainer of this stack's learner config, with this object in all three roles."""
+        from .trainer import Trainer  # torch: only when training
+
+        return Trainer(self.stack.trainer, self.stack.ddpg, self.spec, self.reward_fn,
+                       episodes=self, batches=self, outlet=self, log=log)
 
     # EpisodeSource
     def wait_for(self, total: int) -> list[EpisodeArrays]:

@@ -1,99 +1,34 @@
-"""The replay memory served by the replay node: storage, one sampler per replay method,
-request checks, checkpoints.
+"""The replay memory served by the replay node: storage, request checks, locking,
+checkpoints.
 
 ReplayMemory stores episodes and relabels batches (HER); which transitions a batch holds
-is its sampler's business: UniformSampler (DDPG+HER), CdpSampler (+ Curiosity-Driven
-Prioritization: trajectories by rank of complementary density under a V-GMM refitted each
-epoch) or PerSampler (+ Prioritized Experience Replay over transitions). A fourth method is
-a fourth class in SAMPLERS; nothing else changes.
+is its sampler's business (cdp_core.samplers: the contract, the three shipped methods and
+register_sampler for a fourth). The memory owns all locking: a sampler is always called with
+the memory's lock held, except for the slow middle step of a refit.
 """
 from __future__ import annotations
 
 import json
 import os
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
 from .buffer import EpisodeBuffer
-from .density import DensityConfig, TrajectoryDensityModel, complementary_density, log_sum_density
 from .episode import EpisodeAdmission, EpisodeArrays
 from .episode_log import EpisodeLog
-from .her import RewardFn, future_probability, sample_transitions, sample_uniform
-from .priorities import RankPrioritizer
+from .config import ReplayConfig
+from .her import RewardFn, relabel_probability, sample_transitions
+from .samplers import SAMPLERS, RefitReport, RequestRefused
 from .spec import EpisodeSpec
-from .sumtree import PrioritizedTransitionSampler
-
-REPLAY_STRATEGIES = ("future", "none")
-
-
-class RequestRefused(ValueError):
-    """A sampling or refit request that cannot be served; the message says why."""
-
 
 class CheckpointMismatch(ValueError):
     """A replay checkpoint written for another task, buffer size or replay method."""
 
 
 CHECKPOINT_FORMAT = 1
-
-
-@dataclass
-class ReplayConfig:
-    """Replay settings; defaults are those of the paper's code base (baselines her)."""
-
-    replay_method: str = "uniform"
-    """Which trajectories are replayed: uniform (DDPG+HER), cdp (+ Curiosity-Driven
-    Prioritization) or per (+ PER)."""
-    replay_strategy: str = "future"
-    """HER goal relabelling: future, or none (plain DDPG)."""
-    replay_k: int = 4
-    """HER ratio: relabelled transitions per original one ('future')."""
-    capacity_transitions: int = 1_000_000
-    """Buffer capacity in transitions (whole episodes kept)."""
-    max_batch_size: int = 65_536
-    """Largest SampleBatch request served; larger ones are refused."""
-    seed: int = 0
-    """Seed of the sampler."""
-    density: DensityConfig = field(default_factory=DensityConfig)
-    """CDP: the V-GMM settings (parameters density.*)."""
-    rank_exponent: float = 1.0
-    """CDP: p proportional to rank^exponent (1: the paper; 1/temperature in the authors'
-    later code)."""
-    per_alpha: float = 0.6
-    """PER (Schaul et al. 2016, proportional): priority (|TD| + eps)^alpha."""
-    per_beta0: float = 0.4
-    """PER: importance-weight exponent at the start, annealed to 1."""
-    per_beta_steps: int = 100_000
-    """PER: sampled batches over which beta anneals to 1."""
-    per_eps: float = 1e-6
-    """PER: added to |TD|."""
-    per_max_td: float = 0.0
-    """PER: larger |TD| is clipped to this before it becomes a priority (0: the task's
-    horizon T, the widest TD possible when rewards lie in [-1, 0] and returns in
-    [-1/(1-gamma), 0] with the default gamma 1 - 1/T), so that one absurd TD cannot pin
-    PER's maximum priority, which every new transition inherits, far above all others."""
-
-
-@dataclass
-class RefitReport:
-    stored_episodes: int
-    stored_transitions: int
-    fit_time_s: float = 0.0
-    fit_iterations: int = 0
-    converged: bool = False
-    effective_components: int = 0
-    fit_samples: int = 0
-    lower_bound: float = 0.0
-    log_density_min: float = 0.0
-    log_density_mean: float = 0.0
-    log_density_max: float = 0.0
-    max_probability: float = 0.0
-    effective_trajectories: float = 0.0
-    fitted: bool = False
-    message: str = ""
 
 
 @dataclass
@@ -109,226 +44,30 @@ class Batch:
     complementary: np.ndarray | None = None  # CDP: complementary density per transition
 
 
-class Sampler:
-    """How one replay method picks a batch's transitions, and what state it keeps.
-
-    `stored` and `draw` are called with the memory's lock held; `update_priorities` and
-    `refit` take it themselves (a refit fits outside it). The base class is uniform."""
-
-    fits_model = False  # refit fits a model (and is redone on a restored buffer)
+class _MemoryView:
+    """The MemoryView a sampler gets: the memory's sizes and features, not its lock."""
 
     def __init__(self, memory: "ReplayMemory"):
-        self.memory = memory
+        self._buffer = memory.buffer
+        self.capacity = memory.buffer.capacity
+        self.horizon = memory.spec.horizon
+        self.config = memory.config
+        self.method = memory.method
 
-    def stored(self, slot: int) -> None:
-        """An episode was written to `slot` (new, or overwriting the oldest)."""
+    @property
+    def size(self) -> int:
+        return self._buffer.size
 
-    def draw(self, batch_size: int, rng: np.random.Generator):
-        """(slots, t, importance weights or None, complementary densities or None)."""
-        slots, t = sample_uniform(self.memory.buffer.size, self.memory.spec.horizon,
-                                  batch_size, rng)
-        return slots, t, None, None
+    @property
+    def transitions(self) -> int:
+        return self._buffer.transitions
 
-    def update_priorities(self, slots: np.ndarray, t: np.ndarray, td_errors: np.ndarray) -> int:
-        raise RequestRefused(f"replay_method {self.memory.method!r} keeps no TD priorities")
+    @property
+    def stored_total(self) -> int:
+        return self._buffer.stored_total
 
-    def probabilities(self) -> np.ndarray:
-        raise RequestRefused(f"replay_method {self.memory.method!r} keeps no trajectory "
-                             "priorities")
-
-    def refit(self, epoch: int) -> RefitReport:
-        m = self.memory
-        with m.lock:
-            return RefitReport(m.buffer.size, m.buffer.transitions,
-                               message=f"epoch {epoch}: {m.method} replay fits no model")
-
-    def state(self) -> tuple[dict, dict]:
-        """(arrays, metadata) for a checkpoint; called with the lock held."""
-        return {}, {}
-
-    def check_state(self, arrays: dict, meta: dict, n: int) -> str:
-        """Why a checkpoint's sampler state cannot be restored ('' if it can)."""
-        return ""
-
-    def restore(self, arrays: dict, meta: dict, n: int) -> None:
-        """Load `state`; called with the lock held, after the buffer is restored."""
-
-
-class UniformSampler(Sampler):
-    """DDPG+HER: every stored transition equally likely."""
-
-
-class CdpSampler(Sampler):
-    """CDP (the paper's Method): trajectories drawn with probability proportional to the rank
-    of their complementary density under a V-GMM fitted on the whole buffer at each epoch
-    end; the time step within a trajectory uniform, as HER's. Uniform until the first fit.
-    The model is not checkpointed: a restored buffer is refitted (fits_model)."""
-
-    fits_model = True
-
-    def __init__(self, memory: "ReplayMemory"):
-        super().__init__(memory)
-        capacity = memory.buffer.capacity
-        config = memory.config
-        self.density = TrajectoryDensityModel(config.density)
-        self.prioritizer = RankPrioritizer(capacity, config.rank_exponent)
-        self.complementary = np.full(capacity, np.nan, np.float32)
-        self.log_normalizer: float | None = None
-        # Slots stored since the last refit and not yet scored: they are scored together
-        # before the next draw (one model call and one re-rank per burst of episodes
-        # instead of one per episode; each re-rank is O(N log N)).
-        self.unscored = np.zeros(capacity, bool)
-        self.refit_lock = threading.Lock()  # one refit at a time
-
-    def stored(self, slot: int) -> None:
-        self.prioritizer.set_size(self.memory.buffer.size)
-        if self.log_normalizer is not None:
-            self.unscored[slot] = True
-
-    def _score_unscored(self) -> None:
-        """Score the episodes stored since the last refit by the current model, on the
-        scale of that refit. Call with the memory's lock held."""
-        slots = np.flatnonzero(self.unscored)
-        if not slots.size:
-            return
-        self.unscored[slots] = False
-        log_density = self.density.log_density(self.memory.buffer.trajectory_features(slots))
-        comp = complementary_density(log_density, self.log_normalizer)
-        self.prioritizer.assign(slots, comp, log_density)
-        self.complementary[slots] = comp
-
-    def probabilities(self) -> np.ndarray:
-        with self.memory.lock:
-            self._score_unscored()
-            return self.prioritizer.probabilities()
-
-    def draw(self, batch_size: int, rng: np.random.Generator):
-        self._score_unscored()
-        slots = self.prioritizer.sample(batch_size, rng)
-        t = rng.integers(0, self.memory.spec.horizon, batch_size)
-        complementary = self.complementary[slots] if self.log_normalizer is not None else None
-        return slots, t, None, complementary
-
-    def refit(self, epoch: int) -> RefitReport:
-        """Refit the V-GMM on the whole buffer and swap in new priorities; the fit runs
-        outside the lock, so storing and sampling go on (with the old priorities)."""
-        if not self.refit_lock.acquire(blocking=False):
-            raise RequestRefused("a refit is already running")
-        try:
-            return self._refit(epoch)
-        finally:
-            self.refit_lock.release()
-
-    def _refit(self, epoch: int) -> RefitReport:
-        m = self.memory
-        with m.lock:
-            size = m.buffer.size
-            stored_before = m.buffer.stored_total
-            if size < m.config.density.n_components:
-                return RefitReport(
-                    size, size * m.spec.horizon,
-                    message=f"epoch {epoch}: {size} stored trajectories are too few to fit a "
-                            f"{m.config.density.n_components}-component density model")
-            features = m.buffer.trajectory_features().copy()
-        fit = self.density.fit(features)
-        log_density = self.density.log_density(features)
-        with m.lock:
-            b = m.buffer
-            full = np.empty(b.size, np.float64)
-            full[:size] = log_density
-            # Episodes stored during the fit (new slots or overwritten ones): score them too.
-            stored_since = b.stored_total - stored_before
-            if stored_since:
-                changed = np.unique((stored_before + np.arange(stored_since)) % b.capacity)
-                full[changed] = self.density.log_density(b.trajectory_features(changed))
-            comp = complementary_density(full)
-            self.unscored[:] = False  # every filled slot is scored above
-            self.prioritizer.set_size(b.size)
-            snapshot = self.prioritizer.refresh(np.arange(b.size), comp, full)
-            self.complementary[: b.size] = comp
-            self.log_normalizer = log_sum_density(full)
-            probs = snapshot.probs
-            return RefitReport(
-                b.size, b.transitions, fit_time_s=fit.fit_time_s, fit_iterations=fit.iterations,
-                converged=fit.converged, effective_components=fit.effective_components,
-                fit_samples=fit.fit_samples, lower_bound=fit.lower_bound,
-                log_density_min=float(full.min()), log_density_mean=float(full.mean()),
-                log_density_max=float(full.max()), max_probability=float(probs.max()),
-                effective_trajectories=float(1.0 / np.square(probs).sum()), fitted=True,
-                message=(f"epoch {epoch}: fitted on {fit.fit_samples} trajectories in "
-                         f"{fit.fit_time_s:.2f} s, {fit.iterations} iterations"
-                         + ("" if fit.converged else " (not converged)")
-                         + "".join(f"; sklearn: {w}" for w in fit.warnings[:2])))
-
-    def restore(self, arrays: dict, meta: dict, n: int) -> None:
-        self.prioritizer.set_size(n)
-
-
-class PerSampler(Sampler):
-    """PER (Schaul et al. 2016, proportional) over stored transitions: priority
-    (|TD| + eps)^alpha from the learner's TD errors, importance weights with beta annealed
-    to 1; new transitions at the largest priority so far."""
-
-    def __init__(self, memory: "ReplayMemory"):
-        super().__init__(memory)
-        c = memory.config
-        self.max_td = c.per_max_td or float(memory.spec.horizon)
-        self.per = PrioritizedTransitionSampler(memory.buffer.capacity * memory.spec.horizon,
-                                                c.per_alpha, c.per_beta0, c.per_beta_steps,
-                                                c.per_eps)
-
-    def stored(self, slot: int) -> None:
-        T = self.memory.spec.horizon
-        self.per.add(slot * T + np.arange(T))
-
-    def draw(self, batch_size: int, rng: np.random.Generator):
-        T = self.memory.spec.horizon
-        index, w = self.per.sample(batch_size, self.memory.buffer.transitions, rng)
-        return index // T, index % T, w.astype(np.float32), None
-
-    def update_priorities(self, slots: np.ndarray, t: np.ndarray, td_errors: np.ndarray) -> int:
-        """New priorities from the learner's |TD errors|; refused whole on bad input."""
-        m = self.memory
-        slots, t = np.asarray(slots, np.int64), np.asarray(t, np.int64)
-        td_errors = np.asarray(td_errors, np.float64)
-        if not (slots.shape == t.shape == td_errors.shape) or slots.ndim != 1:
-            raise RequestRefused(
-                f"index and TD arrays differ in length: {slots.size} trajectory indices, "
-                f"{t.size} time indices, {td_errors.size} TD errors")
-        if not np.isfinite(td_errors).all():
-            raise RequestRefused("TD errors contain NaN or Inf")
-        if (td_errors < 0).any():
-            raise RequestRefused("TD errors must be |TD| >= 0; got negative values")
-        td_errors = np.minimum(td_errors, self.max_td)
-        with m.lock:
-            if slots.size and (slots.max() >= m.buffer.size or t.max() >= m.spec.horizon):
-                raise RequestRefused(
-                    f"unknown transition: trajectory index < {m.buffer.size} and time "
-                    f"index < {m.spec.horizon} required")
-            self.per.update_priorities(slots * m.spec.horizon + t, td_errors)
-        return int(slots.size)
-
-    def state(self) -> tuple[dict, dict]:
-        index = np.arange(self.memory.buffer.size * self.memory.spec.horizon)
-        return ({"per_priorities": self.per.tree.get(index)},
-                {"per_max_priority": self.per.max_priority, "per_steps": self.per.steps})
-
-    def check_state(self, arrays: dict, meta: dict, n: int) -> str:
-        pri = arrays.get("per_priorities")
-        expected = (n * self.memory.spec.horizon,)
-        if pri is None or pri.shape != expected:
-            return f"per_priorities is {'missing' if pri is None else pri.shape}, expected {expected}"
-        if not (np.isfinite(pri).all() and (pri > 0).all()):
-            return "PER priorities must be finite and positive"
-        return ""
-
-    def restore(self, arrays: dict, meta: dict, n: int) -> None:
-        self.per.restore(arrays["per_priorities"], meta["per_max_priority"], meta["per_steps"])
-
-
-SAMPLERS: dict[str, type[Sampler]] = {"uniform": UniformSampler, "cdp": CdpSampler,
-                                      "per": PerSampler}
-REPLAY_METHODS = tuple(SAMPLERS)
+    def trajectory_features(self, slots=None) -> np.ndarray:
+        return self._buffer.trajectory_features(slots)
 
 
 class ReplayMemory:
@@ -340,22 +79,19 @@ class ReplayMemory:
 
     def __init__(self, spec: EpisodeSpec, reward_fn: RewardFn, config: ReplayConfig):
         if config.replay_method not in SAMPLERS:
-            raise ValueError(f"replay_method must be one of {REPLAY_METHODS}, "
+            raise ValueError(f"replay_method must be one of {tuple(SAMPLERS)}, "
                              f"not {config.replay_method!r}")
-        if config.replay_strategy not in REPLAY_STRATEGIES:
-            raise ValueError(f"replay_strategy must be one of {REPLAY_STRATEGIES}, "
-                             f"not {config.replay_strategy!r}")
+        self.future_p = relabel_probability(config.replay_strategy, config.replay_k)
         self.spec = spec
         self.config = config
         self.method = config.replay_method
         self.reward_fn = reward_fn
         self.buffer = EpisodeBuffer(spec, config.capacity_transitions)
-        self.future_p = (future_probability(config.replay_k)
-                         if config.replay_strategy == "future" else 0.0)
         self.rng = np.random.default_rng(config.seed)
         self.lock = threading.Lock()
+        self.refit_lock = threading.Lock()  # one refit at a time
         self.batches_served = 0
-        self.sampler = SAMPLERS[self.method](self)
+        self.sampler = SAMPLERS[self.method](_MemoryView(self))
         self.log: EpisodeLog | None = None
 
     def attach_log(self, log: EpisodeLog) -> None:
@@ -388,7 +124,8 @@ class ReplayMemory:
 
     def probabilities(self) -> np.ndarray:
         """CDP: (capacity,) replay probability of each slot, as the next draw will use it."""
-        return self.sampler.probabilities()
+        with self.lock:
+            return self.sampler.probabilities()
 
     def check_batch_size(self, batch_size: int) -> None:
         if batch_size <= 0:
@@ -404,21 +141,53 @@ class ReplayMemory:
         with self.lock:
             self.check_batch_size(batch_size)
             b = self.buffer
-            slots, t, weights, complementary = self.sampler.draw(batch_size, self.rng)
-            tr = sample_transitions(b.o, b.ag, b.g, b.u, slots, t, self.future_p,
+            draw = self.sampler.draw(batch_size, self.rng)
+            tr = sample_transitions(b.o, b.ag, b.g, b.u, draw.slots, draw.t, self.future_p,
                                     self.reward_fn, self.rng)
             self.batches_served += 1
-        return Batch(tr["o"], tr["g"], tr["u"], tr["o2"], tr["r"], slots, t, weights,
-                     complementary)
+        return Batch(tr["o"], tr["g"], tr["u"], tr["o2"], tr["r"], draw.slots, draw.t,
+                     draw.weights, draw.complementary)
 
     def update_priorities(self, slots: np.ndarray, t: np.ndarray, td_errors: np.ndarray) -> int:
         """PER: new priorities from the learner's |TD errors|; refused whole on bad input
-        (and by methods that keep no TD priorities)."""
-        return self.sampler.update_priorities(slots, t, td_errors)
+        (and by methods that keep no TD priorities). Returns how many were updated."""
+        if not self.sampler.keeps_td_priorities:
+            raise RequestRefused(f"replay_method {self.method!r} keeps no TD priorities")
+        slots, t = np.asarray(slots, np.int64), np.asarray(t, np.int64)
+        td_errors = np.asarray(td_errors, np.float64)
+        if not (slots.shape == t.shape == td_errors.shape) or slots.ndim != 1:
+            raise RequestRefused(
+                f"index and TD arrays differ in length: {slots.size} trajectory indices, "
+                f"{t.size} time indices, {td_errors.size} TD errors")
+        if not np.isfinite(td_errors).all():
+            raise RequestRefused("TD errors contain NaN or Inf")
+        if (td_errors < 0).any():
+            raise RequestRefused("TD errors must be |TD| >= 0; got negative values")
+        with self.lock:
+            if slots.size and (slots.min() < 0 or t.min() < 0 or slots.max() >= self.buffer.size
+                               or t.max() >= self.spec.horizon):
+                raise RequestRefused(
+                    f"unknown transition: trajectory index < {self.buffer.size} and time "
+                    f"index < {self.spec.horizon} required")
+            self.sampler.update_priorities(slots, t, td_errors)
+        return int(slots.size)
 
     def refit(self, epoch: int) -> RefitReport:
-        """End-of-epoch call: CDP refits its density model; other methods only report."""
-        return self.sampler.refit(epoch)
+        """End-of-epoch call: CDP refits its density model; other methods only report. The
+        fit runs outside the lock (storing and sampling go on with the old priorities) and
+        its result is swapped in whole; a second refit while one runs is refused."""
+        if not self.refit_lock.acquire(blocking=False):
+            raise RequestRefused("a refit is already running")
+        try:
+            with self.lock:
+                work = self.sampler.refit_begin(epoch)
+            if isinstance(work, RefitReport):
+                return work
+            result = self.sampler.refit_compute(work)
+            with self.lock:
+                return self.sampler.refit_commit(epoch, work, result)
+        finally:
+            self.refit_lock.release()
 
     # ---- checkpoint -----------------------------------------------------------------------
 

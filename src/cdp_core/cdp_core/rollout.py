@@ -1,59 +1,13 @@
 """Collecting episodes from N copies of a task with the current policy (the env node's work)."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from .envs import make_env, spec_of
 from .episode import EpisodeArrays
 from .policy import NumpyActor, exploration_actions
-
-
-@dataclass
-class EnvNodeConfig:
-    """An env node's parameters."""
-
-    env_id: str = "FetchReach-v4"
-    """Gymnasium id of the task: a Fetch*-v4 or HandManipulate*-v1 id."""
-    n_envs: int = 2
-    """Environments stepped in lockstep; episodes per batch."""
-    seed: int = 0
-    """Seed of this node's envs (env i gets seed + i) and noise."""
-    noise_eps: float = 0.2
-    """Std of Gaussian exploration noise, as a fraction of max action."""
-    random_eps: float = 0.3
-    """Probability of a uniformly random action per step."""
-    indexed_lookups: bool = True
-    """Resolve the task's joint and site names once instead of at every step (the same
-    observations, about 30% less CPU a step; cdp_core.envs.IndexedMujocoUtils). False:
-    gymnasium-robotics' own look-ups, kept as the stack bench's baseline."""
-    test_rollouts: int = 10
-    """Deterministic test episodes run when a policy asks for a test."""
-    max_policy_lag: int = 1
-    """Batches this node may run ahead of the newest policy version (-1: no limit)."""
-    max_batches: int = 0
-    """Stop after this many batches of n_envs episodes (0: never)."""
-    episode_subscribers: list[str] = field(
-        default_factory=lambda: ["replay_node", "learner_node"])
-    """Episodes are published only once these nodes subscribe to the episodes topic, so that
-    none is lost to a late starter (other subscribers, e.g. `ros2 topic echo`, do not count)."""
-    resend_batches: int = 4
-    """Batches of episodes kept after publishing and published again when `resend_to` has a
-    new subscription (it was restarted) or one back (after a link cut longer than the DDS
-    lease): what it missed meanwhile arrives, and what it already holds is refused as a
-    duplicate. At most max_policy_lag + 1 batches go out while no policy comes, so the
-    default covers a lag of up to 3. 0: never resend."""
-    resend_to: str = "replay_node"
-    """The node whose new or returning subscription triggers a resend: the one that stores
-    episodes. Not the learner: a restarted learner resumes from its checkpoint and counts
-    only the episodes that come after it."""
-    episodes_topic: str = "episodes"
-    """Topic for finished episodes."""
-    policy_topic: str = "policy"
-    """Topic of the learner's PolicyParams."""
-    test_topic: str = "test_results"
-    """Topic for TestResult reports."""
 
 
 class PolicyLag:

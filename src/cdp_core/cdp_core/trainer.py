@@ -24,13 +24,14 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from .ddpg import DDPGAgent, DDPGConfig
+from .config import DDPGConfig, TrainerConfig
+from .ddpg import DDPGAgent
 from .episode import EpisodeArrays
-from .her import RewardFn, future_probability, sample_transitions
+from .her import RewardFn, relabel_probability, sample_transitions
 from .policy import PolicySnapshot
-from .replay import REPLAY_STRATEGIES, Batch
+from .replay import Batch
 from .spec import EpisodeSpec
-from .training import (CsvLog, CycleGate, DensityTdCorrelation, EpochRecord, TrainerConfig,
+from .training import (CsvLog, CycleGate, DensityTdCorrelation, EpochRecord,
                        checkpoint_state, save_checkpoint_file)
 
 
@@ -67,18 +68,20 @@ class Outlet(Protocol):
 
 
 class Trainer:
+    """The training loop, run by the learner node and by LocalStack alike. What it is wired
+    to is named: `episodes` delivers each cycle's new episodes, `batches` serves sampled
+    batches (and takes priorities and refits), `outlet` publishes policies, gathers test
+    results and reports epochs; `log` is a logging.Logger-like object."""
+
     def __init__(self, config: TrainerConfig, ddpg: DDPGConfig, spec: EpisodeSpec,
-                 reward_fn: RewardFn, episodes: EpisodeSource, batches: BatchSource,
+                 reward_fn: RewardFn, *, episodes: EpisodeSource, batches: BatchSource,
                  outlet: Outlet, log):
-        if config.replay_strategy not in REPLAY_STRATEGIES:
-            raise ValueError(f"replay_strategy must be one of {REPLAY_STRATEGIES}")
+        self.future_p = relabel_probability(config.replay_strategy, config.replay_k)
         torch.set_num_threads(config.torch_threads)
         self.config = config
         self.spec = spec
         self.reward_fn = reward_fn
         self.episodes, self.batches, self.outlet, self.log = episodes, batches, outlet, log
-        self.future_p = (future_probability(config.replay_k)
-                         if config.replay_strategy == "future" else 0.0)
         self.rng = np.random.default_rng(ddpg.seed)
         self.agent = DDPGAgent(spec, ddpg, log=log.info)
         log.info(f"learner networks on {self.agent.device}")

@@ -10,42 +10,6 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 
 
-@dataclass
-class TrainerConfig:
-    """The learner's loop. With W env nodes of n_envs each, episodes_per_cycle = W x n_envs
-    (the run script derives it)."""
-
-    env_id: str = "FetchReach-v4"
-    """Gymnasium id of the task."""
-    n_epochs: int = 50
-    """Epochs to train (a resumed run counts the epochs already done)."""
-    n_cycles: int = 50
-    """Training cycles per epoch."""
-    n_batches: int = 40
-    """DDPG updates per cycle."""
-    batch_size: int = 256
-    """Transitions per update; scale it with the number of workers (baselines: 256 per MPI
-    worker)."""
-    episodes_per_cycle: int = 2
-    """New episodes each cycle waits for: (env nodes) x (n_envs each)."""
-    replay_k: int = 4
-    """HER ratio used when sampling the transitions that update the normalizers (the replay
-    node's, from the shared section of a config)."""
-    replay_strategy: str = "future"
-    """future or none; as the replay node's."""
-    test_episodes: int = 10
-    """Test episodes (summed over env nodes) behind each epoch's test success."""
-    stop_success: float = -1.0
-    """Stop after an epoch whose test success reaches this (-1: off)."""
-    run_dir: str = "runs/latest"
-    """Folder for the CSV, TensorBoard events and checkpoints."""
-    resume: bool = False
-    """Continue from run_dir/checkpoints/latest.pt."""
-    tensorboard: bool = True
-    """Also write each epoch's figures as TensorBoard events in run_dir/tensorboard."""
-    torch_threads: int = 1
-    """Threads of torch's CPU ops."""
-
 
 class CycleGate:
     """Fixed update-to-data ratio, whatever the machine's speed (cf. Reverb's SampleToInsertRatio).

@@ -18,7 +18,8 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from cdp_core.policy import NumpyActor, actor_for_task
-from cdp_core.rollout import EnvNodeConfig, PolicyLag, RolloutWorker
+from cdp_core.config import TEST_SEED_OFFSET, EnvNodeConfig
+from cdp_core.rollout import PolicyLag, RolloutWorker
 from cdp_msgs.msg import Episode, PolicyParams, TestResult
 from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, fill_episode_msg,
                                snapshot_from_msg)
@@ -37,7 +38,7 @@ class EnvNode(Node):
         self.lag = PolicyLag(c.max_policy_lag)
         self.worker = RolloutWorker(c.env_id, c.n_envs, c.seed, c.noise_eps, c.random_eps,
                                     c.indexed_lookups)
-        self.test_worker = RolloutWorker(c.env_id, 1, c.seed + 1_000_003, 0.0, 0.0,
+        self.test_worker = RolloutWorker(c.env_id, 1, c.seed + TEST_SEED_OFFSET, 0.0, 0.0,
                                          c.indexed_lookups)
         self.spec = self.worker.spec
         self.episode_pub = self.create_publisher(Episode, c.episodes_topic, EPISODE_QOS)

@@ -19,20 +19,19 @@ import collections
 import math
 import threading
 import time
-from dataclasses import dataclass
 
 import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from cdp_core.ddpg import DDPGConfig
+from cdp_core.config import DDPGConfig, LearnerNodeConfig, TrainerConfig
 from cdp_core.envs import make_env, spec_of
 from cdp_core.episode import EpisodeAdmission, EpisodeArrays, EpisodeRejected
 from cdp_core.policy import PolicySnapshot
 from cdp_core.replay import Batch
 from cdp_core.rewards import GoalReward
-from cdp_core.trainer import Trainer, TrainerConfig
+from cdp_core.trainer import Trainer
 from cdp_core.training import EpochRecord, LostEpisodeStall
 from cdp_msgs.msg import Episode, EpochStats, PolicyParams, TestResult
 from diagnostic_msgs.msg import DiagnosticArray
@@ -48,23 +47,6 @@ from cdp_bridge.nodeutil import (BackgroundSpin, check_params_files, declare_con
 
 class Stopped(Exception):
     """rclpy was shut down (Ctrl-C or SIGTERM) while the learner waited."""
-
-
-@dataclass
-class LearnerNodeConfig:
-    """The learner node's own parameters (the training loop's are TrainerConfig's, the
-    networks' DDPGConfig's)."""
-
-    test_timeout_s: float = 120.0
-    """Longest wait for test results at an epoch end."""
-    service_timeout_s: float = 15.0
-    """Longest wait for a SampleBatch answer (normally milliseconds) before asking again: a
-    replay node that died and restarted answers only new requests."""
-    lost_episode_wait_s: float = 20.0
-    """When no episode has arrived for this long and every env node reports (on
-    /diagnostics) that it holds the newest policy and waits for a newer one, the episodes
-    still missing for the cycle were lost in transit: they are written off (logged, counted
-    in the learner's diagnostics) and training goes on. 0: wait for ever."""
 
 
 class LearnerNode(Node):
@@ -96,8 +78,8 @@ class LearnerNode(Node):
         self.written_off = 0  # episodes lost in transit that the pacing no longer waits for
         self.stall = LostEpisodeStall(self.node_config.lost_episode_wait_s)
 
-        self.trainer = Trainer(config, ddpg, self.spec, reward_fn, self, self, self,
-                               self.get_logger())
+        self.trainer = Trainer(config, ddpg, self.spec, reward_fn, episodes=self, batches=self,
+                               outlet=self, log=self.get_logger())
         self.policy_pub = self.create_publisher(PolicyParams, "policy", POLICY_QOS)
         self.stats_pub = self.create_publisher(EpochStats, "epoch_stats", REPORT_QOS)
         self.create_subscription(Episode, "episodes", self.on_episode, EPISODE_QOS)

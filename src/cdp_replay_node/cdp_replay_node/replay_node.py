@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
 
 import numpy as np
 import rclpy
@@ -18,8 +17,9 @@ from rclpy.node import Node
 from cdp_core.envs import make_env, spec_of
 from cdp_core.episode import EpisodeAdmission, EpisodeRejected
 from cdp_core.episode_log import EpisodeLog
-from cdp_core.replay import (CheckpointMismatch, ReplayConfig, ReplayMemory, RequestRefused,
-                              recover_with_filter)
+from cdp_core.config import ReplayConfig, ReplayNodeConfig
+from cdp_core.replay import (CheckpointMismatch, ReplayMemory, RequestRefused,
+                             recover_with_filter)
 from cdp_core.rewards import GoalReward
 from cdp_msgs.msg import DensityStats, Episode, ReplayStats
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
@@ -30,23 +30,6 @@ from cdp_bridge.nodeutil import (check_params_files, declare_config, ignore_furt
 from cdp_bridge.health import Health
 
 
-@dataclass
-class ReplayNodeConfig:
-    """The replay node's own parameters (the replay's are ReplayConfig's)."""
-
-    env_id: str = "FetchReach-v4"
-    """Gymnasium id of the task stored here."""
-    stats_period_s: float = 5.0
-    """Period of ReplayStats messages."""
-    checkpoint_path: str = ""
-    """Save the stored episodes and sampler state here (.npz) at every RefitDensity call,
-    i.e. each epoch end; empty: never (the run script sets run_dir/checkpoints)."""
-    resume: bool = False
-    """Start from checkpoint_path's episodes (a resumed run) if it exists."""
-    episodes_topic: str = "episodes"
-    """Topic of incoming episodes."""
-
-
 class ReplayNode(Node):
     def __init__(self):
         super().__init__("replay_node")
@@ -54,6 +37,7 @@ class ReplayNode(Node):
         node_config = declare_config(self, ReplayNodeConfig)
         config = declare_config(self, ReplayConfig)
         self.checkpoint_path = node_config.checkpoint_path
+        self.max_epoch = node_config.max_epoch
         env_id = node_config.env_id
         env = make_env(env_id)
         self.spec = spec_of(env, env_id)
@@ -183,11 +167,29 @@ class ReplayNode(Node):
                               "batches_served": self.memory.batches_served,
                               "last_rejection": self.last_rejection})
 
+    def refit_epoch_problem(self, epoch: int) -> str:
+        """Why a RefitDensity epoch cannot be the learner's ('' if it can): the learner's
+        epochs run from 0 to n_epochs - 1 (max_epoch, from the run's config)."""
+        if epoch < 0:
+            return f"epoch {epoch} is negative"
+        if self.max_epoch >= 0 and epoch > self.max_epoch:
+            return f"epoch {epoch} is past the run's last epoch {self.max_epoch}"
+        return ""
+
     def on_refit(self, request, response):
-        self.save_checkpoint(int(request.epoch))
+        epoch = int(request.epoch)
+        problem = self.refit_epoch_problem(epoch)
+        if problem:
+            self.rejected_requests += 1
+            self.reject("RefitDensity request", problem)
+            response.success, response.message = False, problem
+            response.stored_episodes = self.memory.buffer.size
+            response.stored_transitions = self.memory.buffer.transitions
+            return response
+        self.save_checkpoint(epoch)
         self.refitting_since = time.monotonic()
         try:
-            report = self.memory.refit(int(request.epoch))
+            report = self.memory.refit(epoch)
         except (RequestRefused, ValueError) as err:
             self.rejected_requests += 1
             self.reject("RefitDensity request", str(err))
@@ -197,7 +199,9 @@ class ReplayNode(Node):
             return response
         finally:
             self.refitting_since = None
-        response.success, response.message = True, report.message
+        response.success, response.message = report.success, report.message
+        if not report.success:
+            self.reject("RefitDensity request", report.message)
         response.stored_episodes, response.stored_transitions = (report.stored_episodes,
                                                                  report.stored_transitions)
         response.fit_time_s, response.fit_iterations = report.fit_time_s, report.fit_iterations

@@ -14,8 +14,6 @@ import os
 import sys
 from collections import OrderedDict
 
-import numpy as np
-
 from cdp_core.training import read_csv
 from cdp_tools.results import mean_curve_band
 

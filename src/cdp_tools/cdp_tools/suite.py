@@ -36,7 +36,7 @@ import numpy as np
 from cdp_core.training import read_csv
 from cdp_tools.results import (LEVELS, comparison_lines, first_reach, fmt_mean_sd,
                                fmt_ratio, fmt_seed_steps, fmt_steps)
-from cdp_tools.run_params import load_config  # the run script's config reader
+from cdp_core.stack import StackConfig
 
 # The repository the suite runs in: scripts/env.sh exports CDP_ROOT; bench/suite.py passes it.
 ROOT = os.environ.get("CDP_ROOT") or os.getcwd()
@@ -132,8 +132,8 @@ def planned_runs(suite: Suite, only: list[str] = ()):
 
 def steps_per_epoch(config_paths: tuple[str, ...]) -> tuple[int, int]:
     """(environment steps per epoch, epochs in the config) from a stack config."""
-    cfg = load_config(list(config_paths))
-    return cfg.env_steps_per_epoch(), int(cfg.learner("n_epochs"))
+    stack = StackConfig.load(list(config_paths))
+    return stack.env_steps_per_epoch(), stack.trainer.n_epochs
 
 
 @functools.lru_cache(maxsize=None)

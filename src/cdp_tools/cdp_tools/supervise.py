@@ -31,10 +31,11 @@ import subprocess
 import sys
 import time
 
+from cdp_core.stack import RESTART_SEED_STRIDE
+
 PACKAGES = {"replay_node": ("cdp_replay_node", "replay_node"),
             "learner_node": ("cdp_learner_node", "learner_node"),
             "env_node": ("cdp_env_node", "env_node")}
-ENV_SEED_STRIDE = 7919  # a prime: restarted env nodes' seeds never meet another node's
 
 
 def executable_of(node: str) -> tuple[str, str]:
@@ -172,7 +173,7 @@ class Supervisor:
 
             with open(os.path.join(self.run_dir, "params", f"{node}.yaml")) as f:
                 seed = int(yaml.safe_load(f)[node]["ros__parameters"].get("seed", 0))
-            return ["-p", f"seed:={seed + ENV_SEED_STRIDE * restarts}"]
+            return ["-p", f"seed:={seed + RESTART_SEED_STRIDE * restarts}"]
         return ["-p", "resume:=true"]
 
     def start(self, node: str) -> None:

@@ -1,0 +1,354 @@
+"""Every parameter of the stack, with its one default and description: the config
+dataclasses the nodes declare their ROS parameters from (cdp_bridge.nodeutil.declare_config)
+and cdp_core.stack composes into one run. Plain dataclasses, no ROS, torch, sklearn or
+gymnasium at import, so that a run's config is checked in a fraction of a second.
+
+SharedConfig holds the values every node of a run must agree on; a run's config sets them
+once, in its `/**` section, and the node dataclasses take their defaults from it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .her import relabel_probability
+
+
+def require(config, **minimum) -> None:
+    """Raise ValueError naming the first field of `config` below its minimum."""
+    for name, low in minimum.items():
+        value = getattr(config, name)
+        if value < low:
+            raise ValueError(f"{name} must be >= {low}, not {value}")
+
+
+@dataclass
+class SharedConfig:
+    """Task and HER settings shared by the env nodes, the replay node and the learner."""
+
+    env_id: str = "FetchReach-v4"
+    """Gymnasium id of the task: a Fetch*-v4 or HandManipulate*-v1 id."""
+    seed: int = 0
+    """The run's seed: the learner's networks and the replay sampler use it as is, env node i
+    seed + 1000 (i + 1) (cdp_core.stack.env_seed)."""
+    replay_strategy: str = "future"
+    """HER goal relabelling: future, or none (plain DDPG)."""
+    replay_k: int = 4
+    """HER ratio: relabelled transitions per original one ('future'). The replay node's
+    batches and the learner's normalizer statistics both use it."""
+
+    def __post_init__(self) -> None:
+        relabel_probability(self.replay_strategy, self.replay_k)  # raises with the reason
+
+    @property
+    def relabel_probability(self) -> float:
+        return relabel_probability(self.replay_strategy, self.replay_k)
+
+
+@dataclass
+class DensityConfig:
+    """Settings of the V-GMM density model (defaults: the paper's / sklearn's).
+
+    Attributes:
+        n_components: Upper bound on mixture components K; the Dirichlet prior switches
+            unneeded ones off (paper: 3).
+        weight_concentration_prior_type: 'dirichlet_distribution' (paper) or
+            'dirichlet_process'.
+        covariance_type: 'full', 'tied', 'diag' or 'spherical'. 'full' is the paper's;
+            'diag' is far cheaper at 707 dimensions if fit time matters.
+        max_iter: Maximum EM (variational) iterations per fit (sklearn default 100).
+        tol: Convergence threshold on the lower-bound change.
+        reg_covar: Added to covariance diagonals; keeps near-deterministic steps (a block
+            that never moves) from making covariances singular.
+        n_init: Independent initialisations; the best lower bound is kept.
+        init_params: 'kmeans', 'k-means++', 'random' or 'random_from_data'.
+        random_state: Seed of the mixture's initialisation and of subsampling.
+        max_fit_samples: 0 fits on every trajectory given (the paper's setting). > 0 fits
+            on a uniform random subsample of at most that many trajectories: fit cost is
+            roughly linear in N, so this bounds Hand (707-dim) fit time; densities are
+            still scored for every trajectory.
+        component_weight_threshold: A component counts as effective in FitReport when its
+            mixing weight exceeds this.
+    """
+
+    n_components: int = 3
+    weight_concentration_prior_type: str = "dirichlet_distribution"
+    covariance_type: str = "full"
+    max_iter: int = 100
+    tol: float = 1e-3
+    reg_covar: float = 1e-6
+    n_init: int = 1
+    init_params: str = "kmeans"
+    random_state: int = 0
+    max_fit_samples: int = 0
+    component_weight_threshold: float = 1e-2
+
+    def __post_init__(self) -> None:
+        if self.n_components < 1:
+            raise ValueError(f"n_components must be >= 1, got {self.n_components}")
+        if self.max_iter < 1:
+            raise ValueError(f"max_iter must be >= 1, got {self.max_iter}")
+        if self.max_fit_samples < 0:
+            raise ValueError(f"max_fit_samples must be >= 0, got {self.max_fit_samples}")
+        if self.max_fit_samples and self.max_fit_samples < self.n_components:
+            raise ValueError(
+                f"max_fit_samples ({self.max_fit_samples}) must be 0 or >= n_components "
+                f"({self.n_components})"
+            )
+
+
+
+@dataclass
+class EnvNodeConfig:
+    """An env node's parameters."""
+
+    env_id: str = SharedConfig.env_id
+    """The run's task (shared by every node: SharedConfig)."""
+    n_envs: int = 2
+    """Environments stepped in lockstep; episodes per batch."""
+    seed: int = SharedConfig.seed
+    """Seed of this node's envs (env i gets seed + i) and noise; a run gives env node i its
+    own (cdp_core.stack.env_seed)."""
+    noise_eps: float = 0.2
+    """Std of Gaussian exploration noise, as a fraction of max action."""
+    random_eps: float = 0.3
+    """Probability of a uniformly random action per step."""
+    indexed_lookups: bool = True
+    """Resolve the task's joint and site names once instead of at every step (the same
+    observations, about 30% less CPU a step; cdp_core.envs.IndexedMujocoUtils). False:
+    gymnasium-robotics' own look-ups, kept as the stack bench's baseline."""
+    test_rollouts: int = 10
+    """Deterministic test episodes run when a policy asks for a test."""
+    max_policy_lag: int = 1
+    """Batches this node may run ahead of the newest policy version (-1: no limit)."""
+    max_batches: int = 0
+    """Stop after this many batches of n_envs episodes (0: never)."""
+    episode_subscribers: list[str] = field(
+        default_factory=lambda: ["replay_node", "learner_node"])
+    """Episodes are published only once these nodes subscribe to the episodes topic, so that
+    none is lost to a late starter (other subscribers, e.g. `ros2 topic echo`, do not count)."""
+    resend_batches: int = 4
+    """Batches of episodes kept after publishing and published again when `resend_to` has a
+    new subscription (it was restarted) or one back (after a link cut longer than the DDS
+    lease): what it missed meanwhile arrives, and what it already holds is refused as a
+    duplicate. At most max_policy_lag + 1 batches go out while no policy comes, so the
+    default covers a lag of up to 3. 0: never resend."""
+    resend_to: str = "replay_node"
+    """The node whose new or returning subscription triggers a resend: the one that stores
+    episodes. Not the learner: a restarted learner resumes from its checkpoint and counts
+    only the episodes that come after it."""
+    episodes_topic: str = "episodes"
+    """Topic for finished episodes."""
+    policy_topic: str = "policy"
+    """Topic of the learner's PolicyParams."""
+    test_topic: str = "test_results"
+    """Topic for TestResult reports."""
+
+    def __post_init__(self) -> None:
+        if self.n_envs < 1 or self.test_rollouts < 0 or self.max_batches < 0:
+            raise ValueError(f"n_envs must be >= 1 and test_rollouts, max_batches >= 0, not "
+                             f"{self.n_envs}, {self.test_rollouts}, {self.max_batches}")
+        if self.max_policy_lag < -1 or self.resend_batches < 0:
+            raise ValueError("max_policy_lag must be >= -1 and resend_batches >= 0")
+        if not (self.noise_eps >= 0 and 0.0 <= self.random_eps <= 1.0):
+            raise ValueError(f"noise_eps must be >= 0 and random_eps in [0, 1], not "
+                             f"{self.noise_eps}, {self.random_eps}")
+
+
+
+TEST_SEED_OFFSET = 1_000_003
+"""An env node's test worker is seeded its node's seed + this: test episodes never repeat
+training episodes' starts."""
+
+
+
+BUILTIN_REPLAY_METHODS = ("uniform", "cdp", "per")
+"""The samplers cdp_core.replay ships (its SAMPLERS may hold more, registered beside them)."""
+
+
+@dataclass
+class ReplayConfig:
+    """Replay settings; defaults are those of the paper's code base (baselines her)."""
+
+    replay_method: str = "uniform"
+    """Which trajectories are replayed: uniform (DDPG+HER), cdp (+ Curiosity-Driven
+    Prioritization) or per (+ PER)."""
+    replay_strategy: str = SharedConfig.replay_strategy
+    """HER goal relabelling (shared by every node: SharedConfig)."""
+    replay_k: int = SharedConfig.replay_k
+    """HER ratio (shared by every node: SharedConfig)."""
+    capacity_transitions: int = 1_000_000
+    """Buffer capacity in transitions (whole episodes kept)."""
+    max_batch_size: int = 65_536
+    """Largest SampleBatch request served; larger ones are refused."""
+    seed: int = SharedConfig.seed
+    """Seed of the sampler (the run's seed)."""
+    density: DensityConfig = field(default_factory=DensityConfig)
+    """CDP: the V-GMM settings (parameters density.*)."""
+    rank_exponent: float = 1.0
+    """CDP: p proportional to rank^exponent (1: the paper; 1/temperature in the authors'
+    later code)."""
+    per_alpha: float = 0.6
+    """PER (Schaul et al. 2016, proportional): priority (|TD| + eps)^alpha."""
+    per_beta0: float = 0.4
+    """PER: importance-weight exponent at the start, annealed to 1."""
+    per_beta_steps: int = 100_000
+    """PER: sampled batches over which beta anneals to 1."""
+    per_eps: float = 1e-6
+    """PER: added to |TD|."""
+    per_max_td: float = 0.0
+    """PER: larger |TD| is clipped to this before it becomes a priority (0: the task's
+    horizon T, the widest TD possible when rewards lie in [-1, 0] and returns in
+    [-1/(1-gamma), 0] with the default gamma 1 - 1/T), so that one absurd TD cannot pin
+    PER's maximum priority, which every new transition inherits, far above all others."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.density, dict):  # from a flat parameter group (density.*)
+            self.density = DensityConfig(**self.density)
+        relabel_probability(self.replay_strategy, self.replay_k)
+        if self.capacity_transitions < 1 or self.max_batch_size < 1 or self.per_beta_steps < 1:
+            raise ValueError("capacity_transitions, max_batch_size and per_beta_steps must be "
+                             f">= 1, not {self.capacity_transitions}, {self.max_batch_size}, "
+                             f"{self.per_beta_steps}")
+        if not (0.0 <= self.per_alpha and 0.0 <= self.per_beta0 <= 1.0 and self.per_eps > 0
+                and self.per_max_td >= 0 and self.rank_exponent >= 0):
+            raise ValueError("PER/CDP settings out of range: per_alpha >= 0, 0 <= per_beta0 <= 1, "
+                             "per_eps > 0, per_max_td >= 0, rank_exponent >= 0")
+
+
+
+@dataclass
+class ReplayNodeConfig:
+    """The replay node's own parameters (the replay's are ReplayConfig's)."""
+
+    env_id: str = SharedConfig.env_id
+    """The run's task (shared by every node: SharedConfig)."""
+    stats_period_s: float = 5.0
+    """Period of ReplayStats messages."""
+    checkpoint_path: str = ""
+    """Save the stored episodes and sampler state here (.npz) at every RefitDensity call,
+    i.e. each epoch end; empty: never (the run script sets run_dir/checkpoints)."""
+    resume: bool = False
+    """Start from checkpoint_path's episodes (a resumed run) if it exists."""
+    episodes_topic: str = "episodes"
+    """Topic of incoming episodes."""
+    max_epoch: int = -1
+    """The run's last epoch (the learner's n_epochs - 1, derived by cdp_core.stack): a
+    RefitDensity request for a later or negative epoch is refused. -1: no upper bound."""
+
+    def __post_init__(self) -> None:
+        if not self.stats_period_s > 0:
+            raise ValueError(f"stats_period_s must be > 0, not {self.stats_period_s}")
+
+
+
+@dataclass
+class TrainerConfig:
+    """The learner's loop. With W env nodes of n_envs each, episodes_per_cycle = W x n_envs
+    (the run script derives it)."""
+
+    env_id: str = SharedConfig.env_id
+    """The run's task (shared by every node: SharedConfig)."""
+    n_epochs: int = 50
+    """Epochs to train (a resumed run counts the epochs already done)."""
+    n_cycles: int = 50
+    """Training cycles per epoch."""
+    n_batches: int = 40
+    """DDPG updates per cycle."""
+    batch_size: int = 256
+    """Transitions per update; scale it with the number of workers (baselines: 256 per MPI
+    worker)."""
+    episodes_per_cycle: int = 2
+    """New episodes each cycle waits for: (env nodes) x (n_envs each)."""
+    replay_k: int = SharedConfig.replay_k
+    """HER ratio of the transitions that update the normalizers (shared: SharedConfig)."""
+    replay_strategy: str = SharedConfig.replay_strategy
+    """HER relabelling (shared: SharedConfig)."""
+    test_episodes: int = 10
+    """Test episodes (summed over env nodes) behind each epoch's test success."""
+    stop_success: float = -1.0
+    """Stop after an epoch whose test success reaches this (-1: off)."""
+    run_dir: str = "runs/latest"
+    """Folder for the CSV, TensorBoard events and checkpoints."""
+    resume: bool = False
+    """Continue from run_dir/checkpoints/latest.pt."""
+    tensorboard: bool = True
+    """Also write each epoch's figures as TensorBoard events in run_dir/tensorboard."""
+    torch_threads: int = 1
+    """Threads of torch's CPU ops."""
+
+    def __post_init__(self) -> None:
+        require(self, n_epochs=1, n_cycles=1, n_batches=0, batch_size=1, episodes_per_cycle=1,
+                test_episodes=0, torch_threads=1)
+        if not (self.stop_success == -1.0 or 0.0 <= self.stop_success <= 1.0):
+            raise ValueError(f"stop_success must be -1 (off) or in [0, 1], not {self.stop_success}")
+
+
+
+@dataclass
+class LearnerNodeConfig:
+    """The learner node's own parameters (the training loop's are TrainerConfig's, the
+    networks' DDPGConfig's)."""
+
+    test_timeout_s: float = 120.0
+    """Longest wait for test results at an epoch end."""
+    service_timeout_s: float = 15.0
+    """Longest wait for a SampleBatch answer (normally milliseconds) before asking again: a
+    replay node that died and restarted answers only new requests."""
+    lost_episode_wait_s: float = 20.0
+    """When no episode has arrived for this long and every env node reports (on
+    /diagnostics) that it holds the newest policy and waits for a newer one, the episodes
+    still missing for the cycle were lost in transit: they are written off (logged, counted
+    in the learner's diagnostics) and training goes on. 0: wait for ever."""
+
+    def __post_init__(self) -> None:
+        require(self, test_timeout_s=0.0, service_timeout_s=0.1, lost_episode_wait_s=0.0)
+
+
+
+@dataclass
+class DDPGConfig:
+    """DDPG hyperparameters; defaults are those of baselines' HER (and the CDP paper's code)."""
+
+    hidden_size: int = 256
+    """Units per hidden layer, actor and critic."""
+    hidden_layers: int = 3
+    """Number of hidden layers, actor and critic."""
+    actor_lr: float = 1e-3
+    """Adam learning rate of the actor."""
+    critic_lr: float = 1e-3
+    """Adam learning rate of the critic."""
+    polyak: float = 0.95
+    """Target averaging: target <- polyak * target + (1 - polyak) * main."""
+    gamma: float = -1.0
+    """Discount; negative means 1 - 1/T with T the task's horizon (0.98 for Fetch's T=50)."""
+    action_l2: float = 1.0
+    """Weight of the mean squared (action / max_action) penalty in the actor loss."""
+    clip_obs: float = 5.0
+    """Normalized observations and goals are clipped to +-clip_obs."""
+    norm_eps: float = 0.01
+    """Lower bound on the normalizers' std."""
+    max_action: float = 1.0
+    """Actions lie in [-max_action, max_action]."""
+    clip_return: bool = True
+    """Clip critic targets to [-1/(1-gamma), 0], the range of returns for rewards in [-1, 0]."""
+    seed: int = SharedConfig.seed
+    """Seed of the network initialisation (the run's seed)."""
+    device: str = "cpu"
+    """Where the networks and optimizers live: cpu, cuda (or cuda:N), or auto (cuda when one
+    is available, else cpu, with a log line). Normalizers stay on the host; each batch goes
+    to the device in one copy from pinned memory, the policy comes back to the host."""
+
+    def __post_init__(self) -> None:
+        if self.hidden_size < 1 or self.hidden_layers < 1:
+            raise ValueError(f"hidden_size and hidden_layers must be >= 1, not "
+                             f"{self.hidden_size}, {self.hidden_layers}")
+        if not (self.actor_lr > 0 and self.critic_lr > 0):
+            raise ValueError(f"actor_lr and critic_lr must be > 0, not {self.actor_lr}, "
+                             f"{self.critic_lr}")
+        if not 0.0 <= self.polyak <= 1.0:
+            raise ValueError(f"polyak must be in [0, 1], not {self.polyak}")
+        if not (self.gamma < 0 or 0.0 <= self.gamma < 1.0):
+            raise ValueError(f"gamma must be in [0, 1), or negative for 1 - 1/T, not {self.gamma}")
+        if not (self.action_l2 >= 0 and self.clip_obs > 0 and self.norm_eps > 0
+                and self.max_action > 0):
+            raise ValueError("action_l2 must be >= 0 and clip_obs, norm_eps, max_action > 0")

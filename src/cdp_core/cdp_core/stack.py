@@ -1,0 +1,360 @@
+"""One description of a run, derived once (no ROS): StackConfig.
+
+A run is K env nodes, the replay node and the learner. Its config is one or more ROS params
+files keyed by section, layered the ROS way (a later file wins), plus NODE.PARAM=VALUE
+overrides (scripts/run.sh --set):
+
+    run           workers: the number of env nodes
+    /**           the values every node shares (cdp_core.config.SharedConfig); `all` in --set
+    env_node      EnvNodeConfig
+    replay_node   ReplayNodeConfig and ReplayConfig (density.* for its DensityConfig)
+    learner_node  TrainerConfig, DDPGConfig and LearnerNodeConfig
+
+Every key must name a field of its section (a typo fails with the closest valid name), a
+shared value can be set only in /** (so no node can hold another value than the rest), each
+value must have its field's type and range, and the values that follow from others are
+derived here and nowhere else (node_params writes them into each node's parameters):
+
+    episodes_per_cycle = workers x n_envs      test_rollouts = ceil(test_episodes / workers)
+    env node i's seed  = seed + 1000 (i + 1), + 7919 x restarts when it is restarted
+    its test worker's  = its seed + 1_000_003  checkpoint_path = RUN_DIR/checkpoints/replay.npz
+    per_beta_steps (unless set) = n_epochs x n_cycles x n_batches (PER's beta reaches 1 at the end)
+    the replay node's max_epoch = n_epochs - 1 (a RefitDensity for a later epoch is refused)
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import difflib
+import math
+import os
+from dataclasses import dataclass, field, fields
+
+import yaml
+
+from .config import (BUILTIN_REPLAY_METHODS, TEST_SEED_OFFSET, DDPGConfig, EnvNodeConfig, LearnerNodeConfig,
+                     ReplayConfig, ReplayNodeConfig, SharedConfig, TrainerConfig)
+
+SECTIONS: dict[str, tuple[type, ...]] = {
+    "env_node": (EnvNodeConfig,),
+    "replay_node": (ReplayNodeConfig, ReplayConfig),
+    "learner_node": (TrainerConfig, DDPGConfig, LearnerNodeConfig),
+}
+NODE_SECTIONS = tuple(SECTIONS)
+SHARED = tuple(f.name for f in fields(SharedConfig))
+RUN_KEYS = ("workers",)
+DERIVED = {
+    ("learner_node", "episodes_per_cycle"): "run.workers x env_node.n_envs",
+    ("learner_node", "run_dir"): "the run folder (scripts/run.sh --run-dir)",
+    ("env_node", "test_rollouts"): "learner_node.test_episodes shared out over run.workers",
+    ("replay_node", "max_epoch"): "learner_node.n_epochs",
+}
+FIXED = {("learner_node", "max_action"): "the task's (every supported action space is [-1, 1])"}
+
+ENV_SEED_STRIDE = 1000  # env node i: seed + 1000 (i + 1)
+RESTART_SEED_STRIDE = 7919  # a prime: a restarted env node's seeds never meet another node's
+
+
+class ConfigError(ValueError):
+    """A config or override that cannot describe a run; the message says why."""
+
+
+def env_seed(seed: int, index: int, restarts: int = 0) -> int:
+    """The seed of env node `index` of a run seeded `seed`, after `restarts` restarts."""
+    return seed + ENV_SEED_STRIDE * (index + 1) + RESTART_SEED_STRIDE * restarts
+
+
+def seed_of_tester(node_seed: int) -> int:
+    """The seed of an env node's test worker."""
+    return node_seed + TEST_SEED_OFFSET
+
+
+# ---- the parameters of a section, from its dataclasses ----------------------------------
+
+def _field_default(f: dataclasses.Field):
+    return f.default if f.default is not dataclasses.MISSING else f.default_factory()
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter: its dotted name, the dataclass that holds it and its default."""
+
+    name: str
+    owner: type
+    default: object
+
+
+def section_params(section: str) -> dict[str, Param]:
+    """{parameter name: Param} of a node section: every field of its dataclasses, nested
+    dataclass fields as `field.subfield` (density.n_components)."""
+    out: dict[str, Param] = {}
+
+    def add(cls, owner, prefix=""):
+        for f in fields(cls):
+            default = _field_default(f)
+            if dataclasses.is_dataclass(default):
+                add(type(default), owner, f"{prefix}{f.name}.")
+            else:
+                out.setdefault(prefix + f.name, Param(prefix + f.name, owner, default))
+
+    for cls in SECTIONS[section]:
+        add(cls, cls)
+    return out
+
+
+def _suggest(key: str, valid) -> str:
+    close = difflib.get_close_matches(key, list(valid), n=1, cutoff=0.6)
+    return f' (did you mean {close[0]}?)' if close else ""
+
+
+def _coerce(where: str, value, default):
+    """value as the type of its field's default, or ConfigError."""
+    kind = type(default)
+    if kind is bool:
+        if isinstance(value, bool):
+            return value
+    elif kind is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif kind is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+    elif kind is str:
+        if isinstance(value, str):
+            return value
+    elif kind is list:
+        if isinstance(value, list) and all(isinstance(v, str) for v in value):
+            return list(value)
+    name = {bool: "true or false", int: "an integer", float: "a number", str: "a string",
+            list: "a list of strings"}.get(kind, kind.__name__)
+    raise ConfigError(f"{where} must be {name}, not {value!r}")
+
+
+def _nest(flat: dict) -> dict:
+    """{'density.n_components': 3, 'seed': 0} -> {'density': {'n_components': 3}, 'seed': 0}"""
+    out: dict = {}
+    for key, value in flat.items():
+        head, dot, rest = key.partition(".")
+        if dot:
+            out.setdefault(head, {})[rest] = value
+        else:
+            out[key] = value
+    return out
+
+
+def _flatten(config, prefix: str = "") -> dict:
+    out = {}
+    for f in fields(config):
+        value = getattr(config, f.name)
+        if dataclasses.is_dataclass(value):
+            out.update(_flatten(value, f"{prefix}{f.name}."))
+        else:
+            out[prefix + f.name] = copy.copy(value)
+    return out
+
+
+def _build(cls, values: dict, section: str):
+    """cls from the flat values of its own fields (others ignored); a value out of range
+    fails with the dataclass's reason, named by its section."""
+    own = {f.name for f in fields(cls)}
+    nested = _nest({k: v for k, v in values.items() if k.partition(".")[0] in own})
+    try:
+        return cls(**nested)
+    except (ValueError, TypeError) as err:
+        raise ConfigError(f"{section}: {err}") from None
+
+
+# ---- the run's description ---------------------------------------------------------------
+
+@dataclass
+class StackConfig:
+    """A run, described once: the shared values, the worker layout and every node's
+    config, with each derived value filled in. Build it with StackConfig.load (config files
+    and overrides) or StackConfig.from_sections (dicts); node_params() gives each node's
+    parameters and LocalStack runs it in one process."""
+
+    shared: SharedConfig = field(default_factory=SharedConfig)
+    workers: int = 1
+    env: EnvNodeConfig = field(default_factory=EnvNodeConfig)
+    replay_node: ReplayNodeConfig = field(default_factory=ReplayNodeConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+    ddpg: DDPGConfig = field(default_factory=DDPGConfig)
+    learner_node: LearnerNodeConfig = field(default_factory=LearnerNodeConfig)
+    given: dict = field(default_factory=dict)
+    """The sections as the config files and overrides gave them (the run's config.yaml)."""
+
+    # -- building --
+
+    @classmethod
+    def load(cls, paths, overrides=(), workers: int | None = None,
+             run_dir: str = "runs/latest", check_task: bool = True) -> "StackConfig":
+        """Layer config files (later wins), apply NODE.PARAM=VALUE overrides (NODE: a node
+        section, `all` for /**, or `run`) and derive the rest; ConfigError says what is wrong
+        and where, before any node starts."""
+        paths = [paths] if isinstance(paths, str) else list(paths)
+        given = {name: {} for name in ("run", "/**", *NODE_SECTIONS)}
+        origin: dict[tuple[str, str], str] = {}
+        for path in paths:
+            try:
+                with open(path) as f:
+                    layer = yaml.safe_load(f) or {}
+            except OSError as err:
+                raise ConfigError(f"cannot read config {path}: {err.strerror}") from None
+            except yaml.YAMLError as err:
+                raise ConfigError(f"{path} is not valid YAML: {err}") from None
+            if not isinstance(layer, dict):
+                raise ConfigError(f"{path}: a config maps sections to ros__parameters")
+            for name, body in layer.items():
+                if name not in given:
+                    raise ConfigError(f"{path}: unknown section {name!r}{_suggest(str(name), given)};"
+                                      f" the sections are run, /**, {', '.join(NODE_SECTIONS)}")
+                params = (body or {}).get("ros__parameters") if isinstance(body, dict) else None
+                if not isinstance(params, dict):
+                    raise ConfigError(f"{path}: section {name!r} holds no ros__parameters mapping")
+                for key, value in params.items():
+                    given[name][str(key)] = value
+                    origin[(name, str(key))] = path
+        for item in overrides:
+            key, eq, text = item.partition("=")
+            node, dot, param = key.partition(".")
+            section = {"all": "/**"}.get(node, node)
+            if not eq or not text or not dot or not param or section not in given:
+                raise ConfigError(f"bad --set {item!r}: use NODE.PARAM=VALUE with NODE one of "
+                                  f"{', '.join(NODE_SECTIONS)}, all (every node) or run")
+            try:
+                given[section][param] = yaml.safe_load(text)
+            except yaml.YAMLError as err:
+                raise ConfigError(f"bad --set {item!r}: {err}") from None
+            origin[(section, param)] = f"--set {item}"
+        if workers is not None:
+            given["run"]["workers"] = workers
+            origin[("run", "workers")] = "--workers"
+        return cls.from_sections(given, run_dir=run_dir, origin=origin, check_task=check_task)
+
+    @classmethod
+    def from_sections(cls, given: dict, run_dir: str = "runs/latest", origin: dict | None = None,
+                      check_task: bool = True) -> "StackConfig":
+        """From {section: {param: value}} (the sections of load); see load."""
+        origin = origin or {}
+        given = {name: dict(given.get(name) or {}) for name in ("run", "/**", *NODE_SECTIONS)}
+
+        def where(section, key):
+            src = origin.get((section, key))
+            return f"{section}.{key}" + (f" ({src})" if src else "")
+
+        for key in given["run"]:
+            if key not in RUN_KEYS:
+                raise ConfigError(f"unknown parameter {where('run', key)}"
+                                  f"{_suggest(key, RUN_KEYS)}; run holds {', '.join(RUN_KEYS)}")
+        for key in given["/**"]:
+            if key not in SHARED:
+                home = [s for s in NODE_SECTIONS if key in section_params(s)]
+                raise ConfigError(
+                    f"{where('/**', key)} is not a value the nodes share"
+                    + (f": it is {home[0]}'s, set it in that section" if home
+                       else f"{_suggest(key, SHARED)}; shared values are {', '.join(SHARED)}"))
+        for section in NODE_SECTIONS:
+            valid = section_params(section)
+            for key in given[section]:
+                if key in SHARED:
+                    raise ConfigError(
+                        f"{where(section, key)}: {key} is shared by every node of a run (the "
+                        "replay node's batches and the learner's statistics must agree), so it "
+                        f"is set once, in the /** section (--set all.{key}=...), not per node")
+                if (section, key) in DERIVED:
+                    raise ConfigError(f"{where(section, key)} is derived, not set: it follows "
+                                      f"from {DERIVED[(section, key)]}")
+                if (section, key) in FIXED:
+                    raise ConfigError(f"{where(section, key)} is not a parameter: it is "
+                                      f"{FIXED[(section, key)]}")
+                if key not in valid:
+                    raise ConfigError(f"unknown parameter {where(section, key)}"
+                                      f"{_suggest(key, valid)}")
+                given[section][key] = _coerce(where(section, key), given[section][key],
+                                              valid[key].default)
+        shared_defaults = {f.name: _field_default(f) for f in fields(SharedConfig)}
+        shared_values = {k: _coerce(where("/**", k), v, shared_defaults[k])
+                         for k, v in given["/**"].items()}
+        workers_value = _coerce(where("run", "workers"), given["run"].get("workers", 1), 1)
+        if workers_value < 1:
+            raise ConfigError(f"{where('run', 'workers')} must be >= 1, not {workers_value}")
+        if "env_id" not in shared_values:
+            raise ConfigError("the config names no task: set env_id in its /** section")
+        try:
+            shared = SharedConfig(**shared_values)
+        except ValueError as err:
+            raise ConfigError(f"/**: {err}") from None
+        if check_task:
+            from .envs import check_env_id  # gymnasium: only a check of the task pays for it
+
+            try:
+                check_env_id(shared.env_id)
+            except ValueError as err:
+                raise ConfigError(f"{where('/**', 'env_id')}: {err}") from None
+
+        method = given["replay_node"].get("replay_method", ReplayConfig.replay_method)
+        if method not in BUILTIN_REPLAY_METHODS:
+            from .samplers import SAMPLERS  # sklearn: only for a method registered beside ours
+
+            if method not in SAMPLERS:
+                raise ConfigError(f"{where('replay_node', 'replay_method')}: unknown "
+                                  f"replay_method {method!r}{_suggest(method, SAMPLERS)}; "
+                                  f"the methods are {', '.join(SAMPLERS)}")
+
+        run_dir = os.path.abspath(run_dir)
+        common = dataclasses.asdict(shared)
+        env_values = {**common, **given["env_node"]}
+        env = _build(EnvNodeConfig, env_values, "env_node")
+        learner_values = {**common, **given["learner_node"]}
+        trainer = _build(TrainerConfig, {**learner_values, "run_dir": run_dir,
+                                         "episodes_per_cycle": workers_value * env.n_envs},
+                         "learner_node")
+        env = dataclasses.replace(
+            env, test_rollouts=math.ceil(trainer.test_episodes / workers_value))
+        replay_values = {**common, **given["replay_node"]}
+        replay_values.setdefault("checkpoint_path",
+                                 os.path.join(run_dir, "checkpoints", "replay.npz"))
+        replay_values["max_epoch"] = trainer.n_epochs - 1
+        replay_values.setdefault("per_beta_steps",
+                                 trainer.n_epochs * trainer.n_cycles * trainer.n_batches)
+        return cls(shared=shared, workers=workers_value, env=env,
+                   replay_node=_build(ReplayNodeConfig, replay_values, "replay_node"),
+                   replay=_build(ReplayConfig, replay_values, "replay_node"),
+                   trainer=trainer, ddpg=_build(DDPGConfig, learner_values, "learner_node"),
+                   learner_node=_build(LearnerNodeConfig, learner_values, "learner_node"),
+                   given={k: v for k, v in given.items()})
+
+    # -- what follows from it --
+
+    @property
+    def episodes_per_cycle(self) -> int:
+        return self.trainer.episodes_per_cycle
+
+    def env_seed(self, index: int, restarts: int = 0) -> int:
+        return env_seed(self.shared.seed, index, restarts)
+
+    def env_node_names(self) -> list[str]:
+        return [f"env_node_{i}" for i in range(self.workers)]
+
+    def env_steps_per_epoch(self) -> int:
+        """Environment steps per training epoch (the task's horizon from its registration)."""
+        from .envs import horizon_of  # gymnasium: only callers that need T pay for it
+
+        return self.trainer.n_cycles * self.episodes_per_cycle * horizon_of(self.shared.env_id)
+
+    def node_params(self) -> dict[str, dict]:
+        """{node name: its parameters}: every parameter each node declares, derived values
+        included, in the order the run starts them (replay node, learner, env nodes)."""
+        replay = {**_flatten(self.replay_node), **_flatten(self.replay)}
+        ddpg = _flatten(self.ddpg)
+        ddpg.pop("max_action")
+        learner = {**_flatten(self.trainer), **ddpg, **_flatten(self.learner_node)}
+        out = {"replay_node": replay, "learner_node": learner}
+        for i, name in enumerate(self.env_node_names()):
+            out[name] = {**_flatten(self.env), "seed": self.env_seed(i)}
+        return out
+
+    def as_yaml(self) -> dict:
+        """The config as given (files and overrides merged), keyed as a params file."""
+        return {name: {"ros__parameters": dict(values)} for name, values in self.given.items()}
