@@ -28,7 +28,7 @@ if [[ -d "$_cdp_root/.venv/lib/osmesa" ]]; then
     *) export LD_LIBRARY_PATH="$_cdp_root/.venv/lib/osmesa${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}" ;;
   esac
 fi
-# Core (ROS-free) modules importable from the source tree as well as from install/.
+# Node output reaches its log line by line (the supervisor and `tail -F` follow it).
 export PYTHONUNBUFFERED=1
 # Readable times in every node's log lines (rclpy's default prints raw epoch seconds), so that
 # what happened when lines up across nodes.

@@ -1,23 +1,32 @@
 #!/usr/bin/env bash
-# Train: start the replay node, the learner and K env nodes for a config; restart a node that
-# dies (bounded: --max-restarts, default 3 per node in 10 minutes); stop every one of them on
-# Ctrl-C, when a node keeps failing, or when training ends.
-#
-#   scripts/run.sh [CONFIG [CONFIG ...]] [--workers K] [--run-dir DIR] [--resume]
-#                  [--set NODE.PARAM=VALUE ...] [--max-restarts N] [--hang-timeout-s S]
-#                  [--nodes NAME,NAME,...]
-#
-# --nodes starts only part of the run, for a run over several hosts (README "Networking"):
-# e.g. --nodes replay_node,learner_node on one host and --nodes env_node_2,env_node_3 on
-# another, each with the same configs and --workers (the run's total), so that every node
-# gets its own name, params file, seed and the run's episodes per cycle.
-# CONFIGs are layered, the later wins: a task's base file and a method's on top, e.g.
-#   scripts/run.sh config/FetchPush-v4.yaml config/methods/cdp.yaml
-# Default: config/FetchPush-v4.yaml (uniform HER). Results (CSV, checkpoints, logs, the
-# merged config and per-node params) go to DIR, default runs/<config names>-<date-time>.
-# Bootstraps the set-up on first use (scripts/setup.sh).
+# Train: the replay node, the learner and K env nodes of one run, supervised (usage below).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+usage() {
+  cat <<'USAGE'
+Usage: scripts/run.sh [CONFIG ...] [--workers K] [--run-dir DIR] [--resume]
+                      [--set NODE.PARAM=VALUE ...] [--max-restarts N] [--hang-timeout-s S]
+                      [--nodes NAME,NAME,...]
+
+Starts the replay node, the learner and K env nodes (env_node_0 ...) of one training run,
+restarts a node that dies or hangs (at most N times per node in 10 minutes, default 3), and
+stops all of them on Ctrl-C, when a node keeps failing, or when training ends.
+
+  CONFIG ...        layered config files, the later wins (default config/FetchPush-v4.yaml),
+                    e.g. config/FetchPush-v4.yaml config/methods/cdp.yaml
+  --set N.P=V       override one parameter: N is env_node, replay_node, learner_node, all
+                    (the values every node shares) or run; a key that names no parameter,
+                    a wrong type or a value out of range refuses the run before it starts
+  --workers K       env nodes (overrides the config's run.workers)
+  --run-dir DIR     results folder (default runs/<configs>-<date-time>)
+  --resume          continue DIR from its checkpoints (an error if it has none)
+  --nodes A,B       start only these nodes of the run, for a run over several hosts
+                    (docs/networking.md); give every host the same configs and --workers
+  --max-restarts N, --hang-timeout-s S   the supervisor's limits
+
+Results: DIR/progress.csv, checkpoints/, logs/, config.yaml and params/ (README, Running).
+USAGE
+}
 CONFIGS=()
 SUPERVISE=()
 RUN_DIR=""
@@ -33,8 +42,8 @@ while [[ $# -gt 0 ]]; do
     --hang-timeout-s) SUPERVISE+=(--hang-timeout-s "$2"); shift 2 ;;
     --nodes) ONLY="$2"; shift 2 ;;
     --resume) RESUME=1; shift ;;
-    -h|--help) sed -n '2,18p' "$0"; exit 0 ;;
-    -*) echo "unknown option $1" >&2; exit 2 ;;
+    -h|--help) usage; exit 0 ;;
+    -*) echo "unknown option $1 (scripts/run.sh --help)" >&2; exit 2 ;;
     *) CONFIGS+=("$1"); shift ;;
   esac
 done
@@ -44,6 +53,10 @@ for i in "${!CONFIGS[@]}"; do
   [[ -f "$c" ]] || { echo "no config file $c" >&2; exit 2; }
   CONFIGS[$i]="$(cd "$(dirname "$c")" && pwd)/$(basename "$c")"
 done
+if [[ $RESUME == 1 && -z "$RUN_DIR" ]]; then
+  echo "--resume needs the --run-dir of the run to continue" >&2
+  exit 2
+fi
 if [[ $RESUME == 0 && -n "$RUN_DIR" && -f "$RUN_DIR/progress.csv" && $(wc -l < "$RUN_DIR/progress.csv") -gt 1 ]]; then
   echo "$RUN_DIR already holds a run's epochs: add --resume to continue it, or choose another --run-dir" >&2
   exit 2
@@ -67,6 +80,12 @@ if [[ -n "$ONLY" ]]; then
       exit 2; }
   done
   NODES=("${WANTED[@]}")
+fi
+# The learner's host holds the run's checkpoints: resuming there without one is a mistake.
+if [[ $RESUME == 1 && " ${NODES[*]} " == *" learner_node "* && ! -f "$RUN_DIR/checkpoints/latest.pt" ]]; then
+  echo "--resume: $RUN_DIR has no checkpoint to resume (checkpoints/latest.pt);" \
+       "drop --resume to start a fresh run there" >&2
+  exit 2
 fi
 export ROS_LOG_DIR="$RUN_DIR/logs/ros"
 # Which code each start of this run used (a resumed run adds a line): results name their commit.

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import re
 
+from . import quiet_robotics  # noqa: F401  (before gymnasium_robotics)
 import gymnasium as gym
 import gymnasium_robotics  # noqa: F401  (registers the robotics envs)
 import mujoco

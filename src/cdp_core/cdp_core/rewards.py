@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from . import quiet_robotics  # noqa: F401  (before gymnasium_robotics)
 from gymnasium_robotics.utils import rotations
 
 
