@@ -10,6 +10,7 @@ import math
 import os
 import re
 import signal
+import time
 
 import numpy as np
 import pytest
@@ -282,14 +283,33 @@ def test_a_killed_node_of_each_kind_is_restarted_and_the_run_finishes(processes,
 
 
 def test_a_node_that_keeps_failing_ends_the_run_with_the_reason(processes, tmp_path):
+    """A failure only the node's machine can tell (no CUDA device here) is retried, then
+    ends the run with the reason."""
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a CUDA device: device=cuda would not fail")
     run_dir = tmp_path / "failing"
-    result = run_script(processes, run_dir, "--set", "env_node.env_id=FetchNope-v4",
+    result = run_script(processes, run_dir, "--set", "learner_node.device=cuda",
                         "--max-restarts", "1", timeout=300)
     assert result.returncode == 1
-    assert "env_node_0 exited with code 1; restarting it in 1 s" in result.stderr
-    assert "env_node_0 exited with code 1 and has failed 2 times" in result.stderr
-    assert "unsupported env id 'FetchNope-v4'" in result.stderr  # the log's tail is shown
+    assert "learner_node exited with code 1; restarting it in 1 s" in result.stderr
+    assert "learner_node exited with code 1 and has failed 2 times" in result.stderr
+    assert "torch.cuda.is_available() is False" in result.stderr  # the log's tail is shown
     assert_all_stopped(run_dir, ["replay_node", "learner_node", "env_node_0"])
+
+
+def test_a_careless_config_is_refused_once_before_any_node_starts(processes, tmp_path):
+    for override, reason in (("all.env_id=FetchNope-v4", "unsupported env id 'FetchNope-v4'"),
+                             ("learner_node.batchsize=256", "did you mean batch_size?"),
+                             ("learner_node.batch_size=-256", "batch_size must be >= 1")):
+        run_dir = tmp_path / override.split("=")[0]
+        started = time.monotonic()
+        result = run_script(processes, run_dir, "--set", override, timeout=120)
+        assert result.returncode == 2 and "config refused" in result.stderr, result.stderr
+        assert reason in result.stderr
+        assert not (run_dir / "pids").exists()  # no node was started
+        assert time.monotonic() - started < 60
 
 
 def test_run_script_refuses_a_used_run_folder_without_resume(processes, tmp_path):
