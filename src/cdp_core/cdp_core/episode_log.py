@@ -46,7 +46,9 @@ class EpisodeLog:
         self._open()
 
     def _open(self) -> None:
-        self.file = open(self.segment_path(self.segment), "ab")
+        # Unbuffered: a write that fails (a full disk) leaves nothing queued to land later,
+        # so the segment can be cut back to whole records (append).
+        self.file = open(self.segment_path(self.segment), "ab", buffering=0)
         self.key_file = open(self.keys_path(self.segment), "a")
 
     def segment_path(self, n: int) -> str:
@@ -71,8 +73,18 @@ class EpisodeLog:
                   episode.actions, episode.is_success)
         for values, (_, dtype) in zip(arrays, self.shapes):
             parts.append(np.ascontiguousarray(values, dtype=dtype).tobytes())
-        self.file.write(b"".join(parts))
-        self.file.flush()
+        record = b"".join(parts)
+        start = os.fstat(self.file.fileno()).st_size
+        try:
+            view = memoryview(record)
+            while view:  # a raw write may take part of the record
+                view = view[self.file.write(view):]
+        except OSError:
+            try:  # a torn record would shift every later one: cut it off
+                os.ftruncate(self.file.fileno(), start)
+            except OSError:
+                pass
+            raise
         if key is not None:
             source, incarnation, sequence = key
             self.key_file.write(json.dumps([int(index), str(source), int(incarnation),

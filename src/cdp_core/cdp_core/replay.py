@@ -99,7 +99,9 @@ class ReplayMemory:
         self.log = log
 
     def add_episode(self, episode: EpisodeArrays, key: tuple[str, int, int] | None = None) -> int:
-        """Store an episode; key, its (source, incarnation, sequence), goes to the log."""
+        """Store an episode; key, its (source, incarnation, sequence), goes to the log. A
+        log write that fails (a full disk) raises OSError after the episode is stored: it
+        is served, but a restart before the next snapshot would not recover it."""
         with self.lock:
             index = self.buffer.stored_total
             slot = self.buffer.store(episode)
@@ -221,9 +223,16 @@ class ReplayMemory:
         directory = os.path.dirname(os.path.abspath(path))
         os.makedirs(directory, exist_ok=True)
         tmp = os.path.join(directory, f".{os.path.basename(path)}.tmp")
-        with open(tmp, "wb") as f:
-            np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
-        os.replace(tmp, path)
+        try:
+            with open(tmp, "wb") as f:
+                np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
+            os.replace(tmp, path)
+        except OSError:  # a full disk: no partial file; the log segments keep the episodes
+            try:
+                os.remove(tmp)
+            except OSError:
+                pass
+            raise
         if covered is not None:
             self.log.drop_through(covered)
         return n

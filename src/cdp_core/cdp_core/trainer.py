@@ -205,15 +205,26 @@ class Trainer:
         self.log.info(f"training finished; results in {self.run_dir}")
 
     def report(self, record: EpochRecord) -> None:
+        """The epoch's figures to the log, the CSV, TensorBoard and the outlet. A write that
+        fails (a full disk) is logged and training goes on; the CSV keeps the row and writes
+        it with the next one that succeeds."""
         self.log.info(record.progress_line())
-        self.csv.append(record)
+        try:
+            self.csv.append(record)
+        except OSError as err:
+            self.log.error(f"epoch {record.epoch}: could not write {self.csv.path}: {err}; "
+                           f"{len(self.csv.pending)} rows kept for the next epoch's write")
         if self.tensorboard is not None:
-            # Indexed by environment steps: curves of runs with different worker counts align.
-            for column in EpochRecord.columns():
-                if column not in ("epoch", "env_steps"):
-                    self.tensorboard.add_scalar(f"cdp/{column}", float(getattr(record, column)),
-                                                record.env_steps)
-            self.tensorboard.flush()
+            try:
+                # Indexed by environment steps: curves of runs with other worker counts align.
+                for column in EpochRecord.columns():
+                    if column not in ("epoch", "env_steps"):
+                        self.tensorboard.add_scalar(f"cdp/{column}",
+                                                    float(getattr(record, column)),
+                                                    record.env_steps)
+                self.tensorboard.flush()
+            except Exception as err:  # torch's event writer reports a full disk its own way
+                self.log.error(f"epoch {record.epoch}: TensorBoard events not written: {err!r}")
         self.outlet.report(record)
 
     def close(self) -> None:

@@ -3,6 +3,7 @@ update-to-data rate limiter, epoch records, CSV, checkpoints."""
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
 from dataclasses import asdict, dataclass, fields
@@ -113,6 +114,7 @@ class CsvLog:
 
     def __init__(self, path: str, start_epoch: int | None = None):
         self.path = path
+        self.pending: list[str] = []  # rows not yet written (a failed write keeps them)
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
         rows = read_csv(path) if os.path.exists(path) and os.path.getsize(path) else []
         if rows and start_epoch is None:
@@ -136,9 +138,26 @@ class CsvLog:
                 f.writelines(lines[: 1 + len(kept)])
 
     def append(self, record: EpochRecord) -> None:
-        with open(self.path, "a", newline="") as f:
-            row = asdict(record)
-            csv.writer(f).writerow([row[c] for c in EpochRecord.columns()])
+        """Append a row. If the write fails (a full disk) the file is cut back to whole rows,
+        the row is kept in `pending` and written before the next one; OSError is raised."""
+        row = asdict(record)
+        buffer = io.StringIO()
+        csv.writer(buffer).writerow([row[c] for c in EpochRecord.columns()])
+        self.pending.append(buffer.getvalue())
+        data = "".join(self.pending).encode()
+        with open(self.path, "ab", buffering=0) as f:
+            start = os.fstat(f.fileno()).st_size
+            try:
+                view = memoryview(data)
+                while view:
+                    view = view[f.write(view):]
+            except OSError:
+                try:
+                    os.ftruncate(f.fileno(), start)
+                except OSError:
+                    pass
+                raise
+        self.pending.clear()
 
 
 class DensityTdCorrelation:
@@ -188,12 +207,22 @@ def checkpoint_state(agent_state: dict, *, env_id: str, epoch: int, version: int
 
 
 def save_checkpoint_file(state: dict, path: str) -> None:
-    """Write atomically: a crash mid-save never leaves a torn checkpoint."""
+    """Write atomically: a crash mid-save never leaves a torn checkpoint, and a failed write
+    (full disk, read-only folder) leaves no partial file; it raises OSError either way
+    (torch reports a failed write as RuntimeError)."""
     import torch
 
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    torch.save(state, path + ".tmp")
-    os.replace(path + ".tmp", path)
+    tmp = path + ".tmp"
+    try:
+        torch.save(state, tmp)
+        os.replace(tmp, path)
+    except (OSError, RuntimeError) as err:
+        try:
+            os.remove(tmp)
+        except OSError:
+            pass
+        raise err if isinstance(err, OSError) else OSError(f"writing {path} failed: {err}")
 
 
 def read_csv(path: str) -> list[dict[str, float]]:

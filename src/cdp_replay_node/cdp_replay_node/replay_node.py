@@ -125,7 +125,12 @@ class ReplayNode(Node):
             return
         if note:
             self.get_logger().warn(note)
-        self.memory.add_episode(episode, (msg.source, msg.incarnation, msg.sequence))
+        try:
+            self.memory.add_episode(episode, (msg.source, msg.incarnation, msg.sequence))
+        except OSError as err:  # stored and served; only its log record is missing
+            self.get_logger().error(f"episode {msg.sequence} from {msg.source!r} stored, but "
+                                    f"its episode-log record could not be written: {err}",
+                                    throttle_duration_sec=30.0)
         self.accepted += 1
 
     def on_sample(self, request, response):

@@ -42,13 +42,41 @@ def executable_of(node: str) -> tuple[str, str]:
     return PACKAGES["env_node" if node.startswith("env_node_") else node]
 
 
-def _default_signals() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+def _node_preexec(parent: int):
+    """What a node process does before it runs: the default SIGINT/SIGTERM handling back
+    (not the ignore this process may have inherited, so that Ctrl-C of the run's group
+    reaches it), and SIGTERM when the supervisor dies, however it dies (Linux's
+    PR_SET_PDEATHSIG): no node outlives its run."""
+    def preexec() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # 1: PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+        if os.getppid() != parent:  # the supervisor died before the request took hold
+            os._exit(1)
+    return preexec
 
 
-def say(text: str, err: bool = False) -> None:
-    print(f"[run] {text}", file=sys.stderr if err else sys.stdout, flush=True)
+def append_line(path: str, text: str) -> None:
+    """Append to one of the run's files; a failed write (a full disk) is said on stderr and
+    the run goes on: the supervisor's own bookkeeping never ends a run."""
+    try:
+        with open(path, "a") as f:
+            f.write(text)
+    except OSError as err:
+        say(f"could not write {path}: {err}", err=True)
+
+
+def say(text: str, err: bool = False, prefix: str = "[run] ") -> None:
+    try:
+        print(f"{prefix}{text}", file=sys.stderr if err else sys.stdout, flush=True)
+    except OSError:  # a console redirected to a full disk must not end the run
+        pass
 
 
 class HangDetector:
@@ -181,17 +209,21 @@ class Supervisor:
         cmd = ["ros2", "run", package, executable, "--ros-args", "-r", f"__node:={node}",
                "--params-file", os.path.join(self.run_dir, "params", f"{node}.yaml"),
                *self.extra_params(node)]
-        log = open(os.path.join(self.run_dir, "logs", f"{node}.log"), "a")
+        log_path = os.path.join(self.run_dir, "logs", f"{node}.log")
         if self.count[node]:
-            log.write(f"[run] restart {self.count[node]} of {node}: {' '.join(cmd[4:])}\n")
-            log.flush()
-        # Nodes get the default SIGINT handling back (not the ignore this process may have
-        # inherited), so that Ctrl-C of the run's group reaches them.
-        self.procs[node] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                                            preexec_fn=_default_signals)
-        log.close()
-        with open(os.path.join(self.run_dir, "pids"), "a") as f:
-            f.write(f"{node} {self.procs[node].pid}\n")
+            append_line(log_path, f"[run] restart {self.count[node]} of {node}: "
+                                  f"{' '.join(cmd[4:])}\n")
+        try:
+            log = open(log_path, "a")
+        except OSError as err:  # the node runs; its output is lost, not the run
+            say(f"cannot open {log_path} ({err}); {node}'s output is discarded", err=True)
+            log = open(os.devnull, "w")
+        try:
+            self.procs[node] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                                                preexec_fn=_node_preexec(os.getpid()))
+        finally:
+            log.close()
+        append_line(os.path.join(self.run_dir, "pids"), f"{node} {self.procs[node].pid}\n")
         if self.hangs is not None:
             with self.lock:
                 self.hangs.started(node, time.monotonic())
@@ -240,14 +272,14 @@ class Supervisor:
         if len(recent) >= self.max_restarts:
             say(f"{node} {how} and has failed {len(recent) + 1} times in "
                 f"{self.window_s:.0f} s; giving up. See {self.run_dir}/logs/{node}.log", err=True)
-            print(tail, file=sys.stderr, flush=True)
+            say(tail, err=True, prefix="")
             return 1
         recent.append(now)
         self.count[node] += 1
         delay = min(30.0, 2.0 ** (len(recent) - 1))
         say(f"{node} {how}; restarting it in {delay:.0f} s "
             f"(restart {self.count[node]}); the other nodes go on", err=True)
-        print(tail, file=sys.stderr, flush=True)
+        say(tail, err=True, prefix="")
         self.due[node] = now + delay
         return None
 
@@ -259,8 +291,11 @@ class Supervisor:
             return ""
 
     def run(self) -> int:
-        with open(os.path.join(self.run_dir, "pids"), "w"):
-            pass
+        try:
+            with open(os.path.join(self.run_dir, "pids"), "w"):
+                pass
+        except OSError as err:
+            say(f"could not write {self.run_dir}/pids: {err}", err=True)
         for node in self.nodes:
             self.start(node)
         say(f"started {' '.join(self.nodes)}")
