@@ -69,6 +69,11 @@ name="$(for c in "${CONFIGS[@]}"; do basename "$c" .yaml; done | paste -sd_)"
 RUN_DIR="${RUN_DIR:-$ROOT/runs/$name-$(date +%Y%m%d-%H%M%S)}"
 mkdir -p "$RUN_DIR/logs"
 RUN_DIR="$(cd "$RUN_DIR" && pwd)"
+export ROS_LOG_DIR="$RUN_DIR/logs/ros"
+# Other runs on this domain are isolated (their own namespace and key) and named; this run's
+# own nodes live already (its folder started twice) would feed it twice: refused, before
+# anything in the folder is written.
+python -m cdp_tools.domain_check "$RUN_DIR" ${ONLY:+--part "$ONLY"} || exit 2
 [[ $RESUME == 1 ]] && EXTRA+=(--set learner_node.resume=true --set replay_node.resume=true)
 NODES_TEXT="$(python -m cdp_tools.run_params "${CONFIGS[@]}" "$RUN_DIR" "${EXTRA[@]}")" || exit 2
 mapfile -t NODES <<< "$NODES_TEXT"
@@ -87,7 +92,6 @@ if [[ $RESUME == 1 && " ${NODES[*]} " == *" learner_node "* && ! -f "$RUN_DIR/ch
        "drop --resume to start a fresh run there" >&2
   exit 2
 fi
-export ROS_LOG_DIR="$RUN_DIR/logs/ros"
 # Which code each start of this run used (a resumed run adds a line): results name their commit.
 if commit="$(git -C "$ROOT" rev-parse --short=12 HEAD 2>/dev/null)"; then
   git -C "$ROOT" diff --quiet HEAD -- 2>/dev/null || commit="$commit+uncommitted-changes"

@@ -32,6 +32,21 @@ def two_hosts():
         pytest.skip(str(err))
 
 
+def host_dirs(tmp_path):
+    """Host A's and host B's run folders, B given A's run key as docs/networking.md says (the
+    key made on A, copied owner-only to B): both parts are one run, in one namespace."""
+    import shutil
+
+    from cdp_core.auth import KEY_FILE, ensure_run_key
+
+    learner_dir, env_dir = tmp_path / "host_a", tmp_path / "host_b"
+    learner_dir.mkdir()
+    env_dir.mkdir()
+    ensure_run_key(str(learner_dir))
+    shutil.copy2(learner_dir / KEY_FILE, env_dir / KEY_FILE)
+    return learner_dir, env_dir
+
+
 def start_part(processes, hosts, host, run_dir, nodes, out, *args, profile=None):
     env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET",
            **({"FASTRTPS_DEFAULT_PROFILES_FILE": str(profile)} if profile else {})}
@@ -98,7 +113,7 @@ def check_nothing_lost(learner_dir, published):
 def test_a_run_over_two_hosts_trains_and_survives_a_30_s_link_cut(processes, two_hosts,
                                                                  tmp_path, measured):
     hosts = two_hosts
-    learner_dir, env_dir = tmp_path / "host_a", tmp_path / "host_b"
+    learner_dir, env_dir = host_dirs(tmp_path)
     host_a = start_part(processes, hosts, "A", learner_dir, "replay_node,learner_node",
                         tmp_path / "a.out", "--set", "learner_node.n_epochs=4")
     host_b = start_part(processes, hosts, "B", env_dir, "env_node_0", tmp_path / "b.out")
@@ -133,7 +148,7 @@ def test_a_run_over_two_hosts_trains_through_5_percent_frame_loss(processes, two
     trains as on a clean link, with every episode delivered."""
     hosts = two_hosts
     hosts.set_loss(0.05)
-    learner_dir, env_dir = tmp_path / "host_a", tmp_path / "host_b"
+    learner_dir, env_dir = host_dirs(tmp_path)
     host_a = start_part(processes, hosts, "A", learner_dir, "replay_node,learner_node",
                         tmp_path / "a.out", "--set", "learner_node.n_epochs=4")
     host_b = start_part(processes, hosts, "B", env_dir, "env_node_0", tmp_path / "b.out")
@@ -164,7 +179,7 @@ def test_a_cut_longer_than_the_dds_lease_loses_no_episode(processes, two_hosts, 
     assert "<sec>60</sec>" in shipped
     profile = tmp_path / "short_lease.xml"
     profile.write_text(shipped.replace("<sec>60</sec>", "<sec>8</sec>"))
-    learner_dir, env_dir = tmp_path / "host_a", tmp_path / "host_b"
+    learner_dir, env_dir = host_dirs(tmp_path)
     host_a = start_part(processes, hosts, "A", learner_dir, "replay_node,learner_node",
                         tmp_path / "a.out", "--set", "learner_node.n_epochs=3",
                         profile=profile)

@@ -10,12 +10,14 @@ import math
 import os
 import re
 import signal
+import subprocess
 import time
 
 import numpy as np
 import pytest
 from cdp_msgs.msg import DensityStats, EpochStats
 
+from cdp_core.auth import ensure_run_key, namespace_of
 from cdp_core.replay import read_held
 from cdp_core.training import read_csv
 from conftest import RESENDS, ROOT, assert_reach_learned, wait_until
@@ -30,6 +32,13 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]
 
 def run_script(processes, run_dir, *args, configs=(REACH,), timeout=600):
     return processes.run([RUN, *configs, "--run-dir", str(run_dir), *args], timeout=timeout)
+
+
+def run_namespace(run_dir) -> str:
+    """The ROS namespace of the run that will be started in run_dir: its key is made now
+    (as a resumed run's already is), so a test can subscribe before the run starts."""
+    os.makedirs(run_dir, exist_ok=True)
+    return namespace_of(ensure_run_key(str(run_dir)))
 
 
 def pids_of(run_dir) -> dict[str, int]:
@@ -103,8 +112,9 @@ def test_fetch_reach_trains_to_90_percent_and_resumes(processes, tmp_path):
 
 def test_cdp_with_two_env_nodes_refits_reports_and_resumes(processes, ros_client, tmp_path):
     run_dir = tmp_path / "cdp"
-    density = ros_client.subscribe(DensityStats, "density_stats")
-    epoch_stats = ros_client.subscribe(EpochStats, "epoch_stats")
+    ns = run_namespace(run_dir)
+    density = ros_client.subscribe(DensityStats, f"{ns}/density_stats")
+    epoch_stats = ros_client.subscribe(EpochStats, f"{ns}/epoch_stats")
     first = run_script(processes, run_dir, "--workers", "2", "--set", "learner_node.n_epochs=2",
                        configs=(REACH, CDP))
     assert first.returncode == 0, first.stdout + first.stderr
@@ -226,8 +236,8 @@ def test_a_killed_node_of_each_kind_is_restarted_and_the_run_finishes(processes,
                                                                       tmp_path, measured):
     from cdp_msgs.msg import ReplayStats
 
-    stats = ros_client.subscribe(ReplayStats, "replay_stats")
     run_dir = tmp_path / "faults"
+    stats = ros_client.subscribe(ReplayStats, f"{run_namespace(run_dir)}/replay_stats")
     out = tmp_path / "run.out"
     proc = processes.popen([RUN, REACH, "--run-dir", str(run_dir),
                             "--set", "learner_node.n_epochs=4"],
@@ -322,38 +332,100 @@ def test_run_script_refuses_a_used_run_folder_without_resume(processes, tmp_path
     assert (run_dir / "progress.csv").read_text() == "epoch,test_success_rate\n0,0.5\n"
 
 
-def test_a_poisoned_and_a_duplicated_episode_are_refused_and_training_goes_on(
-        processes, ros_client, tmp_path):
-    from cdp_msgs.msg import Episode, ReplayStats
+def test_strangers_on_the_domain_change_nothing_that_is_learned(processes, ros_client,
+                                                                tmp_path):
+    """The issue's probes, from another process on the domain, into a live run: in-bound
+    extreme episodes from an "intruder", episodes spoofing env_node_0 (its real incarnation,
+    sequences 1000-1099) with a tag made without the run's key, episodes of another run, a
+    forged policy and forged service requests, besides a poisoned and a duplicated episode
+    made with the run's own key (a faulty node of the run). Every one is refused with its
+    reason, logged once per sender (then at 10, 100), counted in ReplayStats; the run learns
+    as a clean one, each epoch taking exactly its own episodes."""
+    from cdp_msgs.msg import Episode, PolicyParams, ReplayStats
+    from cdp_msgs.srv import RefitDensity, SampleBatch
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-    run_dir = tmp_path / "poison"
-    seen = ros_client.subscribe(Episode, "episodes")
-    stats = ros_client.subscribe(ReplayStats, "replay_stats")
-    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+    from cdp_bridge.auth import MessageAuth
+    from cdp_bridge.convert import POLICY_QOS
+    from cdp_core.auth import new_run_key
+
+    run_dir = tmp_path / "strangers"
+    ns = run_namespace(run_dir)
+    run_auth = MessageAuth(ensure_run_key(str(run_dir)))  # what the run's own nodes hold
+    seen = ros_client.subscribe(Episode, f"{ns}/episodes")
+    stats = ros_client.subscribe(ReplayStats, f"{ns}/replay_stats")
+    qos = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.VOLATILE)
-    pub = ros_client.node.create_publisher(Episode, "episodes", qos)
+    pub = ros_client.node.create_publisher(Episode, f"{ns}/episodes", qos)
+    policy_pub = ros_client.node.create_publisher(PolicyParams, f"{ns}/policy", POLICY_QOS)
     proc = processes.popen([RUN, REACH, "--run-dir", str(run_dir),
-                            "--set", "learner_node.n_epochs=4",
-                            "--set", "learner_node.stop_success=0.9"],
+                            "--set", "learner_node.n_epochs=4"],
                            stdout=open(tmp_path / "run.out", "w"), stderr=-2)
     wait_until(lambda: len(seen) >= 4 and pub.get_subscription_count() >= 3, 240,
                what="episodes flowing and the replay node and learner subscribed")
     real = seen[1]
-    poisoned = Episode(**{f: getattr(real, f) for f in real.get_fields_and_field_types()})
-    poisoned.sequence = 10_000
-    poisoned.achieved_goals = [1e30] * len(real.achieved_goals)
-    pub.publish(poisoned)
+
+    def copy(**change):
+        msg = Episode(**{f: getattr(real, f) for f in real.get_fields_and_field_types()})
+        for name, value in change.items():
+            setattr(msg, name, value)
+        return msg
+
+    n_obs, n_goal, n_act = len(real.observations), len(real.achieved_goals), len(real.actions)
+    extreme = dict(observations=[99.0] * n_obs, achieved_goals=[9.9] * n_goal,
+                   desired_goals=[9.9] * n_goal, actions=[0.99] * n_act)
+    for k in range(20):  # in-bound extremes, unsigned
+        pub.publish(copy(source="intruder", sequence=k, run_id="", auth=[], **extreme))
+    forger = MessageAuth(new_run_key())
+
+    def spoof(msg):  # this run's id, a tag made without its key
+        forger.sign(msg).run_id = run_auth.run_id
+        return msg
+
+    for k in range(1000, 1100):  # env_node_0 spoofed
+        pub.publish(spoof(copy(sequence=k, **extreme)))
+    for k in range(5):  # another run's episodes (its own key and id)
+        pub.publish(forger.sign(copy(sequence=2000 + k)))
+    pub.publish(run_auth.sign(copy(sequence=3000, source="intruder")))  # not an env node
+    pub.publish(run_auth.sign(copy(sequence=10_000, achieved_goals=[1e30] * n_goal)))
     pub.publish(real)  # the same (source, incarnation, sequence) once more
+    policy_pub.publish(forger.sign(PolicyParams(version=999, env_id="FetchReach-v4")))
+    refit = ros_client.node.create_client(RefitDensity, f"{ns}/refit_density")
+    sample = ros_client.node.create_client(SampleBatch, f"{ns}/sample_batch")
+    assert refit.wait_for_service(timeout_sec=30) and sample.wait_for_service(timeout_sec=30)
+    answers = [ros_client.call(refit, RefitDensity.Request(epoch=-2 ** 63)),
+               ros_client.call(sample, spoof(SampleBatch.Request(batch_size=64)))]
+    assert [a.success for a in answers] == [False, False]
+    assert "no run id" in answers[0].message and "forged" in answers[1].message
+    # An answer from the replay node, made for a request of the run, verifies for it only.
+    request = run_auth.sign(SampleBatch.Request(batch_size=64))
+    answer = ros_client.call(sample, request)
+    assert answer.success and run_auth.problem(answer, bytes(request.auth)) == ""
+    again = ros_client.call(sample, request)  # recorded and sent again
+    assert not again.success and "a repeat of an earlier request" in again.message
+
     assert proc.wait(timeout=600) == 0, (tmp_path / "run.out").read_text()[-3000:]
     replay_log = (run_dir / "logs" / "replay_node.log").read_text()
+    assert "refused episode 0 from 'intruder': not authenticated (no run id" in replay_log
+    assert "refused episode 1000 from 'env_node_0': forged or altered" in replay_log
+    assert replay_log.count("from 'env_node_0': forged or altered") == 3  # at 1, 10, 100
+    assert "(100 refused from it so far)" in replay_log
+    assert "from another run (run id" in replay_log
+    assert "source 'intruder' is not one of this run's env nodes (env_node_0)" in replay_log
     assert "achieved_goals holds 1e+30, outside this task's bound" in replay_log
     assert f"duplicate: episode {real.sequence} of 'env_node_0'" in replay_log
+    final = stats[-1]
+    assert final.refused_not_this_run == 20 + 100 + 5 + 2 + 1, final  # + RefitDensity, sample
+    assert final.rejected_episodes == 3, final  # intruder-named, poisoned, duplicate
     learner_log = (run_dir / "logs" / "learner_node.log").read_text()
-    assert learner_log.count("ignored episode") == 2  # the same rules: normalizers never saw them
-    assert any(s.rejected_episodes == 2 for s in stats), [s.rejected_episodes for s in stats]
+    assert learner_log.count("refused episode") == 2 + 3 + 1  # 1 and 10 of intruder, 1, 10, 100
+    # of the spoofer, 1 of the other run
+    assert learner_log.count("ignored episode") == 3  # the replay node's rules: same verdicts
+    env_log = (run_dir / "logs" / "env_node_0.log").read_text()
+    assert "refused PolicyParams version 999" in env_log and "from another run" in env_log
     rows = read_csv(run_dir / "progress.csv")
-    assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]
+    assert_reach_learned(rows)
+    assert all(abs(n - CYCLES * 2) <= 2 for n in episodes_per_epoch(rows)), rows
 
 
 def test_every_node_reports_on_diagnostics_and_a_stopped_env_node_is_restarted(
@@ -372,8 +444,11 @@ def test_every_node_reports_on_diagnostics_and_a_stopped_env_node_is_restarted(
                            stdout=open(out, "w"), stderr=-2)
     names = ["replay_node", "learner_node", "env_node_0", "env_node_1"]
 
-    def latest():
-        return {s.name.lstrip("/"): s for m in list(diagnostics) for s in m.status}
+    ns = run_namespace(run_dir)
+
+    def latest():  # this run's nodes (another test's run may share the domain)
+        return {s.name[len(ns) + 1:]: s for m in list(diagnostics) for s in m.status
+                if s.name.startswith(ns + "/")}
 
     wait_until(lambda: set(names) <= set(latest()), 120, what="a report of every node")
     pids = pids_of(run_dir)
@@ -424,3 +499,34 @@ def test_a_hand_cdp_smoke_run_refits_on_707_dim_trajectories_and_finishes(proces
     assert fits and int(fits[0]) >= 12, learner_log[-2000:]
     replay_log = (run_dir / "logs" / "replay_node.log").read_text()
     assert "HandManipulateEgg-v1" in replay_log and "method cdp" in replay_log
+
+
+def test_two_runs_on_one_domain_both_learn_as_alone_and_one_run_started_twice_is_refused(
+        processes, tmp_path):
+    """Two runs at once on one ROS domain: each in its own namespace with its own key, each
+    epoch takes only its own episodes and both learn. Starting part of a run that is live
+    already (its folder again) is refused, naming the live node, and starts no node."""
+    dirs = [tmp_path / "first", tmp_path / "second"]
+    runs = [processes.popen([RUN, REACH, "--run-dir", str(d), "--set",
+                             "learner_node.n_epochs=3"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True) for d in dirs]
+    log = dirs[0] / "logs" / "learner_node.log"
+    wait_until(lambda: log.exists() and "cycle" in log.read_text(), 240, interval=0.5,
+               what="the first run training")
+    before = (dirs[0] / "pids").read_text()
+    twice = run_script(processes, dirs[0], "--nodes", "env_node_0", "--resume", timeout=120)
+    assert twice.returncode == 2, twice.stdout[-2000:] + twice.stderr[-2000:]
+    assert "is already live on ROS_DOMAIN_ID" in twice.stderr
+    assert "env_node_0 (host" in twice.stderr
+    assert (dirs[0] / "pids").read_text() == before  # none of its nodes started
+    outputs = [run.communicate(timeout=600) for run in runs]
+    for run, (out, err), run_dir in zip(runs, outputs, dirs):
+        assert run.returncode == 0, out[-2000:] + err[-2000:]
+        rows = read_csv(run_dir / "progress.csv")
+        assert [r["epoch"] for r in rows] == [0, 1, 2]
+        assert_reach_learned(rows)
+        assert all(abs(n - CYCLES * 2) <= 2 for n in episodes_per_epoch(rows)), rows
+        for name in ("replay_node", "learner_node", "env_node_0"):
+            text = (run_dir / "logs" / f"{name}.log").read_text()
+            assert "another run" not in text and "restarted learner" not in text, text[-2000:]
+    assert any("other runs are live on ROS_DOMAIN_ID" in err for _, err in outputs)

@@ -8,7 +8,7 @@ import yaml
 from cdp_core.config import DDPGConfig, EnvNodeConfig, ReplayConfig, TrainerConfig
 from cdp_core.local import LocalStack
 from cdp_core.stack import ConfigError, StackConfig, env_seed, section_params, seed_of_tester
-from cdp_tools.run_params import main
+from cdp_tools.run_params import main, read_node_params
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 PUSH = os.path.join(ROOT, "config", "FetchPush-v4.yaml")
@@ -18,8 +18,7 @@ PER = os.path.join(ROOT, "config", "methods", "per.yaml")
 
 
 def params_of(run_dir, node):
-    text = (run_dir / "params" / f"{node}.yaml").read_text()
-    return yaml.safe_load(text)[node]["ros__parameters"]
+    return read_node_params(str(run_dir), node)
 
 
 def test_overrides_reach_their_sections():

@@ -352,3 +352,24 @@ class DDPGConfig:
         if not (self.action_l2 >= 0 and self.clip_obs > 0 and self.norm_eps > 0
                 and self.max_action > 0):
             raise ValueError("action_l2 must be >= 0 and clip_obs, norm_eps, max_action > 0")
+
+
+@dataclass
+class RunIdentityConfig:
+    """Which run a node belongs to and whom it trusts (cdp_core.auth). Every node declares
+    these; cdp_core.stack derives them from the run folder and the worker layout."""
+
+    run_key_file: str = ""
+    """The run's secret key (RUN_DIR/run.key, written at the run's start, owner-only): every
+    message between the run's nodes carries a tag made with it and is refused when the tag
+    does not verify, and the node must run in the run's namespace (cdp_core.auth.namespace_of).
+    Empty: nothing is signed or checked and any process on the domain can feed the node (a
+    node started by hand for debugging; it warns at start)."""
+    episode_senders: str = ""
+    """Comma-separated names of the env nodes whose episodes the replay node and the learner
+    take (the run's env_node_0..K-1); an episode naming another source is refused. Empty:
+    any source."""
+
+    def senders(self) -> frozenset[str] | None:
+        names = frozenset(s.strip() for s in self.episode_senders.split(",") if s.strip())
+        return names or None

@@ -129,15 +129,19 @@ class EpisodeAdmission:
     apart from a resend. The replay node and the learner admit by the same rules, so the
     learner's normalizers never see an episode the replay node would refuse."""
 
-    def __init__(self, spec: EpisodeSpec):
+    def __init__(self, spec: EpisodeSpec, senders: frozenset[str] | None = None):
         self.spec = spec
+        self.senders = senders  # the run's env nodes; None: any source
         self.seen: dict[tuple[str, int], SeenSequences] = {}
 
     def admit(self, source: str, incarnation: int, sequence: int, **fields
               ) -> tuple[EpisodeArrays, str]:
         """The validated episode and a note for the log ('' when unremarkable: a new
         incarnation, a gap before this sequence); EpisodeRejected for an invalid episode
-        or a duplicate, which changes nothing."""
+        or a duplicate, or one from a source not of the run, which changes nothing."""
+        if self.senders is not None and source not in self.senders:
+            raise EpisodeRejected(f"source {source!r} is not one of this run's env nodes "
+                                  f"({', '.join(sorted(self.senders))})")
         episode = episode_from_flat(self.spec, **fields)
         key = (source, int(incarnation))
         seen = self.seen.get(key)

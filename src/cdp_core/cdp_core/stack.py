@@ -20,6 +20,7 @@ derived here and nowhere else (node_params writes them into each node's paramete
     its test worker's  = its seed + 1_000_003  checkpoint_path = RUN_DIR/checkpoints/replay.npz
     per_beta_steps (unless set) = n_epochs x n_cycles x n_batches (PER's beta reaches 1 at the end)
     the replay node's max_epoch = n_epochs - 1 (a RefitDensity for a later epoch is refused)
+    every node's run_key_file = RUN_DIR/run.key, episode_senders = env_node_0..K-1
 """
 from __future__ import annotations
 
@@ -32,13 +33,15 @@ from dataclasses import dataclass, field, fields
 
 import yaml
 
-from .config import (BUILTIN_REPLAY_METHODS, TEST_SEED_OFFSET, DDPGConfig, EnvNodeConfig, LearnerNodeConfig,
-                     ReplayConfig, ReplayNodeConfig, SharedConfig, TrainerConfig)
+from .auth import KEY_FILE
+from .config import (BUILTIN_REPLAY_METHODS, TEST_SEED_OFFSET, DDPGConfig, EnvNodeConfig,
+                     LearnerNodeConfig, ReplayConfig, ReplayNodeConfig, RunIdentityConfig,
+                     SharedConfig, TrainerConfig)
 
 SECTIONS: dict[str, tuple[type, ...]] = {
-    "env_node": (EnvNodeConfig,),
-    "replay_node": (ReplayNodeConfig, ReplayConfig),
-    "learner_node": (TrainerConfig, DDPGConfig, LearnerNodeConfig),
+    "env_node": (EnvNodeConfig, RunIdentityConfig),
+    "replay_node": (ReplayNodeConfig, ReplayConfig, RunIdentityConfig),
+    "learner_node": (TrainerConfig, DDPGConfig, LearnerNodeConfig, RunIdentityConfig),
 }
 NODE_SECTIONS = tuple(SECTIONS)
 SHARED = tuple(f.name for f in fields(SharedConfig))
@@ -48,6 +51,10 @@ DERIVED = {
     ("learner_node", "run_dir"): "the run folder (scripts/run.sh --run-dir)",
     ("env_node", "test_rollouts"): "learner_node.test_episodes shared out over run.workers",
     ("replay_node", "max_epoch"): "learner_node.n_epochs",
+    **{(section, "run_key_file"): "the run folder (RUN_DIR/run.key, made at the run's start)"
+       for section in ("env_node", "replay_node", "learner_node")},
+    **{(section, "episode_senders"): "run.workers (the run's env nodes)"
+       for section in ("env_node", "replay_node", "learner_node")},
 }
 FIXED = {("learner_node", "max_action"): "the task's (every supported action space is [-1, 1])"}
 
@@ -181,6 +188,7 @@ class StackConfig:
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
     ddpg: DDPGConfig = field(default_factory=DDPGConfig)
     learner_node: LearnerNodeConfig = field(default_factory=LearnerNodeConfig)
+    identity: RunIdentityConfig = field(default_factory=RunIdentityConfig)
     given: dict = field(default_factory=dict)
     """The sections as the config files and overrides gave them (the run's config.yaml)."""
 
@@ -318,7 +326,10 @@ class StackConfig:
         replay_values["max_epoch"] = trainer.n_epochs - 1
         replay_values.setdefault("per_beta_steps",
                                  trainer.n_epochs * trainer.n_cycles * trainer.n_batches)
-        return cls(shared=shared, workers=workers_value, env=env,
+        identity = RunIdentityConfig(
+            run_key_file=os.path.join(run_dir, KEY_FILE),
+            episode_senders=",".join(f"env_node_{i}" for i in range(workers_value)))
+        return cls(shared=shared, workers=workers_value, env=env, identity=identity,
                    replay_node=_build(ReplayNodeConfig, replay_values, "replay_node"),
                    replay=_build(ReplayConfig, replay_values, "replay_node"),
                    trainer=trainer, ddpg=_build(DDPGConfig, learner_values, "learner_node"),
@@ -350,9 +361,10 @@ class StackConfig:
         ddpg = _flatten(self.ddpg)
         ddpg.pop("max_action")
         learner = {**_flatten(self.trainer), **ddpg, **_flatten(self.learner_node)}
-        out = {"replay_node": replay, "learner_node": learner}
+        identity = _flatten(self.identity)
+        out = {"replay_node": {**replay, **identity}, "learner_node": {**learner, **identity}}
         for i, name in enumerate(self.env_node_names()):
-            out[name] = {**_flatten(self.env), "seed": self.env_seed(i)}
+            out[name] = {**_flatten(self.env), "seed": self.env_seed(i), **identity}
         return out
 
     def as_yaml(self) -> dict:

@@ -18,7 +18,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from cdp_core.policy import NumpyActor, actor_for_task
-from cdp_core.config import TEST_SEED_OFFSET, EnvNodeConfig
+from cdp_core.config import TEST_SEED_OFFSET, EnvNodeConfig, RunIdentityConfig
 from cdp_core.rollout import PolicyLag, RolloutWorker
 from cdp_msgs.msg import Episode, PolicyParams, TestResult
 from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, fill_episode_msg,
@@ -26,6 +26,7 @@ from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, fill_episod
 from cdp_bridge.nodeutil import (BackgroundSpin, check_params_files, declare_config,
                                  discovery_hint, ignore_further_interrupts, limit_blas_threads,
                                  shutdown_quietly)
+from cdp_bridge.auth import Refusals, node_auth
 from cdp_bridge.health import WAITING_FOR_POLICY_KEY, Health
 
 
@@ -34,6 +35,8 @@ class EnvNode(Node):
         super().__init__("env_node")
         check_params_files(self)
         c = self.config = declare_config(self, EnvNodeConfig)
+        self.auth = node_auth(self, declare_config(self, RunIdentityConfig).run_key_file)
+        self.refusals = Refusals(self.get_logger())
         self.env_id = c.env_id
         self.lag = PolicyLag(c.max_policy_lag)
         self.worker = RolloutWorker(c.env_id, c.n_envs, c.seed, c.noise_eps, c.random_eps,
@@ -69,6 +72,11 @@ class EnvNode(Node):
             f"'{c.episodes_topic}', policy from '{c.policy_topic}'")
 
     def on_policy(self, msg: PolicyParams) -> None:
+        problem = self.auth.problem(msg)
+        if problem:  # a forged policy would steer what is collected and tested
+            self.refusals.refuse(f"PolicyParams version {msg.version}", msg.run_id or "unsigned",
+                                 problem)
+            return
         try:
             actor = actor_for_task(snapshot_from_msg(msg), self.spec)
         except ValueError as err:
@@ -93,6 +101,7 @@ class EnvNode(Node):
                                    WAITING_FOR_POLICY_KEY: str(self.waiting_for_policy).lower(),
                                    "episodes_resent": self.episodes_resent,
                                    "policies_refused": self.policies_refused,
+                                   "refused_not_this_run": self.refusals.count,
                                    "test_rollouts_run": self.tests_run})
 
     def run(self) -> None:
@@ -115,9 +124,9 @@ class EnvNode(Node):
             batch = self.worker.collect(actor, explore=True)
             self.wait_for_subscribers()  # and resends to a new subscription of resend_to
             for i in range(self.worker.n_envs):
-                msg = fill_episode_msg(Episode(), self.spec, batch.episode(i), self.get_name(),
-                                       self.sequence, version if actor is not None else -1,
-                                       self.incarnation)
+                msg = self.auth.sign(fill_episode_msg(
+                    Episode(), self.spec, batch.episode(i), self.get_name(), self.sequence,
+                    version if actor is not None else -1, self.incarnation))
                 self.episode_pub.publish(msg)
                 self.recent.append(msg)
                 self.sequence += 1
@@ -208,7 +217,7 @@ class EnvNode(Node):
                                 episodes=len(successes),
                                 success_rate=float(np.mean(successes)),
                                 mean_return=float(np.mean(returns)))
-            self.test_pub.publish(result)
+            self.test_pub.publish(self.auth.sign(result))
             self.get_logger().info(
                 f"epoch {epoch} test: success {result.success_rate:.3f} over {result.episodes}")
 

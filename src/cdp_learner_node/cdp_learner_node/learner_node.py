@@ -4,7 +4,9 @@ Episodes come from the `episodes` topic (admitted by the replay node's rules), b
 the replay node's `sample_batch` service (the next request is in flight while the current
 batch trains), PER priorities go to `update_priorities`, the epoch refit to
 `refit_density`; policies go out on `policy`, epoch figures on `epoch_stats`, and test
-results come back on `test_results`.
+results come back on `test_results`. With the run's key (run_key_file) every message and
+request out is signed and every one in checked (cdp_bridge.auth): what is not this run's is
+refused, counted and logged.
 """
 from __future__ import annotations
 
@@ -25,7 +27,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from cdp_core.config import DDPGConfig, LearnerNodeConfig, TrainerConfig
+from cdp_core.config import DDPGConfig, LearnerNodeConfig, RunIdentityConfig, TrainerConfig
 from cdp_core.envs import make_env, spec_of
 from cdp_core.episode import EpisodeAdmission, EpisodeArrays, EpisodeRejected
 from cdp_core.policy import PolicySnapshot
@@ -36,6 +38,7 @@ from cdp_core.training import EpochRecord, LostEpisodeStall
 from cdp_msgs.msg import Episode, EpochStats, PolicyParams, TestResult
 from diagnostic_msgs.msg import DiagnosticArray
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
+from cdp_bridge.auth import Refusals, node_auth, tag_of
 from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, admit_episode_msg,
                                batch_from_response, f32, fill_policy_msg, u32)
 from cdp_bridge.health import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, WAITING_FOR_POLICY_KEY,
@@ -57,6 +60,9 @@ class LearnerNode(Node):
         # max_action is the task's (every supported action space is [-1, 1]), not a knob.
         ddpg = declare_config(self, DDPGConfig, skip=("max_action",))
         self.node_config = declare_config(self, LearnerNodeConfig)
+        identity = declare_config(self, RunIdentityConfig)
+        self.auth = node_auth(self, identity.run_key_file)
+        self.refusals = Refusals(self.get_logger())
         env = make_env(config.env_id)
         self.spec = spec_of(env, config.env_id)
         reward_fn = GoalReward.from_env(env)
@@ -66,7 +72,7 @@ class LearnerNode(Node):
         self.arrived = threading.Condition(self.lock)
         self.new_episodes: collections.deque = collections.deque()
         self.episodes_received = 0
-        self.admission = EpisodeAdmission(self.spec)
+        self.admission = EpisodeAdmission(self.spec, identity.senders())
         self.test_results: dict[int, list[TestResult]] = collections.defaultdict(list)
         self.pending_batch = None
         self.pending_refit = None
@@ -100,11 +106,16 @@ class LearnerNode(Node):
                                    "episodes_ignored": self.ignored,
                                    "episodes_written_off": self.written_off,
                                    "updates": t.totals["updates"],
+                                   "refused_not_this_run": self.refusals.count,
                                    "replay_episodes_stored": self.episodes_stored})
 
     # ---- callbacks (executor thread) -----------------------------------------------------
 
     def on_episode(self, msg: Episode) -> None:
+        problem = self.auth.problem(msg)
+        if problem:
+            self.refusals.refuse(f"episode {msg.sequence}", msg.source, problem, msg.run_id)
+            return
         try:  # the replay node's rules: what it refuses never reaches the normalizers
             episode, _ = admit_episode_msg(self.admission, msg)
         except EpisodeRejected as err:
@@ -119,8 +130,11 @@ class LearnerNode(Node):
 
     def on_diagnostics(self, msg: DiagnosticArray) -> None:
         now = time.monotonic()
+        own = self.get_namespace().rstrip("/") + "/"
         with self.lock:
             for status in msg.status:
+                if not status.name.startswith(own):
+                    continue  # another run's node: /diagnostics is shared by the domain
                 waiting = value_of(status, WAITING_FOR_POLICY_KEY)
                 if waiting is None:
                     continue  # not an env node
@@ -131,6 +145,11 @@ class LearnerNode(Node):
                 self.stall.env_report(status.name, now, waiting == "true", version)
 
     def on_test_result(self, msg: TestResult) -> None:
+        problem = self.auth.problem(msg)
+        if problem:
+            self.refusals.refuse(f"the TestResult of epoch {msg.epoch}", msg.source, problem,
+                                 msg.run_id)
+            return
         if msg.episodes == 0 or not 0.0 <= msg.success_rate <= 1.0 or msg.epoch < 0:
             self.get_logger().warn(
                 f"ignored TestResult from {msg.source!r}: epoch {msg.epoch}, "
@@ -196,7 +215,9 @@ class LearnerNode(Node):
                     self.health.beat()
                     self.check_running()
                 continue
-            response = future.result()
+            response = self.answer(future, "SampleBatch")
+            if response is None:
+                continue  # the next request is in flight
             try:
                 if not response.success:
                     raise ValueError(response.message)
@@ -213,15 +234,34 @@ class LearnerNode(Node):
             time.sleep(0.05)
 
     def request_batch(self, batch_size: int):
-        return self.sample_client.call_async(SampleBatch.Request(batch_size=batch_size))
+        return self.call(self.sample_client, SampleBatch.Request(batch_size=batch_size))
+
+    def call(self, client, request):
+        """client.call_async of the signed request; the future keeps the request's tag,
+        which the answer's tag must cover."""
+        future = client.call_async(self.auth.sign(request))
+        future.request_tag = tag_of(request)
+        return future
+
+    def answer(self, future, what: str):
+        """The future's answer, or None when there is none or it is not this run's (an
+        impostor's answer: refused, counted and logged)."""
+        response = future.result()
+        if response is None:
+            return None
+        problem = self.auth.problem(response, future.request_tag)
+        if problem:
+            self.refusals.refuse(f"a {what} answer", response.run_id or "unsigned", problem)
+            return None
+        return response
 
     def update_priorities(self, batch: Batch, td_errors: np.ndarray) -> None:
         request = UpdatePriorities.Request(trajectory_indices=u32(batch.slots),
                                            time_indices=u32(batch.t), td_errors=f32(td_errors))
-        self.priority_client.call_async(request).add_done_callback(self.on_priorities_done)
+        self.call(self.priority_client, request).add_done_callback(self.on_priorities_done)
 
     def on_priorities_done(self, future) -> None:
-        response = future.result()
+        response = self.answer(future, "UpdatePriorities")
         if response is not None and not response.success:
             self.get_logger().warn(f"UpdatePriorities refused: {response.message}",
                                    throttle_duration_sec=10.0)
@@ -238,7 +278,7 @@ class LearnerNode(Node):
             self.get_logger().warn(f"epoch {epoch}: no refit_density service (replay node "
                                    "restarting?); skipping this refit")
             return
-        self.pending_refit = self.refit_client.call_async(RefitDensity.Request(epoch=epoch))
+        self.pending_refit = self.call(self.refit_client, RefitDensity.Request(epoch=epoch))
 
     def service_ready(self, client, timeout_s: float) -> bool:
         """client.wait_for_service in 1 s slices, beating meanwhile (a wait is not a hang)."""
@@ -255,7 +295,7 @@ class LearnerNode(Node):
         if future is None or not future.done():
             return
         self.pending_refit = None
-        response = future.result()
+        response = self.answer(future, "RefitDensity")
         if response is None or not response.success:
             self.get_logger().warn(f"RefitDensity failed: {getattr(response, 'message', '')}")
             return
@@ -273,8 +313,8 @@ class LearnerNode(Node):
     # ---- Outlet -------------------------------------------------------------------------
 
     def publish_policy(self, snapshot: PolicySnapshot, test_epoch: int) -> None:
-        self.policy_pub.publish(fill_policy_msg(PolicyParams(), snapshot, test_epoch,
-                                                self.incarnation))
+        self.policy_pub.publish(self.auth.sign(fill_policy_msg(PolicyParams(), snapshot,
+                                                               test_epoch, self.incarnation)))
 
     def test_success(self, epoch: int, episodes: int) -> tuple[float, int]:
         deadline = time.monotonic() + self.node_config.test_timeout_s

@@ -26,3 +26,10 @@ float32[] goal_std
 float32 clip_obs
 # Actions are max_action * tanh(.) and lie in [-max_action, max_action].
 float32 max_action
+
+# The run this message belongs to (cdp_core.auth.run_id_of: a hash of the run's secret key,
+# also the ROS namespace /cdp_<run_id> of its nodes). Empty from a node started without a key.
+string run_id
+# HMAC-SHA256 (32 bytes) over every other field, made with the run's key (cdp_core.auth): a
+# node with the key refuses the message when it does not verify. Empty when run_id is.
+uint8[] auth

@@ -10,9 +10,14 @@ uint64 accepted_episodes
 uint64 rejected_episodes
 # Requests answered with success=false since the node started.
 uint64 rejected_requests
+# Episodes and requests refused as not this run's (another run's, forged, altered or
+# unsigned: cdp_core.auth), since the node started; not counted in the two above.
+uint64 refused_not_this_run
 # SampleBatch requests served.
 uint64 batches_served
 # Replay method in use: uniform, cdp, per or none.
 string replay_method
 # Reason of the most recent rejection ('' if none).
 string last_rejection
+# Reason of the most recent refusal as not this run's ('' if none).
+string last_refusal

@@ -1,7 +1,9 @@
 """Replay node: stores episodes from any number of env nodes and serves SampleBatch/RefitDensity.
 
 Every episode and request is validated: a bad one is logged with its reason, counted in the
-ReplayStats, answered with success=false, and never touches the buffer.
+ReplayStats, answered with success=false, and never touches the buffer. With the run's key
+(run_key_file), one that is not this run's (another run's, forged, altered, unsigned) is
+refused before anything else is looked at, and every answer is signed.
 """
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ from rclpy.node import Node
 from cdp_core.envs import make_env, spec_of
 from cdp_core.episode import EpisodeAdmission, EpisodeRejected
 from cdp_core.episode_log import EpisodeLog
-from cdp_core.config import ReplayConfig, ReplayNodeConfig
+from cdp_core.config import ReplayConfig, ReplayNodeConfig, RunIdentityConfig
 from cdp_core.replay import (CheckpointMismatch, ReplayMemory, RequestRefused,
                              recover_with_filter)
 from cdp_core.rewards import GoalReward
@@ -27,6 +29,7 @@ from cdp_bridge.convert import (EPISODE_QOS, REPORT_QOS, admit_episode_msg, fill
                                read_f32)
 from cdp_bridge.nodeutil import (check_params_files, declare_config, ignore_further_interrupts,
                                  limit_blas_threads, shutdown_quietly)
+from cdp_bridge.auth import Refusals, SeenNonces, node_auth, tag_of
 from cdp_bridge.health import Health
 
 
@@ -36,6 +39,10 @@ class ReplayNode(Node):
         check_params_files(self)
         node_config = declare_config(self, ReplayNodeConfig)
         config = declare_config(self, ReplayConfig)
+        identity = declare_config(self, RunIdentityConfig)
+        self.auth = node_auth(self, identity.run_key_file)
+        self.refusals = Refusals(self.get_logger())
+        self.nonces, self.nonce_lock = SeenNonces(), threading.Lock()
         self.checkpoint_path = node_config.checkpoint_path
         self.max_epoch = node_config.max_epoch
         env_id = node_config.env_id
@@ -47,7 +54,7 @@ class ReplayNode(Node):
             # A fresh run replays nothing of an earlier one.
             self.memory.attach_log(EpisodeLog(self.checkpoint_path + ".episodes", self.spec,
                                               fresh=not node_config.resume))
-        self.admission = EpisodeAdmission(self.spec)
+        self.admission = EpisodeAdmission(self.spec, identity.senders())
         if node_config.resume:
             self.restore()
         self.accepted = 0
@@ -116,7 +123,20 @@ class ReplayNode(Node):
         self.last_rejection = f"{what}: {reason}"
         self.get_logger().warn(f"rejected {what}: {reason}")
 
+    def foreign(self, what: str, msg, sender: str) -> str:
+        """Why msg is not this run's, counted and logged ('' when it is)."""
+        problem = self.auth.problem(msg)
+        if not problem and self.auth.enabled and hasattr(msg, "nonce"):
+            with self.nonce_lock:  # the three services run in separate callback groups
+                if not self.nonces.first_time(int(msg.nonce)):
+                    problem = f"a repeat of an earlier request (nonce {msg.nonce}): replayed"
+        if problem:
+            self.refusals.refuse(what, sender, problem, msg.run_id)
+        return problem
+
     def on_episode(self, msg: Episode) -> None:
+        if self.foreign(f"episode {msg.sequence}", msg, msg.source):
+            return
         try:
             episode, note = admit_episode_msg(self.admission, msg)
         except EpisodeRejected as err:
@@ -134,6 +154,13 @@ class ReplayNode(Node):
         self.accepted += 1
 
     def on_sample(self, request, response):
+        return self.auth.sign(self.sample(request, response), tag_of(request))
+
+    def sample(self, request, response):
+        problem = self.foreign("a SampleBatch request", request, request.run_id or "unsigned")
+        if problem:
+            response.success, response.message = False, problem
+            return response
         try:
             batch = self.memory.sample(int(request.batch_size))
         except RequestRefused as err:
@@ -145,6 +172,14 @@ class ReplayNode(Node):
         return fill_sample_response(response, self.spec, batch, self.memory.buffer.size)
 
     def on_update_priorities(self, request, response):
+        return self.auth.sign(self.update_priorities(request, response), tag_of(request))
+
+    def update_priorities(self, request, response):
+        problem = self.foreign("an UpdatePriorities request", request,
+                               request.run_id or "unsigned")
+        if problem:
+            response.success, response.message = False, problem
+            return response
         try:
             response.updated = self.memory.update_priorities(
                 np.frombuffer(request.trajectory_indices, np.uint32)
@@ -169,8 +204,10 @@ class ReplayNode(Node):
                               "accepted_episodes": self.accepted,
                               "rejected_episodes": self.rejected,
                               "rejected_requests": self.rejected_requests,
+                              "refused_not_this_run": self.refusals.count,
                               "batches_served": self.memory.batches_served,
-                              "last_rejection": self.last_rejection})
+                              "last_rejection": self.last_rejection,
+                              "last_refusal": self.refusals.last})
 
     def refit_epoch_problem(self, epoch: int) -> str:
         """Why a RefitDensity epoch cannot be the learner's ('' if it can): the learner's
@@ -182,6 +219,13 @@ class ReplayNode(Node):
         return ""
 
     def on_refit(self, request, response):
+        return self.auth.sign(self.refit(request, response), tag_of(request))
+
+    def refit(self, request, response):
+        problem = self.foreign("a RefitDensity request", request, request.run_id or "unsigned")
+        if problem:
+            response.success, response.message = False, problem
+            return response
         epoch = int(request.epoch)
         problem = self.refit_epoch_problem(epoch)
         if problem:
@@ -235,9 +279,10 @@ class ReplayNode(Node):
             capacity_transitions=b.capacity * self.spec.horizon,
             accepted_episodes=self.accepted, rejected_episodes=self.rejected,
             rejected_requests=self.rejected_requests,
+            refused_not_this_run=self.refusals.count,
             batches_served=self.memory.batches_served,
             replay_method=self.memory.config.replay_method,
-            last_rejection=self.last_rejection))
+            last_rejection=self.last_rejection, last_refusal=self.refusals.last))
 
 
 def main(args=None):

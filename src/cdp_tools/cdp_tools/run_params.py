@@ -4,8 +4,10 @@ The config (layered files and --set overrides) is checked before any node starts
 key fails with the closest valid name, a shared value set for one node only, a derived value
 set by hand, a wrong type or a value out of range fails with the reason. Every node's file
 holds all its parameters, the derived ones included (StackConfig.node_params).
-Writes RUN_DIR/params/<node>.yaml and the merged config RUN_DIR/config.yaml; prints the
-node names, one per line.
+Writes RUN_DIR/params/<node>.yaml and the merged config RUN_DIR/config.yaml, creates the
+run's key RUN_DIR/run.key unless it has one (a resumed run; a host given the key of a
+multi-host run), and prints the node names, one per line. The params files are keyed by the
+nodes' full names in the run's namespace (cdp_core.auth.namespace_of).
 Usage: python -m cdp_tools.run_params CONFIG [CONFIG ...] RUN_DIR [--workers K]
            [--set node.param=value ...]
 """
@@ -17,9 +19,10 @@ import sys
 
 import yaml
 
+from cdp_core.auth import RunKeyError, ensure_run_key, namespace_of
 from cdp_core.stack import ConfigError, StackConfig
 
-__all__ = ["ConfigError", "StackConfig", "write_run_params", "main"]
+__all__ = ["ConfigError", "StackConfig", "write_run_params", "read_node_params", "main"]
 
 
 def write_run_params(stack: StackConfig, run_dir: str) -> list[str]:
@@ -27,15 +30,24 @@ def write_run_params(stack: StackConfig, run_dir: str) -> list[str]:
     run_dir = os.path.abspath(run_dir)
     params_dir = os.path.join(run_dir, "params")
     os.makedirs(params_dir, exist_ok=True)
+    namespace = namespace_of(ensure_run_key(run_dir))
     with open(os.path.join(run_dir, "config.yaml"), "w") as f:
         f.write("# The run's config: its layered files and --set overrides, merged.\n")
         yaml.safe_dump(stack.as_yaml(), f, sort_keys=False)
     names = []
     for name, params in stack.node_params().items():
         with open(os.path.join(params_dir, f"{name}.yaml"), "w") as f:
-            yaml.safe_dump({name: {"ros__parameters": params}}, f, sort_keys=True)
+            yaml.safe_dump({f"{namespace}/{name}": {"ros__parameters": params}}, f,
+                           sort_keys=True)
         names.append(name)
     return names
+
+
+def read_node_params(run_dir: str, node: str) -> dict:
+    """The parameters write_run_params wrote for a node (its file's one section)."""
+    with open(os.path.join(run_dir, "params", f"{node}.yaml")) as f:
+        (section,) = yaml.safe_load(f).values()
+    return section["ros__parameters"]
 
 
 def main(argv=None) -> int:
@@ -54,7 +66,12 @@ def main(argv=None) -> int:
     except ConfigError as err:
         print(f"config refused: {err}", file=sys.stderr)
         return 2
-    for name in write_run_params(stack, run_dir):
+    try:
+        names = write_run_params(stack, run_dir)
+    except RunKeyError as err:
+        print(f"run key refused: {err}", file=sys.stderr)
+        return 2
+    for name in names:
         print(name)
     return 0
 

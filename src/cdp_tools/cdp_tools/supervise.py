@@ -119,7 +119,7 @@ class HangDetector:
 class DiagnosticsWatch:
     """Feeds /diagnostics into a HangDetector from a background thread (its own rclpy context)."""
 
-    def __init__(self, detector: HangDetector, lock):
+    def __init__(self, detector: HangDetector, lock, namespace: str):
         import threading
 
         import rclpy
@@ -137,8 +137,10 @@ class DiagnosticsWatch:
         def on_diagnostics(msg):
             now = time.monotonic()
             with self.lock:
-                for status in msg.status:
-                    self.detector.report(status.name.lstrip("/"), now, loop_age_of(status))
+                for status in msg.status:  # another run's nodes share the topic: not ours
+                    home, _, name = status.name.rpartition("/")
+                    if home == namespace:
+                        self.detector.report(name, now, loop_age_of(status))
 
         self.node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics,
                                       DIAGNOSTICS_QOS)
@@ -170,8 +172,12 @@ class Supervisor:
                  hang_timeout_s: float = 0.0, startup_timeout_s: float = 180.0):
         import threading
 
+        from cdp_core.auth import KEY_FILE, load_run_key, namespace_of
+
         self.run_dir = run_dir
         self.nodes = nodes
+        # The run's nodes, topics and services live in its namespace (cdp_core.auth).
+        self.namespace = namespace_of(load_run_key(os.path.join(run_dir, KEY_FILE)))
         self.max_restarts = max_restarts
         self.window_s = window_s
         self.procs: dict[str, subprocess.Popen] = {}
@@ -185,7 +191,7 @@ class Supervisor:
         self.watch = None
         if self.hangs is not None:
             try:
-                self.watch = DiagnosticsWatch(self.hangs, self.lock)
+                self.watch = DiagnosticsWatch(self.hangs, self.lock, self.namespace)
             except Exception as err:  # no ROS here: crashes are still seen, hangs are not
                 say(f"cannot watch /diagnostics ({err!r}); hung nodes will not be detected",
                     err=True)
@@ -197,16 +203,16 @@ class Supervisor:
         if not restarts:
             return []
         if node.startswith("env_node_"):
-            import yaml
+            from cdp_tools.run_params import read_node_params
 
-            with open(os.path.join(self.run_dir, "params", f"{node}.yaml")) as f:
-                seed = int(yaml.safe_load(f)[node]["ros__parameters"].get("seed", 0))
+            seed = int(read_node_params(self.run_dir, node).get("seed", 0))
             return ["-p", f"seed:={seed + RESTART_SEED_STRIDE * restarts}"]
         return ["-p", "resume:=true"]
 
     def start(self, node: str) -> None:
         package, executable = executable_of(node)
         cmd = ["ros2", "run", package, executable, "--ros-args", "-r", f"__node:={node}",
+               "-r", f"__ns:={self.namespace}",
                "--params-file", os.path.join(self.run_dir, "params", f"{node}.yaml"),
                *self.extra_params(node)]
         log_path = os.path.join(self.run_dir, "logs", f"{node}.log")
