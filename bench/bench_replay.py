@@ -6,8 +6,14 @@
    with the paper's settings and with the documented bounds (max_fit_samples, max_iter);
 3. sampling cost per batch for each method at a full Fetch buffer (and PER's priority update).
 
-Usage: scripts/bench.sh replay [--quick] [--skip-stack] [--rounds N]
-Prints tables and writes bench/results/replay.json.
+Usage: scripts/bench.sh replay [--quick] [--skip-stack] [--stack-only] [--rounds N]
+                               [--task ENV_ID]
+Prints tables and writes bench/results/replay.json (replay-hand.json for a Hand --task).
+
+--task HandManipulate...-v1 runs the full-stack part on a Hand task instead: the paper's
+Hand config (config/paper/HandManipulateBlock-v1.yaml) with the task's id, on this machine's
+layout (2 env nodes x 2 envs, the paper's batch of 256 a worker: 512, 2 torch threads) with
+the paper's density settings, and 20 test episodes an epoch (the same for every method).
 """
 from __future__ import annotations
 
@@ -56,12 +62,23 @@ STACK_METHODS = ("uniform", "cdp", "per")
 BREAKDOWN = ("train_s", "wait_batches_s", "wait_episodes_s", "refit_time_s")
 
 
-def stack_epochs(tmp: str, method: str, round_index: int, quick: bool) -> list[dict]:
+def task_args(task: str) -> tuple[list[str], list[str]]:
+    """(base config, extra run.sh arguments) of the full-stack part for a task."""
+    if not task.startswith("Hand"):
+        return [os.path.join(ROOT, "config", f"{task}.yaml")], []
+    return ([os.path.join(ROOT, "config", "paper", "HandManipulateBlock-v1.yaml")],
+            ["--workers", "2", "--set", f"all.env_id={task}",
+             "--set", "learner_node.batch_size=512", "--set", "learner_node.torch_threads=2",
+             "--set", "learner_node.test_episodes=20"])
+
+
+def stack_epochs(tmp: str, method: str, round_index: int, quick: bool,
+                 task: str = "FetchPush-v4") -> list[dict]:
     run_dir = os.path.join(tmp, f"{method}-{round_index}")
-    configs = [os.path.join(ROOT, "config", "FetchPush-v4.yaml")]
+    configs, extra = task_args(task)
     if method != "uniform":
         configs.append(os.path.join(ROOT, "config", "methods", f"{method}.yaml"))
-    cmd = [os.path.join(ROOT, "scripts", "run.sh"), *configs, "--run-dir", run_dir,
+    cmd = [os.path.join(ROOT, "scripts", "run.sh"), *configs, "--run-dir", run_dir, *extra,
            "--set", f"learner_node.n_cycles={4 if quick else 15}",
            "--set", f"learner_node.n_epochs={3 if quick else 5}"]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
@@ -71,7 +88,7 @@ def stack_epochs(tmp: str, method: str, round_index: int, quick: bool) -> list[d
     return rows[1:]  # epoch 0 includes start-up
 
 
-def stack_ratios(rounds: int, quick: bool) -> dict:
+def stack_ratios(rounds: int, quick: bool, task: str = "FetchPush-v4") -> dict:
     """Epoch times of each method over `rounds` rounds, the method order rotated each round
     so that slow drifts of the machine fall on every method alike."""
     epochs: dict[str, list[float]] = {m: [] for m in STACK_METHODS}
@@ -83,7 +100,7 @@ def stack_ratios(rounds: int, quick: bool) -> dict:
             order = STACK_METHODS[r % 3:] + STACK_METHODS[: r % 3]
             means = {}
             for m in order:
-                rows = stack_epochs(tmp, m, r, quick)
+                rows = stack_epochs(tmp, m, r, quick, task)
                 times = [row["epoch_time_s"] for row in rows]
                 epochs[m] += times
                 for k in BREAKDOWN:
@@ -94,6 +111,7 @@ def stack_ratios(rounds: int, quick: bool) -> dict:
             per_round.append({m: means[m] / means["uniform"] for m in STACK_METHODS})
     base = float(np.mean(epochs["uniform"]))
     return {
+        "stack_task": task,
         "epoch_times_s": epochs,
         "epoch_s": {m: float(np.mean(t)) for m, t in epochs.items()},
         "epoch_ratio": {m: float(np.mean(t)) / base for m, t in epochs.items()},
@@ -170,29 +188,35 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--skip-stack", action="store_true", help="skip the full-stack epoch ratios")
+    ap.add_argument("--stack-only", action="store_true",
+                    help="only the full-stack epoch ratios (no sampling or refit tables)")
+    ap.add_argument("--task", default="FetchPush-v4",
+                    help="task of the full-stack part (a HandManipulate*-v1 id: the paper's "
+                         "Hand config on 2 env nodes)")
     ap.add_argument("--rounds", type=int, default=2,
                     help="full-stack rounds (each runs every method once, order rotated)")
     args = ap.parse_args()
     results: dict = {"machine": f"{os.cpu_count()} cores"}
 
-    print("sampling cost per batch (in-process, full buffer):", flush=True)
-    results["sampling"] = sampling_costs(args.quick)
+    if not args.stack_only:
+        print("sampling cost per batch (in-process, full buffer):", flush=True)
+        results["sampling"] = sampling_costs(args.quick)
 
-    print("refit time against buffer size:", flush=True)
-    rng = np.random.default_rng(1)
-    paper = DensityConfig()
-    fetch_sizes = [1000, 5000] if args.quick else [1000, 5000, 20_000]
-    hand_sizes = [1000] if args.quick else [1000, 5000, 10_000, 20_000]
-    results["refit"] = refit_times(FETCH, fetch_sizes, {"paper": paper}, rng)
-    results["refit"] += refit_times(HAND, hand_sizes, {
-        "paper": paper,
-        "max_fit_samples=5000": DensityConfig(max_fit_samples=5000),
-        "max_iter=20": DensityConfig(max_iter=20),
-    }, rng)
+        print("refit time against buffer size:", flush=True)
+        rng = np.random.default_rng(1)
+        paper = DensityConfig()
+        fetch_sizes = [1000, 5000] if args.quick else [1000, 5000, 20_000]
+        hand_sizes = [1000] if args.quick else [1000, 5000, 10_000, 20_000]
+        results["refit"] = refit_times(FETCH, fetch_sizes, {"paper": paper}, rng)
+        results["refit"] += refit_times(HAND, hand_sizes, {
+            "paper": paper,
+            "max_fit_samples=5000": DensityConfig(max_fit_samples=5000),
+            "max_iter=20": DensityConfig(max_iter=20),
+        }, rng)
 
     if not args.skip_stack:
-        print(f"full-stack epoch time (FetchPush shape, {args.rounds} rounds):", flush=True)
-        results.update(stack_ratios(args.rounds, args.quick))
+        print(f"full-stack epoch time ({args.task}, {args.rounds} rounds):", flush=True)
+        results.update(stack_ratios(args.rounds, args.quick, args.task))
         for m in STACK_METHODS:
             rounds = ", ".join(f"{r[m]:.3f}" for r in results["epoch_ratio_per_round"])
             print(f"  {m:<8} {results['epoch_s'][m]:7.1f} s/epoch over "
@@ -204,7 +228,8 @@ def main() -> int:
                   f"batches {b['wait_batches_s']:.1f} s, for episodes {b['wait_episodes_s']:.1f}"
                   f" s; refit {b['refit_time_s']:.2f} s", flush=True)
     os.makedirs(os.path.join(ROOT, "bench", "results"), exist_ok=True)
-    with open(os.path.join(ROOT, "bench", "results", "replay.json"), "w") as f:
+    name = "replay-hand.json" if args.task.startswith("Hand") else "replay.json"
+    with open(os.path.join(ROOT, "bench", "results", name), "w") as f:
         json.dump(results, f, indent=2)
     return 0
 

@@ -104,6 +104,7 @@ echo "$(date -u +%Y-%m-%dT%H:%M:%SZ) $([[ $RESUME == 1 ]] && echo resume || echo
 echo "[run] config ${CONFIGS[*]}"
 echo "[run] results in $RUN_DIR (progress.csv, checkpoints/, logs/)"
 echo "[run] ROS_DOMAIN_ID=$ROS_DOMAIN_ID, discovery $ROS_AUTOMATIC_DISCOVERY_RANGE"
+echo "[run] namespace $(python -c 'import sys; from cdp_core.auth import load_run_key, namespace_of; print(namespace_of(load_run_key(sys.argv[1])))' "$RUN_DIR/run.key") (its topics and services; RUN_DIR/run.key signs its messages)"
 # Console: the learner's progress lines (every node's full output is in logs/).
 touch "$RUN_DIR/logs/learner_node.log"
 # --pid: tail ends with this script however it ends (a SIGKILL included); grep then sees EOF.

@@ -507,12 +507,19 @@ def test_two_runs_on_one_domain_both_learn_as_alone_and_one_run_started_twice_is
     epoch takes only its own episodes and both learn. Starting part of a run that is live
     already (its folder again) is refused, naming the live node, and starts no node."""
     dirs = [tmp_path / "first", tmp_path / "second"]
-    runs = [processes.popen([RUN, REACH, "--run-dir", str(d), "--set",
-                             "learner_node.n_epochs=3"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True) for d in dirs]
+
+    def start(run_dir):
+        # 20 test episodes: a policy of 3 epochs fails some, and 10 would say too little
+        return processes.popen([RUN, REACH, "--run-dir", str(run_dir), "--set",
+                                "learner_node.n_epochs=3", "--set",
+                                "learner_node.test_episodes=20"], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+
+    runs = [start(dirs[0])]
     log = dirs[0] / "logs" / "learner_node.log"
     wait_until(lambda: log.exists() and "cycle" in log.read_text(), 240, interval=0.5,
                what="the first run training")
+    runs.append(start(dirs[1]))  # its start hears the first run, and goes on
     before = (dirs[0] / "pids").read_text()
     twice = run_script(processes, dirs[0], "--nodes", "env_node_0", "--resume", timeout=120)
     assert twice.returncode == 2, twice.stdout[-2000:] + twice.stderr[-2000:]
@@ -529,4 +536,4 @@ def test_two_runs_on_one_domain_both_learn_as_alone_and_one_run_started_twice_is
         for name in ("replay_node", "learner_node", "env_node_0"):
             text = (run_dir / "logs" / f"{name}.log").read_text()
             assert "another run" not in text and "restarted learner" not in text, text[-2000:]
-    assert any("other runs are live on ROS_DOMAIN_ID" in err for _, err in outputs)
+    assert "other runs are live on ROS_DOMAIN_ID" in outputs[1][1]
