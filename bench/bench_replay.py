@@ -6,7 +6,7 @@
    with the paper's settings and with the documented bounds (max_fit_samples, max_iter);
 3. sampling cost per batch for each method at a full Fetch buffer (and PER's priority update).
 
-Usage: scripts/bench.sh replay [--quick] [--skip-stack] [--stack-only] [--rounds N]
+Usage: scripts/bench.sh replay [--quick] [--skip-stack] [--stack-only] [--rounds N] [--methods M,...]
                                [--task ENV_ID]
 Prints tables and writes bench/results/replay.json (replay-hand.json for a Hand --task).
 
@@ -72,10 +72,15 @@ def task_args(task: str) -> tuple[list[str], list[str]]:
              "--set", "learner_node.test_episodes=20"])
 
 
-def stack_epochs(tmp: str, method: str, round_index: int, quick: bool,
+def stack_epochs(tmp: str, variant: str, round_index: int, quick: bool,
                  task: str = "FetchPush-v4") -> list[dict]:
-    run_dir = os.path.join(tmp, f"{method}-{round_index}")
+    """Epochs 1.. of one run; variant: a method, optionally with overrides, e.g.
+    cdp+replay_node.refit_niceness=10."""
+    method, *sets = variant.split("+")
+    run_dir = os.path.join(tmp, f"{len(os.listdir(tmp))}-{method}-{round_index}")
     configs, extra = task_args(task)
+    for item in sets:
+        extra += ["--set", item]
     if method != "uniform":
         configs.append(os.path.join(ROOT, "config", "methods", f"{method}.yaml"))
     cmd = [os.path.join(ROOT, "scripts", "run.sh"), *configs, "--run-dir", run_dir, *extra,
@@ -88,16 +93,17 @@ def stack_epochs(tmp: str, method: str, round_index: int, quick: bool,
     return rows[1:]  # epoch 0 includes start-up
 
 
-def stack_ratios(rounds: int, quick: bool, task: str = "FetchPush-v4") -> dict:
+def stack_ratios(rounds: int, quick: bool, task: str = "FetchPush-v4",
+                 methods: tuple[str, ...] = STACK_METHODS) -> dict:
     """Epoch times of each method over `rounds` rounds, the method order rotated each round
     so that slow drifts of the machine fall on every method alike."""
-    epochs: dict[str, list[float]] = {m: [] for m in STACK_METHODS}
+    epochs: dict[str, list[float]] = {m: [] for m in methods}
     parts: dict[str, dict[str, list[float]]] = {m: {k: [] for k in BREAKDOWN}
-                                                for m in STACK_METHODS}
+                                                for m in methods}
     per_round: list[dict[str, float]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(rounds):
-            order = STACK_METHODS[r % 3:] + STACK_METHODS[: r % 3]
+            order = methods[r % len(methods):] + methods[: r % len(methods)]
             means = {}
             for m in order:
                 rows = stack_epochs(tmp, m, r, quick, task)
@@ -108,8 +114,8 @@ def stack_ratios(rounds: int, quick: bool, task: str = "FetchPush-v4") -> dict:
                 means[m] = float(np.mean(times))
                 print(f"  round {r} {m:<8} {means[m]:6.1f} s/epoch "
                       f"({', '.join(f'{t:.1f}' for t in times)})", flush=True)
-            per_round.append({m: means[m] / means["uniform"] for m in STACK_METHODS})
-    base = float(np.mean(epochs["uniform"]))
+            per_round.append({m: means[m] / means[methods[0]] for m in methods})
+    base = float(np.mean(epochs[methods[0]]))
     return {
         "stack_task": task,
         "epoch_times_s": epochs,
@@ -119,7 +125,7 @@ def stack_ratios(rounds: int, quick: bool, task: str = "FetchPush-v4") -> dict:
         # Where the learner's epoch went (means): its own updates, waiting for SampleBatch
         # answers, waiting for episodes; and the replay node's refit (beside training).
         "epoch_breakdown_s": {m: {k: float(np.mean(v)) for k, v in parts[m].items()}
-                              for m in STACK_METHODS},
+                              for m in methods},
     }
 
 
@@ -190,6 +196,9 @@ def main() -> int:
     ap.add_argument("--skip-stack", action="store_true", help="skip the full-stack epoch ratios")
     ap.add_argument("--stack-only", action="store_true",
                     help="only the full-stack epoch ratios (no sampling or refit tables)")
+    ap.add_argument("--methods", default=",".join(STACK_METHODS),
+                    help="full-stack variants, the first the baseline of the ratios: methods, "
+                         "each optionally with +NODE.PARAM=VALUE overrides")
     ap.add_argument("--task", default="FetchPush-v4",
                     help="task of the full-stack part (a HandManipulate*-v1 id: the paper's "
                          "Hand config on 2 env nodes)")
@@ -216,13 +225,14 @@ def main() -> int:
 
     if not args.skip_stack:
         print(f"full-stack epoch time ({args.task}, {args.rounds} rounds):", flush=True)
-        results.update(stack_ratios(args.rounds, args.quick, args.task))
-        for m in STACK_METHODS:
+        methods = tuple(args.methods.split(","))
+        results.update(stack_ratios(args.rounds, args.quick, args.task, methods))
+        for m in methods:
             rounds = ", ".join(f"{r[m]:.3f}" for r in results["epoch_ratio_per_round"])
             print(f"  {m:<8} {results['epoch_s'][m]:7.1f} s/epoch over "
-                  f"{len(results['epoch_times_s'][m])} epochs: ratio to uniform "
+                  f"{len(results['epoch_times_s'][m])} epochs: ratio to {methods[0]} "
                   f"{results['epoch_ratio'][m]:.3f} (per round: {rounds})", flush=True)
-        for m in STACK_METHODS:
+        for m in methods:
             b = results["epoch_breakdown_s"][m]
             print(f"  {m:<8} per epoch: learner updates {b['train_s']:.1f} s, waiting for "
                   f"batches {b['wait_batches_s']:.1f} s, for episodes {b['wait_episodes_s']:.1f}"

@@ -355,3 +355,23 @@ def test_episode_keys_survive_a_crash_in_the_snapshot_and_the_log(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == [
         "replay.npz", f"replay.npz.episodes.{fresh.segment}",
         f"replay.npz.episodes.{fresh.segment}.keys"]
+
+
+def test_the_refit_runs_on_a_thread_of_its_own_at_the_configured_niceness():
+    """A raised nice value holds for the refit's thread only (Linux's nice is per thread),
+    and an error in the refit reaches the caller."""
+    import os
+    import threading
+
+    from cdp_core.replay import LowPriorityWorker
+
+    worker = LowPriorityWorker(5)
+    mine = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    assert worker.run(lambda: os.getpriority(os.PRIO_PROCESS,
+                                             threading.get_native_id())) == min(19, mine + 5)
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == mine
+    with pytest.raises(ZeroDivisionError):
+        worker.run(lambda: 1 / 0)
+    assert worker.run(lambda x: x + 1, 1) == 2  # still serving after an error
+    with pytest.raises(ValueError, match="refit_niceness"):
+        ReplayConfig(refit_niceness=20)

@@ -187,6 +187,10 @@ class ReplayConfig:
     rank_exponent: float = 1.0
     """CDP: p proportional to rank^exponent (1: the paper; 1/temperature in the authors'
     later code)."""
+    refit_niceness: int = 0
+    """CDP: the refit runs on a thread of its own at this Linux nice value (0-19 above the
+    node's): on a machine whose cores training keeps busy, a higher value gives the fit only
+    the time training leaves, so it delays the new priorities instead of the epoch."""
     per_alpha: float = 0.6
     """PER (Schaul et al. 2016, proportional): priority (|TD| + eps)^alpha."""
     per_beta0: float = 0.4
@@ -210,9 +214,11 @@ class ReplayConfig:
                              f">= 1, not {self.capacity_transitions}, {self.max_batch_size}, "
                              f"{self.per_beta_steps}")
         if not (0.0 <= self.per_alpha and 0.0 <= self.per_beta0 <= 1.0 and self.per_eps > 0
-                and self.per_max_td >= 0 and self.rank_exponent >= 0):
+                and self.per_max_td >= 0 and self.rank_exponent >= 0
+                and 0 <= self.refit_niceness <= 19):
             raise ValueError("PER/CDP settings out of range: per_alpha >= 0, 0 <= per_beta0 <= 1, "
-                             "per_eps > 0, per_max_td >= 0, rank_exponent >= 0")
+                             "per_eps > 0, per_max_td >= 0, rank_exponent >= 0, "
+                             "0 <= refit_niceness <= 19")
 
 
 

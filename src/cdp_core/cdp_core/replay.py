@@ -70,6 +70,46 @@ class _MemoryView:
         return self._buffer.trajectory_features(slots)
 
 
+class LowPriorityWorker:
+    """One daemon thread, at `niceness` above its process (Linux nice values are per
+    thread), that runs the calls given to `run` one at a time while the caller waits. A
+    thread of its own because a raised nice value cannot be lowered again without
+    privilege."""
+
+    def __init__(self, niceness: int):
+        import queue
+
+        self.niceness = niceness
+        self.jobs: queue.Queue = queue.Queue()
+        self.thread = threading.Thread(target=self._serve, name="refit", daemon=True)
+        self.thread.start()
+
+    def _serve(self) -> None:
+        if self.niceness:
+            try:
+                tid = threading.get_native_id()
+                os.setpriority(os.PRIO_PROCESS, tid,
+                               os.getpriority(os.PRIO_PROCESS, tid) + self.niceness)
+            except (OSError, AttributeError):  # not Linux: the fit runs at normal priority
+                pass
+        while True:
+            fn, args, done, out = self.jobs.get()
+            try:
+                out.append((True, fn(*args)))
+            except BaseException as err:  # re-raised in the caller
+                out.append((False, err))
+            done.set()
+
+    def run(self, fn, *args):
+        done, out = threading.Event(), []
+        self.jobs.put((fn, args, done, out))
+        done.wait()
+        ok, value = out[0]
+        if not ok:
+            raise value
+        return value
+
+
 class ReplayMemory:
     """Stores validated episodes and serves HER-relabelled batches drawn by its sampler.
 
@@ -87,6 +127,7 @@ class ReplayMemory:
         self.method = config.replay_method
         self.reward_fn = reward_fn
         self.buffer = EpisodeBuffer(spec, config.capacity_transitions)
+        self._worker: LowPriorityWorker | None = None  # made at the first refit
         self.rng = np.random.default_rng(config.seed)
         self.lock = threading.Lock()
         self.refit_lock = threading.Lock()  # one refit at a time
@@ -185,11 +226,16 @@ class ReplayMemory:
                 work = self.sampler.refit_begin(epoch)
             if isinstance(work, RefitReport):
                 return work
-            result = self.sampler.refit_compute(work)
+            result = self._refit_worker().run(self.sampler.refit_compute, work)
             with self.lock:
                 return self.sampler.refit_commit(epoch, work, result)
         finally:
             self.refit_lock.release()
+
+    def _refit_worker(self) -> "LowPriorityWorker":
+        if self._worker is None:
+            self._worker = LowPriorityWorker(self.config.refit_niceness)
+        return self._worker
 
     # ---- checkpoint -----------------------------------------------------------------------
 
