@@ -238,10 +238,17 @@ class LearnerNode(Node):
 
     def call(self, client, request):
         """client.call_async of the signed request; the future keeps the request's tag,
-        which the answer's tag must cover."""
+        which the answer's tag must cover. The answer is checked where it arrives (the
+        executor thread; hashing releases the GIL), beside the training step."""
         future = client.call_async(self.auth.sign(request))
         future.request_tag = tag_of(request)
+        future.add_done_callback(self.check_answer)
         return future
+
+    def check_answer(self, future) -> None:
+        response = future.result()
+        if response is not None:
+            future.problem = self.auth.problem(response, future.request_tag)
 
     def answer(self, future, what: str):
         """The future's answer, or None when there is none or it is not this run's (an
@@ -249,7 +256,9 @@ class LearnerNode(Node):
         response = future.result()
         if response is None:
             return None
-        problem = self.auth.problem(response, future.request_tag)
+        problem = getattr(future, "problem", None)
+        if problem is None:  # its check has not run yet
+            problem = self.auth.problem(response, future.request_tag)
         if problem:
             self.refusals.refuse(f"a {what} answer", response.run_id or "unsigned", problem)
             return None
