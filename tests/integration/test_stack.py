@@ -440,7 +440,10 @@ def test_every_node_reports_on_diagnostics_and_a_stopped_env_node_is_restarted(
     run_dir = tmp_path / "hang"
     out = tmp_path / "run.out"
     proc = processes.popen([RUN, REACH, "--run-dir", str(run_dir), "--workers", "2",
-                            "--hang-timeout-s", "8", "--set", "learner_node.n_epochs=3"],
+                            "--hang-timeout-s", "8", "--set", "learner_node.n_epochs=4",
+                            # 20 test episodes: a stopped env node costs the run seeds and
+                            # time, and 10 tests of a 3-epoch policy once showed 0.3/0.8/0.7
+                            "--set", "learner_node.test_episodes=20"],
                            stdout=open(out, "w"), stderr=-2)
     names = ["replay_node", "learner_node", "env_node_0", "env_node_1"]
 
@@ -472,7 +475,7 @@ def test_every_node_reports_on_diagnostics_and_a_stopped_env_node_is_restarted(
     assert re.search(rf"env_node_1 \(pid {victim}\) is hung: no progress on /diagnostics", text)
     assert "env_node_1 was killed as hung" in text and "training finished" in text
     rows = read_csv(csv_path)
-    assert [r["epoch"] for r in rows] == [0, 1, 2]
+    assert [r["epoch"] for r in rows] == [0, 1, 2, 3]
     assert_reach_learned(rows)
     # The update-to-data ratio held through the stop: each epoch took its cycles' episodes.
     assert all(abs(n - CYCLES * 4) <= 4 for n in episodes_per_epoch(rows)), rows
