@@ -21,10 +21,14 @@ stops all of them on Ctrl-C, when a node keeps failing, or when training ends.
   --run-dir DIR     results folder (default runs/<configs>-<date-time>)
   --resume          continue DIR from its checkpoints (an error if it has none)
   --nodes A,B       start only these nodes of the run, for a run over several hosts
-                    (docs/networking.md); give every host the same configs and --workers
+                    (docs/networking.md); give every host the same configs and --workers,
+                    and the run's DIR/run.key (copied owner-only)
   --max-restarts N, --hang-timeout-s S   the supervisor's limits
 
 Results: DIR/progress.csv, checkpoints/, logs/, config.yaml and params/ (README, Running).
+The run's nodes, topics and services live in its namespace /cdp_<run id> (printed at the
+start), and its messages are signed with DIR/run.key, made at its first start: other runs and
+other processes on the ROS domain cannot feed it (docs/robustness.md).
 USAGE
 }
 CONFIGS=()
