@@ -65,12 +65,12 @@ class ReplayNode(Node):
         # Sampling and the epoch refit in separate groups: a long refit never blocks sampling.
         self.create_subscription(Episode, node_config.episodes_topic, self.on_episode,
                                  EPISODE_QOS)
-        self.create_service(SampleBatch, "sample_batch", self.on_sample,
-                            callback_group=MutuallyExclusiveCallbackGroup())
-        self.create_service(RefitDensity, "refit_density", self.on_refit,
-                            callback_group=MutuallyExclusiveCallbackGroup())
-        self.create_service(UpdatePriorities, "update_priorities", self.on_update_priorities,
-                            callback_group=MutuallyExclusiveCallbackGroup())
+        for srv_type, name, handler in ((SampleBatch, "sample_batch", self.sample),
+                                        (RefitDensity, "refit_density", self.refit),
+                                        (UpdatePriorities, "update_priorities",
+                                         self.update_priorities)):
+            self.create_service(srv_type, name, self.served(f"the {name} request", handler),
+                                callback_group=MutuallyExclusiveCallbackGroup())
         self.stats_pub = self.create_publisher(ReplayStats, "replay_stats", REPORT_QOS)
         self.density_pub = self.create_publisher(DensityStats, "density_stats", REPORT_QOS)
         self.create_timer(node_config.stats_period_s, self.publish_stats)
@@ -134,6 +134,18 @@ class ReplayNode(Node):
             self.refusals.refuse(what, sender, problem, msg.run_id)
         return problem
 
+    def served(self, what: str, handler):
+        """A service callback: a request that is not this run's is answered success=false
+        with the reason, any other goes to handler; every answer is signed."""
+        def callback(request, response):
+            problem = self.foreign(what, request, request.run_id or "unsigned")
+            if problem:
+                response.success, response.message = False, problem
+            else:
+                response = handler(request, response)
+            return self.auth.sign(response, tag_of(request))
+        return callback
+
     def on_episode(self, msg: Episode) -> None:
         if self.foreign(f"episode {msg.sequence}", msg, msg.source):
             return
@@ -153,14 +165,7 @@ class ReplayNode(Node):
                                     throttle_duration_sec=30.0)
         self.accepted += 1
 
-    def on_sample(self, request, response):
-        return self.auth.sign(self.sample(request, response), tag_of(request))
-
     def sample(self, request, response):
-        problem = self.foreign("a SampleBatch request", request, request.run_id or "unsigned")
-        if problem:
-            response.success, response.message = False, problem
-            return response
         try:
             batch = self.memory.sample(int(request.batch_size))
         except RequestRefused as err:
@@ -171,15 +176,7 @@ class ReplayNode(Node):
             return response
         return fill_sample_response(response, self.spec, batch, self.memory.buffer.size)
 
-    def on_update_priorities(self, request, response):
-        return self.auth.sign(self.update_priorities(request, response), tag_of(request))
-
     def update_priorities(self, request, response):
-        problem = self.foreign("an UpdatePriorities request", request,
-                               request.run_id or "unsigned")
-        if problem:
-            response.success, response.message = False, problem
-            return response
         try:
             response.updated = self.memory.update_priorities(
                 np.frombuffer(request.trajectory_indices, np.uint32)
@@ -218,14 +215,7 @@ class ReplayNode(Node):
             return f"epoch {epoch} is past the run's last epoch {self.max_epoch}"
         return ""
 
-    def on_refit(self, request, response):
-        return self.auth.sign(self.refit(request, response), tag_of(request))
-
     def refit(self, request, response):
-        problem = self.foreign("a RefitDensity request", request, request.run_id or "unsigned")
-        if problem:
-            response.success, response.message = False, problem
-            return response
         epoch = int(request.epoch)
         problem = self.refit_epoch_problem(epoch)
         if problem:
