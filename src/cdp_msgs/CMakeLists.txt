@@ -11,6 +11,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/EpochStats.msg"
   "msg/ReplayStats.msg"
   "msg/DensityStats.msg"
+  "msg/TaskSpec.msg"
   "srv/SampleBatch.srv"
   "srv/RefitDensity.srv"
   "srv/UpdatePriorities.srv"

@@ -310,7 +310,7 @@ def test_a_node_that_keeps_failing_ends_the_run_with_the_reason(processes, tmp_p
 
 
 def test_a_careless_config_is_refused_once_before_any_node_starts(processes, tmp_path):
-    for override, reason in (("all.env_id=FetchNope-v4", "unsupported env id 'FetchNope-v4'"),
+    for override, reason in (("all.env_id=FetchNope-v4", "unknown env id 'FetchNope-v4'"),
                              ("learner_node.batchsize=256", "did you mean batch_size?"),
                              ("learner_node.batch_size=-256", "batch_size must be >= 1")):
         run_dir = tmp_path / override.split("=")[0]

@@ -3,6 +3,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from cdp_core import envs
 from cdp_core.envs import IndexedMujocoUtils, make_env
 
 
@@ -46,3 +47,27 @@ def test_joints_and_sites_match_mujoco_utils():
     with pytest.raises(AssertionError, match="not part of the model"):
         utils.get_joint_qpos(base.model, base.data, "no such joint")
     env.close()
+
+
+def test_any_goal_env_by_id_and_refusals_with_reasons():
+    from cdp_core.config import TaskConfig
+
+    with pytest.raises(ValueError, match="not a goal env"):
+        envs.make_env("CartPole-v1")
+    with pytest.raises(ValueError, match="did you mean FetchPush-v4"):
+        envs.make_env("FetchPush-v9")
+    with pytest.raises(ValueError, match="cannot make PointMaze_UMaze-v3 with env_kwargs"):
+        envs.make_env("PointMaze_UMaze-v3", env_kwargs={"no_such_argument": 1})
+    env = envs.make_env("PointMaze_UMaze-v3", env_kwargs={"continuing_task": True}, seed=0)
+    task = envs.task_of(env, "PointMaze_UMaze-v3")
+    assert (task.episode.horizon, task.episode.obs_dim, task.episode.goal_dim,
+            task.episode.action_dim) == (300, 4, 2, 2)
+    assert task.success.kind == "distance" and task.success.distance_threshold == 0.45
+    assert not task.bounded  # no stated bounds for a maze unless the config gives them
+    bounded = TaskConfig(max_abs_observation=20.0, max_abs_goal=5.0).task_of(env, "PointMaze_UMaze-v3")
+    assert bounded.bounded and bounded.episode.max_abs_goal == 5.0
+    with pytest.raises(ValueError, match="hand rule"):
+        TaskConfig(success_rule="hand").task_of(env, "PointMaze_UMaze-v3")
+    env.close()
+    with pytest.raises(ValueError, match="JSON"):
+        TaskConfig(env_kwargs="{continuing_task: true}")

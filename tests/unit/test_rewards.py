@@ -1,4 +1,6 @@
 """Batched HER rewards against the environment's own per-goal reward, for every supported task."""
+import re
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -6,7 +8,9 @@ import pytest
 from cdp_core import envs
 from cdp_core.rewards import GoalReward
 
-SUPPORTED = sorted(i for i in gym.registry if envs.SUPPORTED_ID.match(i)
+PAPER_FAMILIES = re.compile(r"^(Fetch(Reach|Push|Slide|PickAndPlace)-v4"
+                            r"|HandManipulate(Block|Egg|Pen)\w*-v1|HandReach-v3)$")
+SUPPORTED = sorted(i for i in gym.registry if PAPER_FAMILIES.match(i)
                    and "Dense" not in i and "Touch" not in i)
 
 
@@ -19,7 +23,7 @@ def test_every_supported_family_is_listed():
 @pytest.mark.parametrize("env_id", SUPPORTED)
 def test_batched_reward_matches_per_goal(env_id):
     env = envs.make_env(env_id, seed=1)
-    reward = GoalReward.from_env(env)
+    reward = envs.success_rule_of(env, env_id)
     rng = np.random.default_rng(0)
     obs, _ = env.reset(seed=1)
     n = 256
@@ -30,6 +34,8 @@ def test_batched_reward_matches_per_goal(env_id):
     scale = 0.03
     if ag.shape[1] == 7:
         scale = np.where(np.arange(7) < 3, 0.006, 0.04)
+    elif ag.shape[1] == 15:  # HandReach: five fingertips, 0.01 m
+        scale = 0.002
     row_scale = rng.uniform(0.0, 2.0, size=(n, 1))
     ag += rng.normal(size=ag.shape) * scale * row_scale
     g += rng.normal(size=g.shape) * scale * row_scale
@@ -57,13 +63,57 @@ def test_pen_library_batch_reward_is_the_known_wrong_one():
     ag = np.repeat(obs["achieved_goal"][None], 256, axis=0) + rng.normal(size=(256, 7)) * scale
     g = np.repeat(obs["achieved_goal"][None], 256, axis=0) + rng.normal(size=(256, 7)) * scale
     library = env.unwrapped.compute_reward(ag, g, None)
-    ours = GoalReward.from_env(env)(ag, g)
+    ours = envs.success_rule_of(env, "HandManipulatePen-v1")(ag, g)
     per_goal = np.array([env.unwrapped.compute_reward(ag[i], g[i], None) for i in range(256)])
     np.testing.assert_array_equal(ours, per_goal)
     assert (library != per_goal).any()
 
 
 def test_shape_mismatch_is_rejected():
-    reward = GoalReward(kind="fetch", distance_threshold=0.05)
+    reward = GoalReward(kind="distance", distance_threshold=0.05)
     with pytest.raises(ValueError):
         reward(np.zeros((3, 3)), np.zeros((4, 3)))
+
+
+def test_rotation_helpers_match_gymnasium_robotics():
+    """The numpy-only hand rule's Euler conversions are the library's, gimbal lock included."""
+    from gymnasium_robotics.utils import rotations
+
+    from cdp_core import rewards
+
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(20000, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    np.testing.assert_allclose(rewards._euler_xyz(q), rotations.quat2euler(q), atol=1e-12)
+    e = rng.uniform(-3.2, 3.2, (20000, 3))
+    e[:10, 1] = np.pi / 2  # gimbal lock
+    np.testing.assert_allclose(rewards._quat_of_euler_xyz(e), rotations.euler2quat(e),
+                               atol=1e-12)
+    locked = rotations.euler2quat(e[:10])
+    np.testing.assert_allclose(rewards._euler_xyz(locked), rotations.quat2euler(locked),
+                               atol=1e-9)
+
+
+def test_maze_success_rule_is_the_envs_own():
+    env = envs.make_env("PointMaze_UMaze-v3", seed=0)
+    rule = envs.success_rule_of(env, "PointMaze_UMaze-v3")
+    assert rule == GoalReward(kind="distance", distance_threshold=0.45)
+    base = env.unwrapped
+    rng = np.random.default_rng(1)
+    ag = rng.uniform(-1, 1, (500, 2))
+    g = ag + rng.normal(size=(500, 2)) * 0.4
+    ours = rule.success(ag, g)
+    theirs = np.array([base.compute_reward(a, b, {}) > 0 for a, b in zip(ag, g)])
+    np.testing.assert_array_equal(ours, theirs)
+    assert 0 < ours.sum() < 500
+    env.close()
+
+
+def test_rules_that_cannot_judge_are_refused():
+    with pytest.raises(ValueError, match="unknown success rule"):
+        GoalReward(kind="fetch", distance_threshold=0.05)
+    with pytest.raises(ValueError, match="distance_threshold"):
+        GoalReward(kind="distance", distance_threshold=0.0)
+    with pytest.raises(ValueError, match="7-D"):
+        GoalReward(kind="hand", distance_threshold=0.01, rotation_threshold=0.1,
+                   use_rotation=True).check_goal_dim(3)

@@ -26,7 +26,10 @@ class SharedConfig:
     """Task and HER settings shared by the env nodes, the replay node and the learner."""
 
     env_id: str = "FetchReach-v4"
-    """Gymnasium id of the task: a Fetch*-v4 or HandManipulate*-v1 id."""
+    """Id of the run's task: the gymnasium goal env the env nodes make (any registered one:
+    the paper's Fetch*-v4 and HandManipulate*-v1, HandReach-v3, the mazes...) or a robot
+    driver's own task name. The replay node and the learner serve only a TaskSpec announced
+    under this id."""
     seed: int = 0
     """The run's seed: the learner's networks and the replay sampler use it as is, env node i
     seed + 1000 (i + 1) (cdp_core.stack.env_seed)."""
@@ -98,6 +101,55 @@ class DensityConfig:
 
 
 @dataclass
+class TaskConfig:
+    """How an env node makes its task and states its TaskSpec (parameters task.*). The paper's
+    tasks need none of these; another goal env may need its success rule and bounds."""
+
+    env_kwargs: str = ""
+    """Keyword arguments for gym.make, as a JSON object, e.g. '{"continuing_task": true}' (in
+    a run's config or --set, a YAML mapping is taken too)."""
+    success_rule: str = ""
+    """'distance' (success when |achieved - desired goal| <= distance_threshold) or 'hand'
+    (the Shadow-Hand manipulation rule, its thresholds read from the env). Empty: what the env
+    exposes (its distance_threshold or Hand thresholds), else a known task's (the mazes)."""
+    distance_threshold: float = 0.0
+    """The goal distance of the 'distance' rule (0: the env's own)."""
+    max_abs_observation: float = 0.0
+    """Plausible |observation| bound (0: the paper's tasks' stated one, else none)."""
+    max_abs_goal: float = 0.0
+    """Plausible |goal| bound (0: the paper's tasks' stated one, else none)."""
+
+    def __post_init__(self) -> None:
+        self.kwargs  # raises with the reason
+        if self.success_rule not in ("", "distance", "hand"):
+            raise ValueError(f"success_rule must be distance or hand, not {self.success_rule!r}")
+        for name in ("distance_threshold", "max_abs_observation", "max_abs_goal"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, not {getattr(self, name)}")
+
+    @property
+    def kwargs(self) -> dict:
+        import json
+
+        if not self.env_kwargs.strip():
+            return {}
+        try:
+            value = json.loads(self.env_kwargs)
+        except json.JSONDecodeError as err:
+            raise ValueError(f"env_kwargs is not JSON ({err}): {self.env_kwargs!r}") from None
+        if not isinstance(value, dict):
+            raise ValueError(f"env_kwargs must be a JSON object, not {self.env_kwargs!r}")
+        return value
+
+    def task_of(self, env, env_id: str):
+        """The TaskSpec of an env made with these kwargs (cdp_core.envs.task_of)."""
+        from .envs import task_of
+
+        return task_of(env, env_id, self.success_rule, self.distance_threshold,
+                       self.max_abs_observation, self.max_abs_goal)
+
+
+@dataclass
 class EnvNodeConfig:
     """An env node's parameters."""
 
@@ -112,6 +164,8 @@ class EnvNodeConfig:
     """Std of Gaussian exploration noise, as a fraction of max action."""
     random_eps: float = 0.3
     """Probability of a uniformly random action per step."""
+    task: TaskConfig = field(default_factory=TaskConfig)
+    """How the task is made and announced (parameters task.*)."""
     indexed_lookups: bool = True
     """Resolve the task's joint and site names once instead of at every step (the same
     observations, about 30% less CPU a step; cdp_core.envs.IndexedMujocoUtils). False:
@@ -144,6 +198,8 @@ class EnvNodeConfig:
     """Topic for TestResult reports."""
 
     def __post_init__(self) -> None:
+        if isinstance(self.task, dict):  # from a flat parameter group (task.*)
+            self.task = TaskConfig(**self.task)
         if self.n_envs < 1 or self.test_rollouts < 0 or self.max_batches < 0:
             raise ValueError(f"n_envs must be >= 1 and test_rollouts, max_batches >= 0, not "
                              f"{self.n_envs}, {self.test_rollouts}, {self.max_batches}")

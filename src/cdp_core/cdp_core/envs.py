@@ -1,7 +1,12 @@
-"""Creating the supported gymnasium-robotics tasks and reading their episode shapes."""
+"""Creating goal tasks (any registered gymnasium goal env) and reading their TaskSpec.
+
+Only env nodes (and the in-process loop of the benches) import this: it pulls in gymnasium,
+gymnasium-robotics and MuJoCo. The replay node and the learner get the task as a TaskSpec.
+"""
 from __future__ import annotations
 
-import re
+import difflib
+import math
 
 from . import quiet_robotics  # noqa: F401  (before gymnasium_robotics)
 import gymnasium as gym
@@ -10,23 +15,75 @@ import mujoco
 import numpy as np
 from gymnasium_robotics.utils import mujoco_utils
 
-from .spec import EpisodeSpec
+from .rewards import GoalReward
+from .spec import EpisodeSpec, TaskSpec
 
 gym.register_envs(gymnasium_robotics)
 
-# Fetch*-v4 and HandManipulate*-v1 run on the `mujoco` bindings; older ids need mujoco-py.
-SUPPORTED_ID = re.compile(r"^(Fetch(Reach|Push|Slide|PickAndPlace)-v4"
-                          r"|HandManipulate(Block|Egg|Pen)\w*-v1)$")
+GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
+SUCCESS_INFO_KEYS = ("is_success", "success")
 
 
 def check_env_id(env_id: str) -> None:
-    """Raise ValueError unless env_id is a supported sparse-reward Fetch or Hand task."""
-    if not SUPPORTED_ID.match(env_id) or env_id not in gym.registry:
-        raise ValueError(
-            f"unsupported env id {env_id!r}: use a Fetch*-v4 (Reach, Push, Slide, PickAndPlace) "
-            "or HandManipulate{Block,Egg,Pen}*-v1 id (touch-sensor and dense variants excluded)")
-    if "Dense" in env_id or "Touch" in env_id:
-        raise ValueError(f"unsupported env id {env_id!r}: sparse, sensor-free tasks only")
+    """Raise ValueError unless env_id names a registered gymnasium env with a time limit."""
+    if env_id not in gym.registry:
+        close = difflib.get_close_matches(env_id, list(gym.registry), n=3)
+        raise ValueError(f"unknown env id {env_id!r}"
+                         + (f" (did you mean {', '.join(close)}?)" if close else "")
+                         + ": any registered gymnasium goal env can be trained")
+    if gym.spec(env_id).max_episode_steps is None:
+        raise ValueError(f"{env_id} has no registered time limit (max_episode_steps): the "
+                         "stack trains on episodes of a fixed horizon")
+
+
+def check_goal_env(env, env_id: str) -> None:
+    """Raise ValueError with the reason unless env is a goal env the stack can train."""
+    space = env.observation_space
+    if not isinstance(space, gym.spaces.Dict) or not set(GOAL_KEYS) <= set(space.spaces):
+        raise ValueError(f"{env_id} is not a goal env: its observation must be a dict with "
+                         f"{', '.join(GOAL_KEYS)}, not {type(space).__name__}"
+                         + (f" with {sorted(space.spaces)}" if isinstance(space, gym.spaces.Dict)
+                            else ""))
+    for key in GOAL_KEYS:
+        part = space[key]
+        if not isinstance(part, gym.spaces.Box) or len(part.shape) != 1:
+            raise ValueError(f"{env_id}: observation[{key!r}] must be a 1-D Box, not {part}")
+    if space["achieved_goal"].shape != space["desired_goal"].shape:
+        raise ValueError(f"{env_id}: achieved and desired goals differ in shape")
+    actions = env.action_space
+    if not isinstance(actions, gym.spaces.Box) or len(actions.shape) != 1:
+        raise ValueError(f"{env_id}: the action space must be a 1-D Box, not {actions}")
+    bound = float(actions.high.flat[0])
+    if not (np.all(actions.high == bound) and np.all(actions.low == -bound)
+            and math.isfinite(bound) and bound > 0):
+        raise ValueError(f"{env_id}: the action space must be [-a, a] in every dimension "
+                         f"(DDPG's tanh actor), not [{actions.low}, {actions.high}]")
+
+
+def make_env(env_id: str, seed: int | None = None, render_mode: str | None = None,
+             indexed_lookups: bool = True, env_kwargs: dict | None = None):
+    """Make a goal env; the TimeLimit wrapper fixes the horizon T. env_kwargs go to gym.make.
+    indexed_lookups: resolve a robotics task's joint and site names once (IndexedMujocoUtils;
+    the same values). ValueError with the reason for an env that cannot be made or trained."""
+    check_env_id(env_id)
+    try:
+        env = gym.make(env_id, render_mode=render_mode, **(env_kwargs or {}))
+    except Exception as err:  # a missing dependency or a bad keyword: say which, stop there
+        raise ValueError(f"cannot make {env_id}"
+                         + (f" with env_kwargs {env_kwargs}" if env_kwargs else "")
+                         + f": {type(err).__name__}: {err}") from None
+    try:
+        check_goal_env(env, env_id)
+    except ValueError:
+        env.close()
+        raise
+    base = env.unwrapped
+    if indexed_lookups and getattr(base, "_utils", None) is mujoco_utils:
+        base._utils = IndexedMujocoUtils(base.model)
+    if seed is not None:
+        env.reset(seed=seed)
+        env.action_space.seed(seed)
+    return env
 
 
 class IndexedMujocoUtils:
@@ -116,49 +173,77 @@ class IndexedMujocoUtils:
         return data.site_xmat[self._site(model, name)].reshape(3, 3)
 
 
-def make_env(env_id: str, seed: int | None = None, render_mode: str | None = None,
-             indexed_lookups: bool = True):
-    """Make a task env; the TimeLimit wrapper fixes the horizon T. indexed_lookups: resolve
-    the observation code's joint and site names once (IndexedMujocoUtils; the same values)."""
-    check_env_id(env_id)
-    env = gym.make(env_id, render_mode=render_mode)
-    base = env.unwrapped
-    if indexed_lookups and getattr(base, "_utils", None) is mujoco_utils:
-        base._utils = IndexedMujocoUtils(base.model)
-    if seed is not None:
-        env.reset(seed=seed)
-        env.action_space.seed(seed)
-    return env
-
-
 def horizon_of(env_id: str) -> int:
-    """Episode length T of a supported task, from its registration (no env is built)."""
+    """Episode length T of a task, from its registration (no env is built)."""
     check_env_id(env_id)
     return int(gym.spec(env_id).max_episode_steps)
 
 
-# Plausible magnitudes of observations and goals. The tasks' observation spaces are
-# unbounded, so these are stated: measured under uniformly random actions (2026-12-13, 6
-# episodes a task), |observation| reached 1.5-3.1 on Fetch (object angles up to pi) and
-# 12.9-13.4 on Hand (joint velocities), |goal| 1.5-1.8 (Fetch positions in metres) and 1.0
-# (Hand position + quaternion). The bounds leave a margin of 30x or more for what a trained
-# policy does, and refuse what no simulator step produces (1e30).
-MAX_ABS_OBSERVATION = {"Fetch": 100.0, "HandManipulate": 1000.0}
-MAX_ABS_GOAL = {"Fetch": 10.0, "HandManipulate": 10.0}
+# Plausible magnitudes of observations and goals of the paper's tasks. Their observation
+# spaces are unbounded, so these are stated: measured under uniformly random actions
+# (2026-12-13, 6 episodes a task), |observation| reached 1.5-3.1 on Fetch (object angles up
+# to pi) and 12.9-13.4 on Hand (joint velocities), |goal| 1.5-1.8 (Fetch positions in metres)
+# and 1.0 (Hand position + quaternion). The bounds leave a margin of 30x or more for what a
+# trained policy does, and refuse what no simulator step produces (1e30). Other tasks take
+# theirs from the config (`python -m cdp_core.calibrate ENV_ID` measures them).
+KNOWN_BOUNDS = {"Fetch": (100.0, 10.0), "HandManipulate": (1000.0, 10.0)}
+# Tasks whose goal-distance threshold is not an attribute of the env: gymnasium-robotics'
+# mazes hard-code success as ||ag - g|| <= 0.45 (envs/maze/maze.py, ant_maze_v5.py).
+KNOWN_DISTANCE_THRESHOLDS = {"PointMaze": 0.45, "AntMaze": 0.45}
 
 
-def spec_of(env, env_id: str) -> EpisodeSpec:
-    """Episode shapes and value bounds of an env made by make_env."""
+def _family_value(table: dict, env_id: str):
+    return next((v for prefix, v in table.items() if env_id.startswith(prefix)), None)
+
+
+def success_rule_of(env, env_id: str, success_rule: str = "",
+                    distance_threshold: float = 0.0) -> GoalReward:
+    """The task's success rule: what the config states (success_rule "distance" with its
+    distance_threshold), else what the env exposes (a Shadow-Hand manipulation task's
+    thresholds, any env's distance_threshold), else a known task's. ValueError if none."""
+    base = env.unwrapped
+    if success_rule == "hand" or (not success_rule and hasattr(base, "rotation_threshold")):
+        if not hasattr(base, "rotation_threshold"):
+            raise ValueError(f"{env_id}: the hand rule reads the env's thresholds, which it "
+                             "lacks; use success_rule: distance with a distance_threshold")
+        return GoalReward(
+            kind="hand",
+            distance_threshold=float(distance_threshold or base.distance_threshold),
+            rotation_threshold=float(base.rotation_threshold),
+            use_position=base.target_position != "ignore",
+            use_rotation=base.target_rotation != "ignore",
+            ignore_z_rotation=bool(base.ignore_z_target_rotation))
+    if success_rule not in ("", "distance"):
+        raise ValueError(f"unknown success_rule {success_rule!r}: distance or hand")
+    threshold = (distance_threshold or getattr(base, "distance_threshold", 0.0)
+                 or _family_value(KNOWN_DISTANCE_THRESHOLDS, env_id) or 0.0)
+    if not threshold:
+        raise ValueError(
+            f"cannot tell success on {env_id}: it exposes no distance_threshold; set the "
+            "env node's success_rule: distance and distance_threshold (the goal distance at "
+            "which the task counts as solved), which HER's relabelled rewards follow")
+    return GoalReward(kind="distance", distance_threshold=float(threshold))
+
+
+def task_of(env, env_id: str, success_rule: str = "", distance_threshold: float = 0.0,
+            max_abs_observation: float = 0.0, max_abs_goal: float = 0.0) -> TaskSpec:
+    """The TaskSpec of an env made by make_env. Bounds: the arguments where > 0, else the
+    known ones of the paper's tasks, else none (inf: only finiteness is checked)."""
     space = env.observation_space
-    family = "Fetch" if env_id.startswith("Fetch") else "HandManipulate"
-    return EpisodeSpec(
+    known = _family_value(KNOWN_BOUNDS, env_id) or (math.inf, math.inf)
+    episode = EpisodeSpec(
         env_id=env_id,
         horizon=int(env.spec.max_episode_steps),
         obs_dim=int(space["observation"].shape[0]),
         goal_dim=int(space["desired_goal"].shape[0]),
         action_dim=int(env.action_space.shape[0]),
-        max_abs_action=float(np.abs(np.concatenate([env.action_space.low,
-                                                    env.action_space.high])).max()),
-        max_abs_observation=MAX_ABS_OBSERVATION[family],
-        max_abs_goal=MAX_ABS_GOAL[family],
+        max_abs_action=float(env.action_space.high.flat[0]),
+        max_abs_observation=float(max_abs_observation or known[0]),
+        max_abs_goal=float(max_abs_goal or known[1]),
     )
+    return TaskSpec(episode, success_rule_of(env, env_id, success_rule, distance_threshold))
+
+
+def spec_of(env, env_id: str) -> EpisodeSpec:
+    """The episode part of a task made by make_env with no overrides (tests, tools)."""
+    return task_of(env, env_id).episode

@@ -9,6 +9,7 @@ the learning is the node's: same episodes per cycle, updates, refits and tests.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -16,7 +17,6 @@ import numpy as np
 from .episode import EpisodeArrays
 from .policy import NumpyActor, PolicySnapshot
 from .replay import Batch, ReplayMemory
-from .rewards import GoalReward
 from .rollout import RolloutWorker
 from .stack import StackConfig, seed_of_tester
 from .training import EpochRecord
@@ -31,12 +31,13 @@ class LocalStack:
         self.stack = stack
         env = stack.env
         self.workers = [RolloutWorker(stack.shared.env_id, env.n_envs, stack.env_seed(i),
-                                      env.noise_eps, env.random_eps, env.indexed_lookups)
+                                      env.noise_eps, env.random_eps, env.indexed_lookups,
+                                      env.task)
                         for i in range(stack.workers)]
         self.tester = RolloutWorker(stack.shared.env_id, 1, seed_of_tester(stack.env_seed(0)),
-                                    0.0, 0.0, env.indexed_lookups)
+                                    0.0, 0.0, env.indexed_lookups, env.task)
         self.spec = self.workers[0].spec
-        self.reward_fn = GoalReward.from_env(self.workers[0].envs[0])
+        self.reward_fn = self.workers[0].task.success
         self.memory = ReplayMemory(self.spec, self.reward_fn, stack.replay)
         self.actor: NumpyActor | None = None
         self.arrived = 0
@@ -47,7 +48,8 @@ class LocalStack:
         """The Trainer of this stack's learner config, with this object in all three roles."""
         from .trainer import Trainer  # torch: only when training
 
-        return Trainer(self.stack.trainer, self.stack.ddpg, self.spec, self.reward_fn,
+        ddpg = dataclasses.replace(self.stack.ddpg, max_action=self.spec.max_abs_action)
+        return Trainer(self.stack.trainer, ddpg, self.spec, self.reward_fn,
                        episodes=self, batches=self, outlet=self, log=log)
 
     # EpisodeSource

@@ -330,15 +330,14 @@ def read_held(snapshot_path: str, env_id: str,
               config: ReplayConfig | None = None) -> tuple[ReplayMemory, EpisodeAdmission]:
     """What a replay node restarted on snapshot_path (and its episode log) would hold: its
     memory and its duplicate filter, read back the same way (for benches and tests)."""
-    from .envs import make_env, spec_of
-    from .rewards import GoalReward
+    from .envs import make_env, task_of
 
     env = make_env(env_id)
     try:
-        memory = ReplayMemory(spec_of(env, env_id), GoalReward.from_env(env),
-                              config or ReplayConfig())
+        task = task_of(env, env_id)
     finally:
         env.close()
+    memory = ReplayMemory(task.episode, task.success, config or ReplayConfig())
     memory.attach_log(EpisodeLog(snapshot_path + ".episodes", memory.spec))
     admission = EpisodeAdmission(memory.spec)
     recover_with_filter(memory, admission, snapshot_path)

@@ -5,7 +5,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .envs import make_env, spec_of
+from .config import TaskConfig
+from .envs import SUCCESS_INFO_KEYS, make_env
 from .episode import EpisodeArrays
 from .policy import NumpyActor, exploration_actions
 
@@ -77,15 +78,21 @@ class RolloutWorker:
     """
 
     def __init__(self, env_id: str, n_envs: int, seed: int, noise_eps: float = 0.2,
-                 random_eps: float = 0.3, indexed_lookups: bool = True):
+                 random_eps: float = 0.3, indexed_lookups: bool = True,
+                 task_config: TaskConfig | None = None):
         if n_envs < 1:
             raise ValueError("n_envs must be >= 1")
-        self.envs = [make_env(env_id, seed=seed + i, indexed_lookups=indexed_lookups)
-                     for i in range(n_envs)]
-        self.spec = spec_of(self.envs[0], env_id)
+        task_config = task_config or TaskConfig()
+        kwargs = task_config.kwargs
+        self.envs = []
+        for i in range(n_envs):
+            self.envs.append(make_env(env_id, seed=seed + i, indexed_lookups=indexed_lookups,
+                                      env_kwargs=kwargs))
+        self.task = task_config.task_of(self.envs[0], env_id)
+        self.spec = self.task.episode
         self.noise_eps = noise_eps
         self.random_eps = random_eps
-        self.max_action = 1.0  # the tasks' action spaces are [-1, 1]
+        self.max_action = self.spec.max_abs_action
         self.rng = np.random.default_rng(seed)
 
     @property
@@ -107,6 +114,7 @@ class RolloutWorker:
             obs, _ = env.reset()
             o[i, 0], ag[i, 0] = obs["observation"], obs["achieved_goal"]
             g[i, :] = obs["desired_goal"]
+        told = False  # whether the env reports success itself (info is_success / success)
         for t in range(T):
             if actor is None:
                 actions = self.rng.uniform(-self.max_action, self.max_action, (N, s.action_dim))
@@ -119,8 +127,14 @@ class RolloutWorker:
             for i, env in enumerate(self.envs):
                 obs, reward, _, _, info = env.step(u[i, t])
                 o[i, t + 1], ag[i, t + 1] = obs["observation"], obs["achieved_goal"]
-                success[i, t] = bool(info.get("is_success", 0.0))
+                if t + 1 < T:  # a task may move its goal within an episode
+                    g[i, t + 1] = obs["desired_goal"]
+                key = next((k for k in SUCCESS_INFO_KEYS if k in info), None)
+                if key is not None:
+                    success[i, t], told = bool(info[key]), True
                 returns[i] += reward
+        if not told:  # the task's own rule, on the whole batch at once
+            success[:] = self.task.success.success(ag[:, 1:], g)
         return RolloutBatch(o, ag, g, u, success, returns)
 
     def close(self) -> None:

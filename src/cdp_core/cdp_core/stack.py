@@ -66,6 +66,21 @@ class ConfigError(ValueError):
     """A config or override that cannot describe a run; the message says why."""
 
 
+def check_task_of(env_id: str, env_config: EnvNodeConfig, where: str) -> None:
+    """ConfigError unless the env nodes can make env_id and state its TaskSpec (a goal env
+    whose success can be told): found before any node starts, not by four crashes of each."""
+    from .envs import make_env  # gymnasium: only a check of the task pays for it
+
+    try:
+        env = make_env(env_id, env_kwargs=env_config.task.kwargs)
+        try:
+            env_config.task.task_of(env, env_id)
+        finally:
+            env.close()
+    except ValueError as err:
+        raise ConfigError(f"{where}: {err}") from None
+
+
 def env_seed(seed: int, index: int, restarts: int = 0) -> int:
     """The seed of env node `index` of a run seeded `seed`, after `restarts` restarts."""
     return seed + ENV_SEED_STRIDE * (index + 1) + RESTART_SEED_STRIDE * restarts
@@ -129,6 +144,10 @@ def _coerce(where: str, value, default):
     elif kind is str:
         if isinstance(value, str):
             return value
+        if isinstance(value, dict) and where.split(" ")[0].endswith("env_kwargs"):
+            import json  # a YAML mapping, as a params file or --set writes one naturally
+
+            return json.dumps(value)
     elif kind is list:
         if isinstance(value, list) and all(isinstance(v, str) for v in value):
             return list(value)
@@ -293,13 +312,6 @@ class StackConfig:
             shared = SharedConfig(**shared_values)
         except ValueError as err:
             raise ConfigError(f"/**: {err}") from None
-        if check_task:
-            from .envs import check_env_id  # gymnasium: only a check of the task pays for it
-
-            try:
-                check_env_id(shared.env_id)
-            except ValueError as err:
-                raise ConfigError(f"{where('/**', 'env_id')}: {err}") from None
 
         method = given["replay_node"].get("replay_method", ReplayConfig.replay_method)
         if method not in BUILTIN_REPLAY_METHODS:
@@ -314,6 +326,8 @@ class StackConfig:
         common = dataclasses.asdict(shared)
         env_values = {**common, **given["env_node"]}
         env = _build(EnvNodeConfig, env_values, "env_node")
+        if check_task:
+            check_task_of(shared.env_id, env, where('/**', 'env_id'))
         learner_values = {**common, **given["learner_node"]}
         trainer = _build(TrainerConfig, {**learner_values, "run_dir": run_dir,
                                          "episodes_per_cycle": workers_value * env.n_envs},

@@ -1,5 +1,7 @@
 """Env node: runs n_envs copies of a task, acts with the newest PolicyParams, publishes episodes.
 
+It announces its task (TaskSpec, latched) at start: the replay node and the learner serve it.
+
 Acts uniformly at random until the first policy arrives. A policy tagged with test_epoch >= 0
 triggers test_rollouts deterministic episodes, reported on the test topic. With
 max_policy_lag >= 0 the node runs at most that many batches ahead of the learner's policy
@@ -21,6 +23,7 @@ from cdp_core.policy import NumpyActor, actor_for_task
 from cdp_core.config import TEST_SEED_OFFSET, EnvNodeConfig, RunIdentityConfig
 from cdp_core.rollout import PolicyLag, RolloutWorker
 from cdp_msgs.msg import Episode, PolicyParams, TestResult
+from cdp_msgs.msg import TaskSpec as TaskSpecMsg
 from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, fill_episode_msg,
                                snapshot_from_msg)
 from cdp_bridge.nodeutil import (BackgroundSpin, check_params_files, declare_config,
@@ -28,6 +31,7 @@ from cdp_bridge.nodeutil import (BackgroundSpin, check_params_files, declare_con
                                  shutdown_quietly)
 from cdp_bridge.auth import Refusals, node_auth
 from cdp_bridge.health import WAITING_FOR_POLICY_KEY, Health
+from cdp_bridge.task import TASK_QOS, TASK_TOPIC, fill_task_msg
 
 
 class EnvNode(Node):
@@ -40,10 +44,19 @@ class EnvNode(Node):
         self.env_id = c.env_id
         self.lag = PolicyLag(c.max_policy_lag)
         self.worker = RolloutWorker(c.env_id, c.n_envs, c.seed, c.noise_eps, c.random_eps,
-                                    c.indexed_lookups)
+                                    c.indexed_lookups, c.task)
         self.test_worker = RolloutWorker(c.env_id, 1, c.seed + TEST_SEED_OFFSET, 0.0, 0.0,
-                                         c.indexed_lookups)
-        self.spec = self.worker.spec
+                                         c.indexed_lookups, c.task)
+        self.task, self.spec = self.worker.task, self.worker.spec
+        if not self.task.bounded:
+            self.get_logger().warn(
+                f"{c.env_id} has no plausible-value bounds (task.max_abs_observation, "
+                "task.max_abs_goal): only finiteness is checked; `python -m cdp_core.calibrate "
+                f"{c.env_id}` measures them")
+        # Latched: the replay node and the learner take the task from it, whenever they start.
+        self.task_pub = self.create_publisher(TaskSpecMsg, TASK_TOPIC, TASK_QOS)
+        self.task_pub.publish(self.auth.sign(fill_task_msg(TaskSpecMsg(), self.task,
+                                                           self.get_name())))
         self.episode_pub = self.create_publisher(Episode, c.episodes_topic, EPISODE_QOS)
         self.test_pub = self.create_publisher(TestResult, c.test_topic, REPORT_QOS)
         self.create_subscription(PolicyParams, c.policy_topic, self.on_policy, POLICY_QOS)

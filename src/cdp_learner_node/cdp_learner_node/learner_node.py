@@ -4,7 +4,8 @@ Episodes come from the `episodes` topic (admitted by the replay node's rules), b
 the replay node's `sample_batch` service (the next request is in flight while the current
 batch trains), PER priorities go to `update_priorities`, the epoch refit to
 `refit_density`; policies go out on `policy`, epoch figures on `epoch_stats`, and test
-results come back on `test_results`. With the run's key (run_key_file) every message and
+results come back on `test_results`. The task comes from the env nodes' TaskSpec announcements
+(cdp_bridge.task), so the learner needs no simulator. With the run's key (run_key_file) every message and
 request out is signed and every one in checked (cdp_bridge.auth): what is not this run's is
 refused, counted and logged.
 """
@@ -18,6 +19,7 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import collections
+import dataclasses
 import math
 import threading
 import time
@@ -28,11 +30,9 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from cdp_core.config import DDPGConfig, LearnerNodeConfig, RunIdentityConfig, TrainerConfig
-from cdp_core.envs import make_env, spec_of
 from cdp_core.episode import EpisodeAdmission, EpisodeArrays, EpisodeRejected
 from cdp_core.policy import PolicySnapshot
 from cdp_core.replay import Batch
-from cdp_core.rewards import GoalReward
 from cdp_core.trainer import Trainer
 from cdp_core.training import EpochRecord, LostEpisodeStall
 from cdp_msgs.msg import Episode, EpochStats, PolicyParams, TestResult
@@ -43,6 +43,7 @@ from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, admit_episo
                                batch_from_response, f32, fill_policy_msg, u32)
 from cdp_bridge.health import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, WAITING_FOR_POLICY_KEY,
                                Health, value_of)
+from cdp_bridge.task import TaskListener
 from cdp_bridge.nodeutil import (BackgroundSpin, check_params_files, declare_config,
                                  discovery_hint, ignore_further_interrupts, limit_blas_threads,
                                  shutdown_quietly, wait_future)
@@ -57,16 +58,21 @@ class LearnerNode(Node):
         super().__init__("learner_node")
         check_params_files(self)
         config = declare_config(self, TrainerConfig)
-        # max_action is the task's (every supported action space is [-1, 1]), not a knob.
+        # max_action is the task's (its TaskSpec's max_abs_action), not a knob.
         ddpg = declare_config(self, DDPGConfig, skip=("max_action",))
         self.node_config = declare_config(self, LearnerNodeConfig)
         identity = declare_config(self, RunIdentityConfig)
         self.auth = node_auth(self, identity.run_key_file)
         self.refusals = Refusals(self.get_logger())
-        env = make_env(config.env_id)
-        self.spec = spec_of(env, config.env_id)
-        reward_fn = GoalReward.from_env(env)
-        env.close()
+        self.doing = f"waiting for a TaskSpec of {config.env_id}"
+        self.trainer = None
+        self.health = Health(self, self.health_report)
+        self.tasks = TaskListener(self, config.env_id, identity.senders(), self.auth,
+                                  self.refusals)
+        self.task = self.tasks.wait(self.health.beat)
+        self.spec = self.task.episode
+        reward_fn = self.task.success
+        ddpg = dataclasses.replace(ddpg, max_action=self.spec.max_abs_action)
 
         self.lock = threading.Lock()
         self.arrived = threading.Condition(self.lock)
@@ -95,11 +101,12 @@ class LearnerNode(Node):
         self.sample_client = self.create_client(SampleBatch, "sample_batch")
         self.refit_client = self.create_client(RefitDensity, "refit_density")
         self.priority_client = self.create_client(UpdatePriorities, "update_priorities")
-        self.health = Health(self, self.health_report)
         self.get_logger().info(self.trainer.describe())
 
     def health_report(self):
         t = self.trainer
+        if t is None:
+            return ("ok", self.doing, {"refused_not_this_run": self.refusals.count})
         return ("ok", self.doing, {"epoch": t.epoch,
                                    "policy_version": t.version,
                                    "episodes_received": self.episodes_received,
@@ -115,6 +122,9 @@ class LearnerNode(Node):
         problem = self.auth.problem(msg)
         if problem:
             self.refusals.refuse(f"episode {msg.sequence}", msg.source, problem, msg.run_id)
+            return
+        if self.tasks.refuses_episodes_of(msg.source):  # logged once, with its TaskSpec
+            self.ignored += 1
             return
         try:  # the replay node's rules: what it refuses never reaches the normalizers
             episode, _ = admit_episode_msg(self.admission, msg)

@@ -1,5 +1,9 @@
 """Replay node: stores episodes from any number of env nodes and serves SampleBatch/RefitDensity.
 
+Its task comes from the env nodes' TaskSpec announcements (cdp_bridge.task): it needs no
+simulator. It starts serving once a spec under the run's env_id arrives from one of the run's
+senders; a sender that announces another spec is refused, and so are its episodes.
+
 Every episode and request is validated: a bad one is logged with its reason, counted in the
 ReplayStats, answered with success=false, and never touches the buffer. With the run's key
 (run_key_file), one that is not this run's (another run's, forged, altered, unsigned) is
@@ -16,13 +20,11 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 
-from cdp_core.envs import make_env, spec_of
 from cdp_core.episode import EpisodeAdmission, EpisodeRejected
 from cdp_core.episode_log import EpisodeLog
 from cdp_core.config import ReplayConfig, ReplayNodeConfig, RunIdentityConfig
 from cdp_core.replay import (CheckpointMismatch, ReplayMemory, RequestRefused,
                              recover_with_filter)
-from cdp_core.rewards import GoalReward
 from cdp_msgs.msg import DensityStats, Episode, ReplayStats
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
 from cdp_bridge.convert import (EPISODE_QOS, REPORT_QOS, admit_episode_msg, fill_sample_response,
@@ -31,6 +33,7 @@ from cdp_bridge.nodeutil import (check_params_files, declare_config, ignore_furt
                                  limit_blas_threads, shutdown_quietly)
 from cdp_bridge.auth import Refusals, SeenNonces, node_auth, tag_of
 from cdp_bridge.health import Health
+from cdp_bridge.task import TaskListener
 
 
 class ReplayNode(Node):
@@ -46,10 +49,13 @@ class ReplayNode(Node):
         self.checkpoint_path = node_config.checkpoint_path
         self.max_epoch = node_config.max_epoch
         env_id = node_config.env_id
-        env = make_env(env_id)
-        self.spec = spec_of(env, env_id)
-        self.memory = ReplayMemory(self.spec, GoalReward.from_env(env), config)
-        env.close()
+        self.memory = None
+        # In the episode callback's group: a stuck episode callback silences it too.
+        self.health = Health(self, self.health_report)
+        self.tasks = TaskListener(self, env_id, identity.senders(), self.auth, self.refusals)
+        self.task = self.tasks.wait(self.health.beat)
+        self.spec = self.task.episode
+        self.memory = ReplayMemory(self.spec, self.task.success, config)
         if self.checkpoint_path:
             # A fresh run replays nothing of an earlier one.
             self.memory.attach_log(EpisodeLog(self.checkpoint_path + ".episodes", self.spec,
@@ -75,8 +81,6 @@ class ReplayNode(Node):
         self.density_pub = self.create_publisher(DensityStats, "density_stats", REPORT_QOS)
         self.create_timer(node_config.stats_period_s, self.publish_stats)
         self.refitting_since: float | None = None
-        # In the episode callback's group: a stuck episode callback silences it too.
-        self.health = Health(self, self.health_report)
         self.get_logger().info(
             f"{env_id}: capacity {self.memory.buffer.capacity} episodes "
             f"({config.capacity_transitions} transitions), method {config.replay_method}, "
@@ -149,6 +153,11 @@ class ReplayNode(Node):
     def on_episode(self, msg: Episode) -> None:
         if self.foreign(f"episode {msg.sequence}", msg, msg.source):
             return
+        if self.tasks.refuses_episodes_of(msg.source):  # logged once, with its TaskSpec
+            self.rejected += 1
+            self.last_rejection = (f"episode {msg.sequence} from {msg.source!r}: "
+                                   f"{self.tasks.refused_sources[msg.source]}")
+            return
         try:
             episode, note = admit_episode_msg(self.admission, msg)
         except EpisodeRejected as err:
@@ -193,6 +202,9 @@ class ReplayNode(Node):
 
     def health_report(self):
         self.health.beat()  # the executor runs: this node's loop is its executor
+        if self.memory is None:
+            return ("ok", f"waiting for a TaskSpec of {self.tasks.task_id}",
+                    {"refused_not_this_run": self.refusals.count})
         b = self.memory.buffer
         doing = (f"refitting the density model ({time.monotonic() - self.refitting_since:.0f} s)"
                  if self.refitting_since is not None else
