@@ -74,7 +74,7 @@ def test_a_shared_value_set_once_reaches_every_node_and_the_local_stack(tmp_path
     ("all.replay_strategy=past", "replay_strategy must be one of"),
     ("all.env_id=CartPole-v1", "CartPole-v1 is not a goal env"),
     ("env_node.task.env_kwargs='[1]'", "env_kwargs must be a JSON object"),
-    ("env_node.task.env_kwargs={no_such_kwarg: 1}", "cannot make FetchReach-v4 with env_kwargs"),
+    ("env_node.task.env_kwargs={no_such_kwarg: 1}", "cannot make FetchPush-v4 with env_kwargs"),
     ("run.worker=2", "did you mean workers?"),
     ("run.workers=0", "must be >= 1, not 0"),
     ("nobody.x=1", "NODE.PARAM=VALUE"),
