@@ -249,6 +249,30 @@ class RosClient:
         self.thread.join(timeout=5)
 
 
+def task_spec_of(task_id: str = "FetchReach-v4", **task_config):
+    """The TaskSpec an env node of task_id announces (task_config: cdp_core.config.TaskConfig)."""
+    from cdp_core.config import TaskConfig
+    from cdp_core.envs import make_env
+
+    config = TaskConfig(**task_config)
+    env = make_env(task_id, env_kwargs=config.kwargs)
+    try:
+        return config.task_of(env, task_id)
+    finally:
+        env.close()
+
+
+def announce_task(node, task=None, source: str = "env_node", auth=None):
+    """Publish a TaskSpec as an env node does (latched); keep the returned publisher alive."""
+    from cdp_bridge.task import TASK_QOS, TASK_TOPIC, fill_task_msg
+    from cdp_msgs.msg import TaskSpec
+
+    pub = node.create_publisher(TaskSpec, TASK_TOPIC, TASK_QOS)
+    msg = fill_task_msg(TaskSpec(), task or task_spec_of(), source)
+    pub.publish(auth.sign(msg) if auth is not None else msg)
+    return pub
+
+
 @pytest.fixture
 def ros_client(ros_domain):
     client = RosClient("cdp_test_client", ros_domain)

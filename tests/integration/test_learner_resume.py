@@ -9,6 +9,7 @@ import torch
 from cdp_core.ddpg import DDPGAgent, DDPGConfig
 from cdp_core.envs import make_env, spec_of
 from cdp_core.training import checkpoint_state, save_checkpoint_file
+from conftest import announce_task
 
 pytestmark = pytest.mark.integration
 TASK = "FetchReach-v4"
@@ -36,8 +37,9 @@ def trained_checkpoint(run_dir, env_id=TASK, hidden_size=32, epoch=4, version=12
 
 
 @pytest.fixture
-def start_learner(ros_domain):
+def start_learner(ros_domain, ros_client):
     nodes = []
+    announced = announce_task(ros_client.node)  # noqa: F841  (kept alive: the learner's task)
 
     def start(run_dir, **params):
         from cdp_learner_node.learner_node import LearnerNode

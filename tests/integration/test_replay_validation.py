@@ -10,7 +10,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from cdp_core.replay import ReplayConfig, ReplayMemory
 from cdp_core.spec import EpisodeSpec
-from conftest import ROOT, wait_until
+from conftest import ROOT, announce_task, wait_until
 
 pytestmark = pytest.mark.integration
 T, OBS, GOAL, ACT = 50, 10, 3, 4  # FetchReach-v4
@@ -38,6 +38,12 @@ def start_replay_node(processes, tmp_path, *params, name="replay"):
     log = tmp_path / f"{name}.log"
     proc = processes.popen(args, stdout=open(log, "w"), stderr=-2, cwd=ROOT)  # -2: STDOUT
     return proc, log
+
+
+@pytest.fixture(autouse=True)
+def fetch_reach_announced(ros_client):
+    """The TaskSpec an env node of FetchReach-v4 announces: the replay node serves it."""
+    return announce_task(ros_client.node)
 
 
 @pytest.fixture

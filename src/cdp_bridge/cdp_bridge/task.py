@@ -66,7 +66,7 @@ class TaskListener:
     """
 
     def __init__(self, node, task_id: str, senders, auth, refusals, callback_group=None):
-        self.node, self.task_id, self.senders = node, task_id, set(senders)
+        self.node, self.task_id, self.senders = node, task_id, set(senders or ())
         self.auth, self.refusals = auth, refusals
         self.task: TaskSpec | None = None
         self.announced: dict[str, TaskSpec] = {}  # source -> the spec it announced

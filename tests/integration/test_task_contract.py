@@ -1,0 +1,89 @@
+"""The task as a message: a replay node and a learner with no gymnasium or MuJoCo serve the
+task an env node announces, and refuse (once, with the reason) a publisher whose TaskSpec
+differs, and its episodes."""
+import numpy as np
+import pytest
+from cdp_msgs.msg import Episode, ReplayStats
+
+from cdp_core.training import read_csv
+from conftest import ROOT, announce_task, task_spec_of, wait_until
+
+pytestmark = pytest.mark.integration
+
+BLOCKED = ("gymnasium", "gymnasium_robotics", "mujoco")
+
+
+def simulator_blocker(tmp_path):
+    """A PYTHONPATH entry under which importing the simulator fails loudly."""
+    root = tmp_path / "no_simulator"
+    for name in BLOCKED:
+        (root / name).mkdir(parents=True)
+        (root / name / "__init__.py").write_text(
+            f"raise ImportError('{name} is made unimportable by this test')\n")
+    return str(root)
+
+
+def test_replay_and_learner_without_the_simulator_serve_the_announced_task(
+        processes, ros_client, tmp_path):
+    import os
+
+    blocked_env = {"PYTHONPATH": simulator_blocker(tmp_path) + ":" + os.environ["PYTHONPATH"]}
+    logs = {name: tmp_path / f"{name}.log" for name in ("replay", "learner", "env")}
+    common = ["-p", "env_id:=FetchReach-v4"]
+    processes.popen(["ros2", "run", "cdp_replay_node", "replay_node", "--ros-args", *common,
+                     "-p", "stats_period_s:=0.5"], env=blocked_env,
+                    stdout=open(logs["replay"], "w"), stderr=-2, cwd=ROOT)
+    learner = processes.popen(
+        ["ros2", "run", "cdp_learner_node", "learner_node", "--ros-args", *common,
+         "-p", "n_epochs:=3", "-p", "n_cycles:=10", "-p", "n_batches:=40",
+         "-p", "batch_size:=256", "-p", "episodes_per_cycle:=2", "-p", "test_episodes:=10",
+         "-p", "tensorboard:=false", "-p", f"run_dir:={tmp_path / 'run'}"],
+        env=blocked_env, stdout=open(logs["learner"], "w"), stderr=-2, cwd=ROOT)
+    wait_until(lambda: "waiting for a TaskSpec" in logs["learner"].read_text(), 60,
+               what="the learner waiting for its task")
+    processes.popen(["ros2", "run", "cdp_env_node", "env_node", "--ros-args", *common,
+                     "-p", "n_envs:=2", "-p", "test_rollouts:=10"],
+                    stdout=open(logs["env"], "w"), stderr=-2, cwd=ROOT)
+
+    stats = ros_client.subscribe(ReplayStats, "replay_stats")
+    wait_until(lambda: (tmp_path / "run" / "progress.csv").exists(), 180,
+               what="the learner's first epoch")
+    # A second publisher announces FetchReach with another observation length, then sends a
+    # well-formed FetchReach episode: both refused, the refusal logged once.
+    other = task_spec_of()
+    import dataclasses
+    other = dataclasses.replace(other, episode=dataclasses.replace(other.episode, obs_dim=11))
+    pub_task = announce_task(ros_client.node, other, source="rogue_driver")  # noqa: F841
+    T, OBS, GOAL, ACT = 50, 10, 3, 4
+    rogue = Episode(source="rogue_driver", sequence=0, policy_version=-1,
+                    env_id="FetchReach-v4", horizon=T, obs_dim=OBS, goal_dim=GOAL,
+                    action_dim=ACT, observations=np.zeros((T + 1) * OBS, np.float32).tolist(),
+                    achieved_goals=np.full((T + 1) * GOAL, 0.5, np.float32).tolist(),
+                    desired_goals=np.full(T * GOAL, 0.5, np.float32).tolist(),
+                    actions=np.zeros(T * ACT, np.float32).tolist(), is_success=[True] * T)
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    pub = ros_client.node.create_publisher(Episode, "episodes", QoSProfile(
+        depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    wait_until(lambda: pub.get_subscription_count() >= 2, 30, what="episode subscriptions")
+    wait_until(lambda: "refused the TaskSpec of 'rogue_driver'" in logs["replay"].read_text(),
+               30, what="the replay node refusing the rogue TaskSpec")
+    for sequence in range(3):
+        rogue.sequence = sequence
+        pub.publish(rogue)
+    wait_until(lambda: any("rogue_driver" in s.last_rejection for s in stats), 30,
+               what="the rogue episodes refused")
+    assert learner.wait(timeout=300) == 0, logs["learner"].read_text()[-3000:]
+
+    rows = read_csv(tmp_path / "run" / "progress.csv")
+    assert len(rows) == 3 and max(r["test_success_rate"] for r in rows) > 0.5, rows
+    for name in ("replay", "learner"):
+        text = logs[name].read_text()
+        assert "serving FetchReach-v4 as announced by env_node" in text
+        assert "Traceback" not in text and "ImportError" not in text
+        refusals = [line for line in text.splitlines() if "refused the TaskSpec" in line]
+        assert len(refusals) == 1, refusals  # once, not per episode
+        assert "episode.obs_dim: 10 vs 11" in refusals[0]
+    last = stats[-1]
+    assert "rogue_driver" in last.last_rejection and "differs" in last.last_rejection
+    # The rogue's episodes never reached the buffer: everything stored came from env_node.
+    assert last.rejected_episodes == 3
