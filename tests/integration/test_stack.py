@@ -504,6 +504,28 @@ def test_a_hand_cdp_smoke_run_refits_on_707_dim_trajectories_and_finishes(proces
     assert "HandManipulateEgg-v1" in replay_log and "method cdp" in replay_log
 
 
+@pytest.mark.parametrize("task", ["HandReach-v3", "PointMaze_UMaze-v3", "AntMaze_UMaze-v5"])
+def test_a_task_beyond_the_paper_trains_with_cdp_at_smoke_sizes(task, processes, tmp_path,
+                                                                monkeypatch):
+    """The tasks-smoke suite's runs (2 tiny epochs, CDP refits on the task's trajectories)."""
+    from cdp_tools import suite
+
+    monkeypatch.setattr(suite, "ROOT", ROOT)
+    smoke = suite.SUITES["tasks-smoke"]
+    assert task in smoke.tasks
+    run_dir = tmp_path / task
+    result = run_script(processes, run_dir, *smoke.run_args, "--set", "learner_node.n_epochs=2",
+                        configs=smoke.config(task, "cdp"), timeout=600)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    rows = read_csv(run_dir / "progress.csv")
+    assert [r["epoch"] for r in rows] == [0, 1]
+    assert all(abs(n - 12) <= 4 for n in episodes_per_epoch(rows)), rows
+    replay_log = (run_dir / "logs" / "replay_node.log").read_text()
+    assert f"serving {task} as announced by env_node_0" in replay_log
+    assert re.search(r"epoch 1: fitted on \d+ trajectories", replay_log), replay_log[-2000:]
+    assert "rejected" not in replay_log
+
+
 def test_two_runs_on_one_domain_both_learn_as_alone_and_one_run_started_twice_is_refused(
         processes, tmp_path):
     """Two runs at once on one ROS domain: each in its own namespace with its own key, each

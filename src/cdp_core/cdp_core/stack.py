@@ -4,7 +4,9 @@ A run is K env nodes, the replay node and the learner. Its config is one or more
 files keyed by section, layered the ROS way (a later file wins), plus NODE.PARAM=VALUE
 overrides (scripts/run.sh --set):
 
-    run           workers: the number of env nodes
+    run           workers: the number of env nodes; drivers, driver_episodes_per_cycle: the
+                  run's robot drivers (episode senders that are not our env nodes) and the
+                  episodes a cycle they deliver in all (docs/contract.md)
     /**           the values every node shares (cdp_core.config.SharedConfig); `all` in --set
     env_node      EnvNodeConfig
     replay_node   ReplayNodeConfig and ReplayConfig (density.* for its DensityConfig)
@@ -15,7 +17,8 @@ shared value can be set only in /** (so no node can hold another value than the 
 value must have its field's type and range, and the values that follow from others are
 derived here and nowhere else (node_params writes them into each node's parameters):
 
-    episodes_per_cycle = workers x n_envs      test_rollouts = ceil(test_episodes / workers)
+    episodes_per_cycle = workers x n_envs + driver_episodes_per_cycle
+    test_rollouts = ceil(test_episodes / workers) (with no env node, the drivers run the tests)
     env node i's seed  = seed + 1000 (i + 1), + 7919 x restarts when it is restarted
     its test worker's  = its seed + 1_000_003  checkpoint_path = RUN_DIR/checkpoints/replay.npz
     per_beta_steps (unless set) = n_epochs x n_cycles x n_batches (PER's beta reaches 1 at the end)
@@ -45,15 +48,17 @@ SECTIONS: dict[str, tuple[type, ...]] = {
 }
 NODE_SECTIONS = tuple(SECTIONS)
 SHARED = tuple(f.name for f in fields(SharedConfig))
-RUN_KEYS = ("workers",)
+RUN_KEYS = ("workers", "drivers", "driver_episodes_per_cycle")
 DERIVED = {
-    ("learner_node", "episodes_per_cycle"): "run.workers x env_node.n_envs",
+    ("learner_node", "episodes_per_cycle"): "run.workers x env_node.n_envs + "
+                                             "run.driver_episodes_per_cycle",
     ("learner_node", "run_dir"): "the run folder (scripts/run.sh --run-dir)",
     ("env_node", "test_rollouts"): "learner_node.test_episodes shared out over run.workers",
     ("replay_node", "max_epoch"): "learner_node.n_epochs",
     **{(section, "run_key_file"): "the run folder (RUN_DIR/run.key, made at the run's start)"
        for section in ("env_node", "replay_node", "learner_node")},
-    **{(section, "episode_senders"): "run.workers (the run's env nodes)"
+    **{(section, "episode_senders"): "run.workers and run.drivers (the run's env nodes "
+                                     "and robot drivers)"
        for section in ("env_node", "replay_node", "learner_node")},
 }
 FIXED = {("learner_node", "max_action"): "the task's (every supported action space is [-1, 1])"}
@@ -201,6 +206,7 @@ class StackConfig:
 
     shared: SharedConfig = field(default_factory=SharedConfig)
     workers: int = 1
+    drivers: list[str] = field(default_factory=list)
     env: EnvNodeConfig = field(default_factory=EnvNodeConfig)
     replay_node: ReplayNodeConfig = field(default_factory=ReplayNodeConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
@@ -304,8 +310,22 @@ class StackConfig:
         shared_values = {k: _coerce(where("/**", k), v, shared_defaults[k])
                          for k, v in given["/**"].items()}
         workers_value = _coerce(where("run", "workers"), given["run"].get("workers", 1), 1)
-        if workers_value < 1:
-            raise ConfigError(f"{where('run', 'workers')} must be >= 1, not {workers_value}")
+        drivers = _coerce(where("run", "drivers"), given["run"].get("drivers", []), [])
+        driver_episodes = _coerce(where("run", "driver_episodes_per_cycle"),
+                                  given["run"].get("driver_episodes_per_cycle", 0), 0)
+        if workers_value < (0 if drivers else 1):
+            raise ConfigError(f"{where('run', 'workers')} must be >= 1, not {workers_value}"
+                              + ("" if drivers else " (0 only for a run of robot drivers: "
+                                 "run.drivers)"))
+        if bool(drivers) != (driver_episodes > 0) or driver_episodes < 0:
+            raise ConfigError(f"{where('run', 'drivers')} and {where('run', 'driver_episodes_per_cycle')}"
+                              " go together: name the drivers and the episodes a cycle they "
+                              f"deliver in all (> 0), not {drivers} and {driver_episodes}")
+        bad = [d for d in drivers if not d.isidentifier() or d.startswith("env_node_")
+               or d in NODE_SECTIONS]
+        if bad or len(set(drivers)) != len(drivers):
+            raise ConfigError(f"{where('run', 'drivers')}: driver names must be distinct ROS node "
+                              f"names, none of the stack's own, not {drivers}")
         if "env_id" not in shared_values:
             raise ConfigError("the config names no task: set env_id in its /** section")
         try:
@@ -326,14 +346,15 @@ class StackConfig:
         common = dataclasses.asdict(shared)
         env_values = {**common, **given["env_node"]}
         env = _build(EnvNodeConfig, env_values, "env_node")
-        if check_task:
+        if check_task and workers_value:  # with no env node the task is the drivers'
             check_task_of(shared.env_id, env, where('/**', 'env_id'))
         learner_values = {**common, **given["learner_node"]}
         trainer = _build(TrainerConfig, {**learner_values, "run_dir": run_dir,
-                                         "episodes_per_cycle": workers_value * env.n_envs},
+                                         "episodes_per_cycle": (workers_value * env.n_envs
+                                                                + driver_episodes)},
                          "learner_node")
         env = dataclasses.replace(
-            env, test_rollouts=math.ceil(trainer.test_episodes / workers_value))
+            env, test_rollouts=math.ceil(trainer.test_episodes / max(1, workers_value)))
         replay_values = {**common, **given["replay_node"]}
         replay_values.setdefault("checkpoint_path",
                                  os.path.join(run_dir, "checkpoints", "replay.npz"))
@@ -342,8 +363,9 @@ class StackConfig:
                                  trainer.n_epochs * trainer.n_cycles * trainer.n_batches)
         identity = RunIdentityConfig(
             run_key_file=os.path.join(run_dir, KEY_FILE),
-            episode_senders=",".join(f"env_node_{i}" for i in range(workers_value)))
-        return cls(shared=shared, workers=workers_value, env=env, identity=identity,
+            episode_senders=",".join([f"env_node_{i}" for i in range(workers_value)] + drivers))
+        return cls(shared=shared, workers=workers_value, drivers=drivers, env=env,
+                   identity=identity,
                    replay_node=_build(ReplayNodeConfig, replay_values, "replay_node"),
                    replay=_build(ReplayConfig, replay_values, "replay_node"),
                    trainer=trainer, ddpg=_build(DDPGConfig, learner_values, "learner_node"),

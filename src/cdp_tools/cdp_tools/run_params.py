@@ -19,7 +19,7 @@ import sys
 
 import yaml
 
-from cdp_core.auth import RunKeyError, ensure_run_key, namespace_of
+from cdp_core.auth import KEY_FILE, RunKeyError, ensure_run_key, load_run_key, namespace_of
 from cdp_core.stack import ConfigError, StackConfig
 
 __all__ = ["ConfigError", "StackConfig", "write_run_params", "read_node_params", "main"]
@@ -73,6 +73,13 @@ def main(argv=None) -> int:
         return 2
     for name in names:
         print(name)
+    if stack.drivers:
+        key_file = os.path.join(os.path.abspath(run_dir), KEY_FILE)
+        print(f"[run] the run's robot drivers ({', '.join(stack.drivers)}) deliver "
+              f"{stack.episodes_per_cycle - stack.workers * stack.env.n_envs} episodes a cycle: "
+              f"start each as node NAME with --ros-args -r __node:=NAME -r "
+              f"__ns:={namespace_of(load_run_key(key_file))} -p run_key_file:={key_file} "
+              "(docs/contract.md)", file=sys.stderr)
     return 0
 
 

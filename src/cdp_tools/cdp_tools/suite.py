@@ -104,6 +104,12 @@ SUITES = {
                                          "HandManipulatePen-v1"),
                          ("her", "cdp", "per"), (0,), 10**12, "config/paper", epochs=2,
                          run_args=("--workers", "1", *SMOKE_SETS)),
+    # The tasks beyond the paper's six (HandReach, a point maze, an ant maze), each with HER
+    # and CDP, 2 tiny epochs at paper-smoke's sizes: fails if any run does not finish.
+    "tasks-smoke": Suite("tasks-smoke", ("HandReach-v3", "PointMaze_UMaze-v3",
+                                         "AntMaze_UMaze-v5"),
+                         ("her", "cdp"), (0,), 10**12, epochs=2,
+                         run_args=("--workers", "1", *SMOKE_SETS)),
 }
 
 
