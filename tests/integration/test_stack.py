@@ -522,7 +522,7 @@ def test_a_task_beyond_the_paper_trains_with_cdp_at_smoke_sizes(task, processes,
     assert all(abs(n - 12) <= 4 for n in episodes_per_epoch(rows)), rows
     replay_log = (run_dir / "logs" / "replay_node.log").read_text()
     assert f"serving {task} as announced by env_node_0" in replay_log
-    assert re.search(r"epoch 1: fitted on \d+ trajectories", replay_log), replay_log[-2000:]
+    assert re.search(r"epoch 0: fitted on \d+ trajectories", replay_log), replay_log[-2000:]
     assert "rejected" not in replay_log
 
 
