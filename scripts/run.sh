@@ -6,7 +6,7 @@ usage() {
   cat <<'USAGE'
 Usage: scripts/run.sh [CONFIG ...] [--workers K] [--run-dir DIR] [--resume]
                       [--set NODE.PARAM=VALUE ...] [--max-restarts N] [--hang-timeout-s S]
-                      [--nodes NAME,NAME,...]
+                      [--nodes NAME,NAME,...] [--record]
 
 Starts the replay node, the learner and K env nodes (env_node_0 ...) of one training run,
 restarts a node that dies or hangs (at most N times per node in 10 minutes, default 3), and
@@ -23,6 +23,8 @@ stops all of them on Ctrl-C, when a node keeps failing, or when training ends.
   --nodes A,B       start only these nodes of the run, for a run over several hosts
                     (docs/networking.md); give every host the same configs and --workers,
                     and the run's DIR/run.key (copied owner-only)
+  --record          record every episode the replay node accepts to DIR/bag (rosbag2,
+                    MCAP; `ros2 bag info DIR/bag`; a restarted replay node goes on in DIR/bag_1)
   --max-restarts N, --hang-timeout-s S   the supervisor's limits
 
 Results: DIR/progress.csv, checkpoints/, logs/, config.yaml and params/ (README, Running).
@@ -36,6 +38,7 @@ SUPERVISE=()
 RUN_DIR=""
 EXTRA=()
 RESUME=0
+RECORD=0
 ONLY=""
 while [[ $# -gt 0 ]]; do
   case "$1" in
@@ -46,6 +49,7 @@ while [[ $# -gt 0 ]]; do
     --hang-timeout-s) SUPERVISE+=(--hang-timeout-s "$2"); shift 2 ;;
     --nodes) ONLY="$2"; shift 2 ;;
     --resume) RESUME=1; shift ;;
+    --record) RECORD=1; shift ;;
     -h|--help) usage; exit 0 ;;
     -*) echo "unknown option $1 (scripts/run.sh --help)" >&2; exit 2 ;;
     *) CONFIGS+=("$1"); shift ;;
@@ -79,6 +83,7 @@ export ROS_LOG_DIR="$RUN_DIR/logs/ros"
 # anything in the folder is written.
 python -m cdp_tools.domain_check "$RUN_DIR" ${ONLY:+--part "$ONLY"} || exit 2
 [[ $RESUME == 1 ]] && EXTRA+=(--set learner_node.resume=true --set replay_node.resume=true)
+[[ $RECORD == 1 ]] && EXTRA+=(--set "replay_node.record_path=$RUN_DIR/bag")
 NODES_TEXT="$(python -m cdp_tools.run_params "${CONFIGS[@]}" "$RUN_DIR" "${EXTRA[@]}")" || exit 2
 mapfile -t NODES <<< "$NODES_TEXT"
 if [[ -n "$ONLY" ]]; then

@@ -296,10 +296,18 @@ class ReplayNodeConfig:
     max_epoch: int = -1
     """The run's last epoch (the learner's n_epochs - 1, derived by cdp_core.stack): a
     RefitDensity request for a later or negative epoch is refused. -1: no upper bound."""
+    record_path: str = ""
+    """Record every accepted episode, in the order accepted, to this rosbag2 folder (MCAP,
+    zstd chunks; cdp_core.bag). A restarted node records on into the next free
+    `<record_path>_<k>`. Empty: no recording (scripts/run.sh --record sets RUN_DIR/bag)."""
+    record_split_mb: int = 256
+    """Start a new .mcap file of the bag once the current one holds this many MB."""
 
     def __post_init__(self) -> None:
         if not self.stats_period_s > 0:
             raise ValueError(f"stats_period_s must be > 0, not {self.stats_period_s}")
+        if self.record_split_mb < 1:
+            raise ValueError(f"record_split_mb must be >= 1, not {self.record_split_mb}")
 
 
 

@@ -34,6 +34,7 @@ from cdp_bridge.nodeutil import (check_params_files, declare_config, ignore_furt
 from cdp_bridge.auth import Refusals, SeenNonces, node_auth, tag_of
 from cdp_bridge.health import Health
 from cdp_bridge.task import TaskListener
+from cdp_bridge.bag import EpisodeRecorder
 
 
 class ReplayNode(Node):
@@ -61,6 +62,12 @@ class ReplayNode(Node):
             self.memory.attach_log(EpisodeLog(self.checkpoint_path + ".episodes", self.spec,
                                               fresh=not node_config.resume))
         self.admission = EpisodeAdmission(self.spec, identity.senders())
+        self.recorder = None
+        if node_config.record_path:
+            self.recorder = EpisodeRecorder(node_config.record_path,
+                                            node_config.record_split_mb << 20,
+                                            self.resolve_topic_name(node_config.episodes_topic))
+            self.get_logger().info(f"recording accepted episodes to {self.recorder.path}")
         if node_config.resume:
             self.restore()
         self.accepted = 0
@@ -114,6 +121,11 @@ class ReplayNode(Node):
             self.get_logger().warn(f"resume: refit of the restored buffer failed: {err}")
 
     def save_checkpoint(self, epoch: int) -> None:
+        if self.recorder is not None:
+            try:
+                self.recorder.bag.flush()  # a kill loses none of this epoch's episodes
+            except OSError as err:
+                self.get_logger().error(f"could not update the bag's metadata: {err}")
         if not self.checkpoint_path:
             return
         try:
@@ -173,6 +185,12 @@ class ReplayNode(Node):
                                     f"its episode-log record could not be written: {err}",
                                     throttle_duration_sec=30.0)
         self.accepted += 1
+        if self.recorder is not None:
+            try:
+                self.recorder.write(msg)
+            except OSError as err:  # a full disk stops the recording, not the training
+                self.get_logger().error(f"recording stopped: {err}")
+                self.recorder = None
 
     def sample(self, request, response):
         try:
@@ -308,6 +326,8 @@ def main(args=None):
     finally:
         ignore_further_interrupts()
         if node is not None:
+            if node.recorder is not None:
+                node.recorder.close()
             node.destroy_node()
         shutdown_quietly()
 

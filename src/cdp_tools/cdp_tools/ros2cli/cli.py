@@ -12,6 +12,7 @@ from .service import cmd_service_call, cmd_service_list
 from .param import cmd_param_describe, cmd_param_dump, cmd_param_get, cmd_param_list, cmd_param_set
 from .node import cmd_node_info, cmd_node_list
 from .interface import cmd_interface_show
+from .bag import cmd_bag_info, cmd_bag_reindex
 
 
 def _add_spin_time(parser):
@@ -188,7 +189,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-comments", action="store_true")
     p.set_defaults(func=cmd_interface_show)
 
-    for sub in (topic, service, param, node, interface):
+    bag = verbs.add_parser("bag", help="Various rosbag related sub-commands")
+    bag_cmds = bag.add_subparsers(title="Commands", metavar="<command>")
+    p = bag_cmds.add_parser("info", help="Print information about a bag to the screen")
+    p.add_argument("bag", help="Bag to open (a rosbag2 folder with MCAP storage)")
+    p.set_defaults(func=cmd_bag_info)
+    p = bag_cmds.add_parser("reindex", help="Rebuild a bag's summaries and metadata.yaml from "
+                                            "its files (after a killed recording)")
+    p.add_argument("bag", help="Bag to reindex")
+    p.set_defaults(func=cmd_bag_reindex)
+
+    for sub in (topic, service, param, node, interface, bag):
         sub.set_defaults(func=None, _help=sub.print_help)
     parser.set_defaults(func=None, _help=parser.print_help)
     return parser

@@ -1,0 +1,270 @@
+"""rosbag2 directories with MCAP storage, written from serialized (CDR) messages (no ROS).
+
+A bag is a folder: `metadata.yaml` (rosbag2's layout, so that `ros2 bag info` and any rosbag2
+reader open it) and one or more `<name>_<i>.mcap` files, each a new one once the last passed
+`split_bytes`. Every message's schema is its .msg text (encoding ros2msg) and its data the
+CDR bytes rclpy serialized, so any MCAP or rosbag2 reader decodes it without this project.
+
+Chunks are zstd-compressed (1 MB by default) and written out at least every flush_s seconds
+and at each flush(). A writer killed mid-file leaves a file without its summary (and loses
+what came after its last flush) and metadata.yaml with the counts of the last flush; `reindex` rebuilds both
+from what the files hold (`python -m cdp_tools.bag reindex BAG`).
+"""
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+
+import yaml
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+METADATA = "metadata.yaml"
+ROSBAG2_VERSION = 8  # Jazzy's rosbag2 writes 8 and reads every earlier one
+
+
+class BagError(ValueError):
+    """A path that is not a readable bag of ours; the message says why."""
+
+
+@dataclass
+class TopicCount:
+    name: str
+    type: str
+    count: int = 0
+
+
+@dataclass
+class FileInfo:
+    path: str
+    start_ns: int = 0
+    end_ns: int = 0
+    count: int = 0
+
+
+@dataclass
+class BagInfo:
+    """What metadata.yaml says of a bag."""
+
+    topics: dict[str, TopicCount] = field(default_factory=dict)
+    files: list[FileInfo] = field(default_factory=list)
+
+    @property
+    def message_count(self) -> int:
+        return sum(t.count for t in self.topics.values())
+
+    @property
+    def start_ns(self) -> int:
+        starts = [f.start_ns for f in self.files if f.count]
+        return min(starts) if starts else 0
+
+    @property
+    def end_ns(self) -> int:
+        return max((f.end_ns for f in self.files if f.count), default=0)
+
+    def as_yaml(self) -> dict:
+        start = self.start_ns
+        return {"rosbag2_bagfile_information": {
+            "version": ROSBAG2_VERSION,
+            "storage_identifier": "mcap",
+            "duration": {"nanoseconds": max(0, self.end_ns - start)},
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": self.message_count,
+            "topics_with_message_count": [
+                {"topic_metadata": {"name": t.name, "type": t.type,
+                                    "serialization_format": "cdr",
+                                    "offered_qos_profiles": "", "type_description_hash": ""},
+                 "message_count": t.count} for t in self.topics.values()],
+            "compression_format": "",
+            "compression_mode": "",
+            "relative_file_paths": [f.path for f in self.files],
+            "files": [{"path": f.path,
+                       "starting_time": {"nanoseconds_since_epoch": f.start_ns},
+                       "duration": {"nanoseconds": max(0, f.end_ns - f.start_ns)},
+                       "message_count": f.count} for f in self.files],
+            "custom_data": {},
+            "ros_distro": "jazzy",
+        }}
+
+
+def write_metadata(path: str, info: BagInfo) -> None:
+    tmp = os.path.join(path, METADATA + ".tmp")
+    with open(tmp, "w") as f:
+        yaml.safe_dump(info.as_yaml(), f, sort_keys=False)
+    os.replace(tmp, os.path.join(path, METADATA))
+
+
+def read_metadata(path: str) -> BagInfo:
+    """BagError with the reason if `path` holds no readable rosbag2 metadata."""
+    meta_path = os.path.join(path, METADATA)
+    try:
+        with open(meta_path) as f:
+            doc = yaml.safe_load(f)
+        body = doc["rosbag2_bagfile_information"]
+        info = BagInfo()
+        for entry in body["topics_with_message_count"]:
+            t = entry["topic_metadata"]
+            info.topics[t["name"]] = TopicCount(t["name"], t["type"], int(entry["message_count"]))
+        for f in body.get("files") or [{"path": p} for p in body["relative_file_paths"]]:
+            start = int(f.get("starting_time", {}).get("nanoseconds_since_epoch", 0))
+            info.files.append(FileInfo(f["path"], start,
+                                       start + int(f.get("duration", {}).get("nanoseconds", 0)),
+                                       int(f.get("message_count", 0))))
+        return info
+    except OSError as err:
+        raise BagError(f"{path} is not a bag: cannot read {meta_path} ({err.strerror})") from None
+    except (yaml.YAMLError, KeyError, TypeError, ValueError) as err:
+        raise BagError(f"{path} is not a bag: {meta_path} is not rosbag2 metadata ({err!r})") from None
+
+
+class BagWriter:
+    """Appends serialized messages to a new bag folder (it must not exist, or be empty)."""
+
+    def __init__(self, path: str, split_bytes: int = 256 << 20, chunk_bytes: int = 1 << 20,
+                 flush_s: float = 10.0):
+        if os.path.exists(path) and os.listdir(path):
+            raise BagError(f"{path} exists and is not empty: a bag is never appended to")
+        os.makedirs(path, exist_ok=True)
+        self.path, self.split_bytes, self.chunk_bytes = path, split_bytes, chunk_bytes
+        self.flush_s, self._flushed = flush_s, time.monotonic()
+        self.name = os.path.basename(os.path.normpath(path))
+        self.info = BagInfo()
+        self.schemas: dict[str, tuple[str, bytes]] = {}  # topic -> (type, .msg text)
+        self._file = self._writer = None
+        self._channels: dict[str, int] = {}
+        self._open_file()
+
+    def add_topic(self, topic: str, type_name: str, definition: str) -> None:
+        """A topic and its type (e.g. cdp_msgs/msg/Episode) with its .msg text."""
+        self.schemas[topic] = (type_name, definition.encode())
+        self.info.topics.setdefault(topic, TopicCount(topic, type_name))
+
+    def write(self, topic: str, data: bytes, time_ns: int | None = None) -> None:
+        time_ns = time.time_ns() if time_ns is None else int(time_ns)
+        if self._file.tell() >= self.split_bytes:
+            self._close_file()
+            self._open_file()
+        channel = self._channels.get(topic)
+        if channel is None:
+            type_name, definition = self.schemas[topic]
+            schema = self._writer.register_schema(type_name, "ros2msg", definition)
+            channel = self._channels[topic] = self._writer.register_channel(topic, "cdr", schema)
+        current = self.info.files[-1]
+        self._writer.add_message(channel, log_time=time_ns, data=bytes(data),
+                                 publish_time=time_ns, sequence=current.count)
+        if not current.count:
+            current.start_ns = time_ns
+        current.end_ns = max(current.end_ns, time_ns)
+        current.count += 1
+        self.info.topics[topic].count += 1
+        if time.monotonic() - self._flushed > self.flush_s:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write out the chunk in progress and metadata.yaml: a kill after this loses only
+        what comes later (flush_s at most, or one chunk)."""
+        self._writer.flush()
+        self._file.flush()
+        self.flush_metadata()
+        self._flushed = time.monotonic()
+
+    def flush_metadata(self) -> None:
+        """metadata.yaml with the counts so far (what a kill leaves, with the files)."""
+        write_metadata(self.path, self.info)
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._close_file()
+        self.flush_metadata()
+
+    def _open_file(self) -> None:
+        name = f"{self.name}_{len(self.info.files)}.mcap"
+        self._file = open(os.path.join(self.path, name), "wb")
+        self._writer = Writer(self._file, chunk_size=self.chunk_bytes,
+                              compression=CompressionType.ZSTD)
+        self._writer.start(profile="ros2", library="cdp_core.bag")
+        self._channels = {}
+        self.info.files.append(FileInfo(name))
+        self.flush_metadata()
+
+    def _close_file(self) -> None:
+        self._writer.finish()
+        self._file.close()
+        self._writer = self._file = None
+
+
+def read_messages(path: str, topics=None):
+    """(topic, type name, CDR bytes, log time ns) of every message, file by file in order.
+    BagError if the bag or one of its files cannot be read (reindex mends a killed one)."""
+    info = read_metadata(path)
+    for entry in info.files:
+        file_path = os.path.join(path, entry.path)
+        try:
+            with open(file_path, "rb") as f:
+                reader = make_reader(f)
+                for schema, channel, message in reader.iter_messages(
+                        topics=list(topics) if topics else None, log_time_order=False):
+                    yield channel.topic, schema.name, message.data, message.log_time
+        except OSError as err:
+            raise BagError(f"cannot read {file_path}: {err.strerror}") from None
+        except (McapError, ValueError, EOFError, AssertionError) as err:
+            raise BagError(f"{file_path} is not a complete MCAP file ({err!r}): a recording "
+                           "that was killed? `python -m cdp_tools.bag reindex` mends it") from None
+
+
+def reindex(path: str) -> BagInfo:
+    """Rewrite every file of a bag from what it holds (a killed writer's last file has no
+    summary; its messages up to the last complete chunk are kept) and rebuild metadata.yaml."""
+    try:
+        names = sorted((n for n in os.listdir(path) if n.endswith(".mcap")),
+                       key=lambda n: (len(n), n))
+    except OSError as err:
+        raise BagError(f"{path} is not a bag folder: {err.strerror}") from None
+    if not names:
+        raise BagError(f"{path} holds no .mcap file")
+    info = BagInfo()
+    for name in names:
+        file_path = os.path.join(path, name)
+        messages, schemas, channels = [], {}, {}
+        with open(file_path, "rb") as f:
+            try:
+                for record in StreamReader(f, skip_magic=False).records:
+                    kind = type(record).__name__
+                    if kind == "Schema":
+                        schemas[record.id] = record
+                    elif kind == "Channel":
+                        channels[record.id] = record
+                    elif kind == "Message":
+                        messages.append(record)
+            except (McapError, ValueError, EOFError, AssertionError, Exception):
+                pass  # the cut end of a killed writer's file: keep what came before
+        tmp = file_path + ".reindex"
+        with open(tmp, "wb") as out:
+            writer = Writer(out, compression=CompressionType.ZSTD)
+            writer.start(profile="ros2", library="cdp_core.bag")
+            ids: dict[int, int] = {}
+            entry = FileInfo(name)
+            for message in messages:
+                channel = channels[message.channel_id]
+                if message.channel_id not in ids:
+                    schema = schemas[channel.schema_id]
+                    sid = writer.register_schema(schema.name, schema.encoding, schema.data)
+                    ids[message.channel_id] = writer.register_channel(
+                        channel.topic, channel.message_encoding, sid)
+                    info.topics.setdefault(channel.topic, TopicCount(channel.topic, schema.name))
+                writer.add_message(ids[message.channel_id], log_time=message.log_time,
+                                   data=message.data, publish_time=message.publish_time,
+                                   sequence=message.sequence)
+                entry.start_ns = message.log_time if not entry.count else min(
+                    entry.start_ns, message.log_time)
+                entry.end_ns = max(entry.end_ns, message.log_time)
+                entry.count += 1
+                info.topics[channel.topic].count += 1
+            writer.finish()
+        os.replace(tmp, file_path)
+        info.files.append(entry)
+    write_metadata(path, info)
+    return info

@@ -1,0 +1,73 @@
+"""Recording a live run's accepted episodes (scripts/run.sh --record): the bag holds exactly
+what the replay node accepted, in its order, and an independent reader (rosbags) decodes each
+to the arrays the buffer holds; a kill -9 mid-recording leaves a bag that opens after
+`ros2 bag reindex`, and the restarted replay node records on into the next bag."""
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from cdp_core.replay import read_held
+from cdp_core.training import read_csv
+from conftest import ROOT, wait_until
+from test_stack import REACH, RUN, pids_of
+
+pytestmark = pytest.mark.integration
+ROS2 = ["python", "-m", "cdp_tools.ros2cli"]
+
+
+def decoded(bag_path):
+    """(key, Episode) of every message of a bag, decoded by rosbags from the bag's own
+    embedded definition (no code of ours)."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    store = get_typestore(Stores.EMPTY)
+    with Reader(bag_path) as reader:
+        (connection,) = reader.connections
+        store.register(get_types_from_msg(connection.msgdef.data, connection.msgtype))
+        return [store.deserialize_cdr(raw, connection.msgtype)
+                for _, _, raw in reader.messages()]
+
+
+def test_a_recorded_run_bag_is_the_buffer_and_survives_a_kill(processes, tmp_path):
+    run_dir = tmp_path / "rec"
+    out = processes.run([RUN, REACH, "--run-dir", str(run_dir), "--record",
+                         "--set", "learner_node.n_epochs=2"], timeout=600)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    held, _ = read_held(str(run_dir / "checkpoints" / "replay.npz"), "FetchReach-v4")
+    episodes = decoded(run_dir / "bag")
+    b = held.buffer
+    assert len(episodes) == b.size > 0  # every accepted episode, none twice
+    T = 50
+    for slot, msg in enumerate(episodes):  # the buffer's slots are in accepted order
+        np.testing.assert_array_equal(msg.observations.reshape(-1, 10), b.o[slot])
+        np.testing.assert_array_equal(msg.actions.reshape(T, 4), b.u[slot])
+        np.testing.assert_array_equal(msg.desired_goals.reshape(T, 3), b.g[slot])
+    info = processes.run([*ROS2, "bag", "info", str(run_dir / "bag")], timeout=60)
+    assert info.returncode == 0, info.stderr
+    assert f"Count: {b.size}" in info.stdout and "cdp_msgs/msg/Episode" in info.stdout
+    assert "Storage id:        mcap" in info.stdout
+
+    # Resumed with recording on, the replay node killed mid-run: its bag is cut.
+    proc = processes.popen([RUN, REACH, "--run-dir", str(run_dir), "--resume", "--record",
+                            "--set", "learner_node.n_epochs=4"],
+                           stdout=open(tmp_path / "resume.out", "w"), stderr=-2)
+    csv_path = run_dir / "progress.csv"
+    wait_until(lambda: len(read_csv(csv_path)) >= 3, 300, interval=0.5, what="epoch 2")
+    victim = pids_of(run_dir)["replay_node"]
+    os.kill(victim, signal.SIGKILL)
+    wait_until(lambda: pids_of(run_dir)["replay_node"] != victim, 60, what="a restart")
+    assert proc.wait(timeout=600) == 0, (tmp_path / "resume.out").read_text()[-3000:]
+
+    cut, after = run_dir / "bag_1", run_dir / "bag_2"
+    mended = processes.run([*ROS2, "bag", "reindex", str(cut)], timeout=60)
+    assert mended.returncode == 0, mended.stderr
+    held, _ = read_held(str(run_dir / "checkpoints" / "replay.npz"), "FetchReach-v4")
+    first, cut_part, rest = decoded(run_dir / "bag"), decoded(cut), decoded(after)
+    recorded = [(m.source, m.incarnation, m.sequence) for m in first + cut_part + rest]
+    assert len(recorded) == len(set(recorded))  # nothing recorded twice
+    # The cut bag keeps its complete chunks (all but at most the last 128 KB); the restarted
+    # node recorded every episode it accepted after its restart.
+    assert cut_part and rest and len(recorded) <= held.buffer.size

@@ -1,0 +1,113 @@
+"""Bags of episodes: rosbag2 folders with MCAP storage that an independent reader (rosbags)
+decodes; split by size; a killed writer's bag reindexed; a foreign file refused clearly."""
+import os
+
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+
+from cdp_bridge.bag import EPISODE_TYPE, EpisodeRecorder, free_bag_path, message_definition
+from cdp_core import bag
+from cdp_msgs.msg import Episode
+
+T, OBS, GOAL, ACT = 50, 10, 3, 4
+TOPIC = "/cdp_0123456789abcdef/episodes"
+
+
+def episode(k: int, rng) -> Episode:
+    return Episode(source="env_node_0", incarnation=7, sequence=k, policy_version=k // 2,
+                   env_id="FetchReach-v4", horizon=T, obs_dim=OBS, goal_dim=GOAL,
+                   action_dim=ACT,
+                   observations=rng.normal(size=(T + 1) * OBS).astype(np.float32).tolist(),
+                   achieved_goals=rng.normal(size=(T + 1) * GOAL).astype(np.float32).tolist(),
+                   desired_goals=rng.normal(size=T * GOAL).astype(np.float32).tolist(),
+                   actions=rng.uniform(-1, 1, T * ACT).astype(np.float32).tolist(),
+                   is_success=(rng.random(T) < 0.3).tolist())
+
+
+def record(path, n, split_bytes=256 << 20):
+    rng = np.random.default_rng(0)
+    sent = [episode(k, rng) for k in range(n)]
+    writer = bag.BagWriter(str(path), split_bytes=split_bytes, chunk_bytes=16 << 10)
+    writer.add_topic(TOPIC, EPISODE_TYPE, message_definition(EPISODE_TYPE))
+    for msg in sent:
+        writer.write(TOPIC, serialize_message(msg))
+    return writer, sent
+
+
+def test_an_independent_reader_decodes_every_episode_to_the_same_arrays(tmp_path):
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    writer, sent = record(tmp_path / "bag", 60, split_bytes=100_000)
+    writer.close()
+    info = bag.read_metadata(str(tmp_path / "bag"))
+    assert info.message_count == 60 and len(info.files) > 1  # split by size
+    assert info.topics[TOPIC].type == EPISODE_TYPE
+
+    store = get_typestore(Stores.EMPTY)
+    with Reader(tmp_path / "bag") as reader:
+        (connection,) = reader.connections
+        assert connection.msgtype == EPISODE_TYPE and connection.topic == TOPIC
+        # The definition the bag embeds is enough to decode it.
+        store.register(get_types_from_msg(connection.msgdef.data, EPISODE_TYPE))
+        decoded = [store.deserialize_cdr(raw, connection.msgtype)
+                   for _, _, raw in reader.messages()]
+    assert [d.sequence for d in decoded] == list(range(60))
+    for ours, theirs in zip(sent, decoded):
+        for name in ("observations", "achieved_goals", "desired_goals", "actions"):
+            np.testing.assert_array_equal(np.asarray(getattr(ours, name), np.float32),
+                                          getattr(theirs, name))
+        assert list(theirs.is_success) == list(ours.is_success)
+        assert (theirs.source, theirs.incarnation, theirs.policy_version) == (
+            ours.source, ours.incarnation, ours.policy_version)
+    # Our own reader gives the same bytes in the same order.
+    ours = [deserialize_message(data, Episode) for *_, data, _ in
+            bag.read_messages(str(tmp_path / "bag"))]
+    assert [m.sequence for m in ours] == list(range(60))
+
+
+def test_a_killed_recording_is_reindexed_into_a_bag_that_opens(tmp_path):
+    writer, _ = record(tmp_path / "bag", 40)
+    writer.flush()  # episodes 0-39 written out
+    rng = np.random.default_rng(5)
+    for k in range(40, 45):  # in the chunk in progress when the kill -9 comes
+        writer.write(TOPIC, serialize_message(episode(k, rng)))
+    path = os.path.join(str(tmp_path / "bag"), writer.info.files[-1].path)
+    with pytest.raises(bag.BagError, match="reindex"):
+        list(bag.read_messages(str(tmp_path / "bag")))
+    info = bag.reindex(str(tmp_path / "bag"))
+    kept = [deserialize_message(data, Episode).sequence
+            for *_, data, _ in bag.read_messages(str(tmp_path / "bag"))]
+    # Everything up to the flush, and what later chunks were complete: a prefix, in order.
+    assert 40 <= len(kept) == info.message_count < 45 and kept == list(range(len(kept)))
+    assert os.path.getsize(path) > 0
+
+
+def test_a_foreign_or_truncated_file_gets_a_clear_error(tmp_path):
+    with pytest.raises(bag.BagError, match="is not a bag"):
+        bag.read_metadata(str(tmp_path))
+    (tmp_path / "metadata.yaml").write_text("just: text\n")
+    with pytest.raises(bag.BagError, match="not rosbag2 metadata"):
+        bag.read_metadata(str(tmp_path))
+    writer, _ = record(tmp_path / "bag", 5)
+    writer.close()
+    with pytest.raises(bag.BagError, match="never appended"):
+        bag.BagWriter(str(tmp_path / "bag"))
+    assert free_bag_path(str(tmp_path / "bag")) == str(tmp_path / "bag") + "_1"
+    mcap_file = tmp_path / "bag" / "bag_0.mcap"
+    mcap_file.write_bytes(b"not an mcap file at all")
+    with pytest.raises(bag.BagError, match="not a complete MCAP file"):
+        list(bag.read_messages(str(tmp_path / "bag")))
+
+
+def test_the_recorder_of_the_replay_node_writes_cdr_of_its_messages(tmp_path):
+    recorder = EpisodeRecorder(str(tmp_path / "bag"), 1 << 20, TOPIC)
+    msg = episode(0, np.random.default_rng(1))
+    recorder.write(msg)
+    recorder.close()
+    (topic, type_name, data, _), = bag.read_messages(recorder.path)
+    assert (topic, type_name) == (TOPIC, EPISODE_TYPE)
+    back = deserialize_message(data, Episode)  # (CDR padding bytes are not always zeroed)
+    assert (back.sequence, back.source, list(back.actions)) == (msg.sequence, msg.source,
+                                                                list(msg.actions))
