@@ -2,11 +2,12 @@
 runs alternating in one session on this machine, so that both see the same load.
 
     scripts/bench.sh ab --baseline /path/to/checkout [--pairs 2] [--cycles 10] [--epochs 3]
+                        [--out bench/results/ab.json]
 
 Each run is `scripts/run.sh config/FetchPush-v4.yaml` of its own checkout with the same
 overrides (n_cycles an epoch, n_epochs), on a ROS domain of its own; epoch 0 (start-up)
 is left out. Prints each run's epoch times, both means and their ratio (this / baseline),
-and writes bench/results/ab.json. The baseline checkout must have been set up
+and writes the figures to --out (bench/results/ab.json). The baseline checkout must have been set up
 (scripts/setup.sh) and is not changed.
 """
 from __future__ import annotations
@@ -56,6 +57,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cycles", type=int, default=10, help="cycles an epoch")
     ap.add_argument("--epochs", type=int, default=3, help="epochs a run (epoch 0 left out)")
     ap.add_argument("--domain", type=int, default=71, help="ROS domain of the first run")
+    ap.add_argument("--out", default=os.path.join(ROOT, "bench", "results", "ab.json"),
+                    help="where the figures go (JSON)")
     args = ap.parse_args(argv)
     baseline = os.path.abspath(args.baseline)
     sides = {"baseline": baseline, "this": ROOT}
@@ -76,8 +79,8 @@ def main(argv=None) -> int:
               "ratio_this_over_baseline": means["this"] / means["baseline"]}
     print(f"[ab] mean epoch: baseline {means['baseline']:.2f} s, this {means['this']:.2f} s, "
           f"ratio {result['ratio_this_over_baseline']:.3f}")
-    os.makedirs(os.path.join(ROOT, "bench", "results"), exist_ok=True)
-    with open(os.path.join(ROOT, "bench", "results", "ab.json"), "w") as f:
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    with open(args.out, "w") as f:
         json.dump(result, f, indent=2)
     return 0
 
