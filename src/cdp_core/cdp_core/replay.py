@@ -21,7 +21,7 @@ from .episode import EpisodeAdmission, EpisodeArrays
 from .episode_log import EpisodeLog
 from .config import ReplayConfig
 from .her import RewardFn, relabel_probability, sample_transitions
-from .samplers import SAMPLERS, RefitReport, RequestRefused
+from .samplers import SAMPLERS, NothingStoredYet, RefitReport, RequestRefused
 from .spec import EpisodeSpec
 
 class CheckpointMismatch(ValueError):
@@ -177,7 +177,7 @@ class ReplayMemory:
             raise RequestRefused(
                 f"batch_size {batch_size} exceeds max_batch_size {self.config.max_batch_size}")
         if self.buffer.size == 0:
-            raise RequestRefused("the replay buffer is empty: no episode stored yet")
+            raise NothingStoredYet("the replay buffer is empty: no episode stored yet")
 
     def sample(self, batch_size: int) -> Batch:
         """A batch of transitions; raises RequestRefused for bad sizes or an empty buffer."""

@@ -41,6 +41,12 @@ class RequestRefused(ValueError):
     """A sampling, priority or refit request that cannot be served; the message says why."""
 
 
+class NothingStoredYet(RequestRefused):
+    """A well-formed batch request that came before the first episode was stored: not the
+    requester's fault (a learner sees episodes on the topic as the replay node does, and may
+    ask first), so it is answered "not yet" rather than logged as a rejection."""
+
+
 @dataclass
 class RefitReport:
     stored_episodes: int

@@ -23,8 +23,8 @@ from rclpy.node import Node
 from cdp_core.episode import EpisodeAdmission, EpisodeRejected
 from cdp_core.episode_log import EpisodeLog
 from cdp_core.config import ReplayConfig, ReplayNodeConfig, RunIdentityConfig
-from cdp_core.replay import (CheckpointMismatch, ReplayMemory, RequestRefused,
-                             recover_with_filter)
+from cdp_core.replay import (CheckpointMismatch, NothingStoredYet, ReplayMemory,
+                             RequestRefused, recover_with_filter)
 from cdp_msgs.msg import DensityStats, Episode, ReplayStats
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
 from cdp_bridge.convert import (EPISODE_QOS, REPORT_QOS, admit_episode_msg, fill_sample_response,
@@ -195,6 +195,12 @@ class ReplayNode(Node):
     def sample(self, request, response):
         try:
             batch = self.memory.sample(int(request.batch_size))
+        except NothingStoredYet as err:
+            self.get_logger().info(f"SampleBatch answered 'not yet': {err}",
+                                   throttle_duration_sec=5.0)
+            response.success, response.message, response.batch_size = False, str(err), 0
+            response.episodes_stored = 0
+            return response
         except RequestRefused as err:
             self.rejected_requests += 1
             self.reject("SampleBatch request", str(err))
