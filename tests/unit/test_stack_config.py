@@ -171,3 +171,28 @@ def test_every_task_config_loads_with_every_method_and_names_its_task(path):
         cfg = StackConfig.load([path, *method])
         assert cfg.shared.env_id == os.path.basename(path)[:-len(".yaml")]
         assert cfg.episodes_per_cycle > 0 and cfg.trainer.test_episodes >= 10
+
+
+def test_preload_is_shared_checked_and_made_absolute(tmp_path, monkeypatch):
+    from cdp_core.bag import BagWriter
+
+    bag = tmp_path / "demos"
+    writer = BagWriter(str(bag))
+    writer.add_topic("/episodes", "cdp_msgs/msg/Episode", "string source\n")
+    writer.close()
+    monkeypatch.chdir(tmp_path)
+    cfg = StackConfig.load([REACH], ["all.preload=demos"], check_task=False)
+    params = cfg.node_params()
+    assert params["replay_node"]["preload"] == params["learner_node"]["preload"] == str(bag)
+    assert "preload" not in params["env_node_0"]
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ConfigError, match=r"preload.*empty is not a bag"):
+        StackConfig.load([REACH], ["all.preload=demos,empty"], check_task=False)
+    with pytest.raises(ConfigError, match="shared by every node"):
+        StackConfig.load([REACH], ["replay_node.preload=demos"], check_task=False)
+    other = tmp_path / "other"
+    writer = BagWriter(str(other))
+    writer.add_topic("/chatter", "std_msgs/msg/String", "string data\n")
+    writer.close()
+    with pytest.raises(ConfigError, match="holds no cdp_msgs/msg/Episode topic"):
+        StackConfig.load([REACH], ["all.preload=other"], check_task=False)

@@ -1,12 +1,20 @@
-"""The ROS side of cdp_core.bag: record the replay node's accepted episodes as CDR."""
+"""The ROS side of cdp_core.bag: record the replay node's accepted episodes as CDR, and
+preload a run from bags."""
 from __future__ import annotations
 
+import collections
 import os
+import re
+from dataclasses import dataclass, field
 
 from ament_index_python.packages import get_package_share_directory
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 
-from cdp_core.bag import BagWriter
+from cdp_core.bag import BagError, BagWriter, read_messages
+from cdp_core.episode import EpisodeAdmission, EpisodeRejected
+from cdp_msgs.msg import Episode
+
+from .convert import episode_fields
 
 EPISODE_TYPE = "cdp_msgs/msg/Episode"
 CHUNK_BYTES = 128 << 10
@@ -40,3 +48,67 @@ class EpisodeRecorder:
 
     def close(self) -> None:
         self.bag.close()
+
+
+#: Source prefix of preloaded episodes' keys: never one of a run's env nodes, so a bag's
+#: episodes and live ones cannot shadow each other, while a bag's own repeats are refused.
+PRELOAD_SOURCE_PREFIX = "bag:"
+
+
+@dataclass
+class PreloadReport:
+    """What a preload took from its bags."""
+
+    taken: int = 0
+    already_held: int = 0  # a restarted node that recovered them
+    refused: collections.Counter = field(default_factory=collections.Counter)  # reason: n
+    unreadable: list[str] = field(default_factory=list)
+
+    def summary(self, paths: list[str]) -> str:
+        text = (f"preload: took {self.taken} episodes from {', '.join(paths)}, refused "
+                f"{sum(self.refused.values())}")
+        if self.refused:
+            text += " (" + "; ".join(f"{n} x {reason}" for reason, n
+                                     in self.refused.most_common(5)) + ")"
+        if self.already_held:
+            text += f", {self.already_held} already held (recovered after a restart)"
+        return text
+
+
+def _reason(err: Exception) -> str:
+    """A refusal reason without its per-episode numbers, so that equal reasons group."""
+    return re.sub(r"(?<![\w.])-?\d+(\.\d+)?(e[-+]?\d+)?", "N", str(err))
+
+
+def preload_episodes(paths: list[str], admission: EpisodeAdmission, take) -> PreloadReport:
+    """Every Episode of the bags, in recorded order, through `admission` (the rules of live
+    episodes, any source allowed) and to take(episode, key); a repeat of an episode already
+    held is skipped. A bag that cannot be read to its end keeps what came before."""
+    report = PreloadReport()
+    taken: set[tuple[str, int, int]] = set()  # a repeat within the bags is refused
+    for path in paths:
+        try:
+            for _topic, type_name, data, _time in read_messages(path):
+                if type_name != EPISODE_TYPE:
+                    continue
+                try:
+                    msg = deserialize_message(data, Episode)
+                except Exception as err:  # rclpy raises a bare error type for bad CDR
+                    report.refused[f"not a decodable Episode ({type(err).__name__})"] += 1
+                    continue
+                key = (PRELOAD_SOURCE_PREFIX + msg.source, int(msg.incarnation),
+                       int(msg.sequence))
+                if key not in taken and admission.holds(*key):
+                    report.already_held += 1
+                    continue
+                try:
+                    episode, _ = admission.admit(*key, any_source=True, **episode_fields(msg))
+                except EpisodeRejected as err:
+                    report.refused[_reason(err)] += 1
+                    continue
+                take(episode, key)
+                taken.add(key)
+                report.taken += 1
+        except BagError as err:
+            report.unreadable.append(str(err))
+    return report

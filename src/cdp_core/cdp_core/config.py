@@ -21,6 +21,11 @@ def require(config, **minimum) -> None:
             raise ValueError(f"{name} must be >= {low}, not {value}")
 
 
+def bag_paths(preload: str) -> list[str]:
+    """The folders of a `preload` value, in order."""
+    return [p.strip() for p in preload.split(",") if p.strip()]
+
+
 @dataclass
 class SharedConfig:
     """Task and HER settings shared by the env nodes, the replay node and the learner."""
@@ -38,6 +43,13 @@ class SharedConfig:
     replay_k: int = 4
     """HER ratio: relabelled transitions per original one ('future'). The replay node's
     batches and the learner's normalizer statistics both use it."""
+
+    preload: str = ""
+    """Comma-separated rosbag2 folders (a recording of an earlier run: `--record`; or
+    `python -m cdp_tools.bag import` of arrays from elsewhere) whose Episodes start the run:
+    the replay node stores them and the learner's normalizers take their statistics, each
+    admitted by the rules of live episodes (task, dimensions, bounds, duplicates) but needing
+    no sender proof, since the user chose them. Taken once: a resumed run has them already."""
 
     def __post_init__(self) -> None:
         relabel_probability(self.replay_strategy, self.replay_k)  # raises with the reason
@@ -302,6 +314,8 @@ class ReplayNodeConfig:
     `<record_path>_<k>`. Empty: no recording (scripts/run.sh --record sets RUN_DIR/bag)."""
     record_split_mb: int = 256
     """Start a new .mcap file of the bag once the current one holds this many MB."""
+    preload: str = SharedConfig.preload
+    """Bags whose episodes start the buffer (shared with the learner: SharedConfig)."""
 
     def __post_init__(self) -> None:
         if not self.stats_period_s > 0:
@@ -369,6 +383,9 @@ class LearnerNodeConfig:
     /diagnostics) that it holds the newest policy and waits for a newer one, the episodes
     still missing for the cycle were lost in transit: they are written off (logged, counted
     in the learner's diagnostics) and training goes on. 0: wait for ever."""
+    preload: str = SharedConfig.preload
+    """Bags whose episodes the normalizers start from (shared with the replay node:
+    SharedConfig)."""
 
     def __post_init__(self) -> None:
         require(self, test_timeout_s=0.0, service_timeout_s=0.1, lost_episode_wait_s=0.0)

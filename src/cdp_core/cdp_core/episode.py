@@ -134,12 +134,14 @@ class EpisodeAdmission:
         self.senders = senders  # the run's env nodes; None: any source
         self.seen: dict[tuple[str, int], SeenSequences] = {}
 
-    def admit(self, source: str, incarnation: int, sequence: int, **fields
-              ) -> tuple[EpisodeArrays, str]:
+    def admit(self, source: str, incarnation: int, sequence: int, *, any_source: bool = False,
+              **fields) -> tuple[EpisodeArrays, str]:
         """The validated episode and a note for the log ('' when unremarkable: a new
         incarnation, a gap before this sequence); EpisodeRejected for an invalid episode
-        or a duplicate, or one from a source not of the run, which changes nothing."""
-        if self.senders is not None and source not in self.senders:
+        or a duplicate, or one from a source not of the run, which changes nothing.
+        any_source: the episode comes from the user's own input (a preloaded bag), not
+        from the domain, so its source need not be one of the run's env nodes."""
+        if not any_source and self.senders is not None and source not in self.senders:
             raise EpisodeRejected(f"source {source!r} is not one of this run's env nodes "
                                   f"({', '.join(sorted(self.senders))})")
         episode = episode_from_flat(self.spec, **fields)
@@ -159,6 +161,11 @@ class EpisodeAdmission:
                     "arrived (lost, or late)")
         seen.add(int(sequence))
         return episode, note
+
+    def holds(self, source: str, incarnation: int, sequence: int) -> bool:
+        """Whether this episode was accepted before (or recovered after a restart)."""
+        seen = self.seen.get((source, int(incarnation)))
+        return seen is not None and int(sequence) in seen
 
     def mark(self, source: str, incarnation: int, sequence: int) -> None:
         """Count an episode as accepted (one a restarted replay node recovered)."""

@@ -86,6 +86,25 @@ def check_task_of(env_id: str, env_config: EnvNodeConfig, where: str) -> None:
         raise ConfigError(f"{where}: {err}") from None
 
 
+def check_preload(preload: str, where: str) -> str:
+    """The preload bags as absolute paths (the nodes may run elsewhere in the tree);
+    ConfigError unless each is a bag that holds Episodes."""
+    from .bag import BagError, read_metadata
+    from .config import bag_paths
+
+    paths = []
+    for path in bag_paths(preload):
+        try:
+            info = read_metadata(path)
+        except BagError as err:
+            raise ConfigError(f"{where}: {err}") from None
+        if not any(t.type == "cdp_msgs/msg/Episode" for t in info.topics.values()):
+            raise ConfigError(f"{where}: {path} holds no cdp_msgs/msg/Episode topic "
+                              f"(its topics: {', '.join(info.topics) or 'none'})")
+        paths.append(os.path.abspath(path))
+    return ",".join(paths)
+
+
 def env_seed(seed: int, index: int, restarts: int = 0) -> int:
     """The seed of env node `index` of a run seeded `seed`, after `restarts` restarts."""
     return seed + ENV_SEED_STRIDE * (index + 1) + RESTART_SEED_STRIDE * restarts
@@ -149,6 +168,9 @@ def _coerce(where: str, value, default):
     elif kind is str:
         if isinstance(value, str):
             return value
+        if (isinstance(value, list) and all(isinstance(v, str) for v in value)
+                and where.split(" ")[0].endswith("preload")):
+            return ",".join(value)  # a YAML list of bags
         if isinstance(value, dict) and where.split(" ")[0].endswith("env_kwargs"):
             import json  # a YAML mapping, as a params file or --set writes one naturally
 
@@ -332,6 +354,9 @@ class StackConfig:
             shared = SharedConfig(**shared_values)
         except ValueError as err:
             raise ConfigError(f"/**: {err}") from None
+        if shared.preload:
+            shared = dataclasses.replace(
+                shared, preload=check_preload(shared.preload, where("/**", "preload")))
 
         method = given["replay_node"].get("replay_method", ReplayConfig.replay_method)
         if method not in BUILTIN_REPLAY_METHODS:

@@ -29,7 +29,8 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from cdp_core.config import DDPGConfig, LearnerNodeConfig, RunIdentityConfig, TrainerConfig
+from cdp_core.config import (DDPGConfig, LearnerNodeConfig, RunIdentityConfig, TrainerConfig,
+                             bag_paths)
 from cdp_core.episode import EpisodeAdmission, EpisodeArrays, EpisodeRejected
 from cdp_core.policy import PolicySnapshot
 from cdp_core.replay import Batch
@@ -44,9 +45,14 @@ from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, admit_episo
 from cdp_bridge.health import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, WAITING_FOR_POLICY_KEY,
                                Health, value_of)
 from cdp_bridge.task import TaskListener
+from cdp_bridge.bag import preload_episodes
 from cdp_bridge.nodeutil import (BackgroundSpin, check_params_files, declare_config,
                                  discovery_hint, ignore_further_interrupts, limit_blas_threads,
                                  shutdown_quietly, wait_future)
+
+# Preloaded episodes reach the normalizers in groups this size: bounded memory per update,
+# statistics as if they had come in cycles.
+PRELOAD_NORMALIZER_CHUNK = 256
 
 
 class Stopped(Exception):
@@ -102,6 +108,29 @@ class LearnerNode(Node):
         self.refit_client = self.create_client(RefitDensity, "refit_density")
         self.priority_client = self.create_client(UpdatePriorities, "update_priorities")
         self.get_logger().info(self.trainer.describe())
+        if bag_paths(self.node_config.preload):
+            self.preload(bag_paths(self.node_config.preload))
+
+    def preload(self, paths: list[str]) -> None:
+        """Normalizer statistics from the bags' episodes, admitted by the replay node's
+        rules (it stores the same ones); a learner resumed from a checkpoint has them."""
+        if self.trainer.start_epoch > 0:
+            self.get_logger().info("preload: the normalizers come from the checkpoint")
+            return
+        chunk: list[EpisodeArrays] = []
+
+        def take(episode, _key):
+            chunk.append(episode)
+            if len(chunk) == PRELOAD_NORMALIZER_CHUNK:
+                self.trainer.update_normalizers(chunk)
+                chunk.clear()
+
+        report = preload_episodes(paths, self.admission, take)
+        if chunk:
+            self.trainer.update_normalizers(chunk)
+        for problem in report.unreadable:
+            self.get_logger().error(f"preload: {problem}")
+        self.get_logger().info(report.summary(paths) + " into the normalizers")
 
     def health_report(self):
         t = self.trainer

@@ -22,7 +22,7 @@ from rclpy.node import Node
 
 from cdp_core.episode import EpisodeAdmission, EpisodeRejected
 from cdp_core.episode_log import EpisodeLog
-from cdp_core.config import ReplayConfig, ReplayNodeConfig, RunIdentityConfig
+from cdp_core.config import ReplayConfig, ReplayNodeConfig, RunIdentityConfig, bag_paths
 from cdp_core.replay import (CheckpointMismatch, NothingStoredYet, ReplayMemory,
                              RequestRefused, recover_with_filter)
 from cdp_msgs.msg import DensityStats, Episode, ReplayStats
@@ -34,7 +34,7 @@ from cdp_bridge.nodeutil import (check_params_files, declare_config, ignore_furt
 from cdp_bridge.auth import Refusals, SeenNonces, node_auth, tag_of
 from cdp_bridge.health import Health
 from cdp_bridge.task import TaskListener
-from cdp_bridge.bag import EpisodeRecorder
+from cdp_bridge.bag import EpisodeRecorder, preload_episodes
 
 
 class ReplayNode(Node):
@@ -70,6 +70,8 @@ class ReplayNode(Node):
             self.get_logger().info(f"recording accepted episodes to {self.recorder.path}")
         if node_config.resume:
             self.restore()
+        if bag_paths(node_config.preload):
+            self.preload(bag_paths(node_config.preload))
         self.accepted = 0
         self.rejected = 0
         self.rejected_requests = 0
@@ -113,6 +115,17 @@ class ReplayNode(Node):
         if self.memory.sampler.fits_model and self.memory.buffer.size:
             epoch = int(meta["epoch"]) if meta is not None else 0
             threading.Thread(target=self.refit_restored, args=(epoch,), daemon=True).start()
+
+    def preload(self, paths: list[str]) -> None:
+        """The bags' episodes into the buffer (and its episode log, so a restart recovers
+        them and does not take them twice)."""
+        started = time.monotonic()
+        report = preload_episodes(paths, self.admission,
+                                  lambda episode, key: self.memory.add_episode(episode, key))
+        for problem in report.unreadable:
+            self.get_logger().error(f"preload: {problem}")
+        self.get_logger().info(f"{report.summary(paths)}; {self.memory.buffer.size} in the "
+                               f"buffer ({time.monotonic() - started:.1f} s)")
 
     def refit_restored(self, epoch: int) -> None:
         try:
