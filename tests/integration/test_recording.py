@@ -1,16 +1,21 @@
 """Recording a live run's accepted episodes (scripts/run.sh --record): the bag holds exactly
 what the replay node accepted, in its order, and an independent reader (rosbags) decodes each
 to the arrays the buffer holds; a kill -9 mid-recording leaves a bag that opens after
-`ros2 bag reindex`, and the restarted replay node records on into the next bag."""
+`ros2 bag reindex`, and the restarted replay node records on into the next bag. Played
+into a fresh replay node (`ros2 bag play --no-loss`), the bag rebuilds the buffer exactly."""
 import os
 import signal
 
 import numpy as np
 import pytest
 
+from cdp_msgs.srv import RefitDensity
+
+from cdp_core.bag import read_metadata
 from cdp_core.replay import read_held
 from cdp_core.training import read_csv
-from conftest import ROOT, wait_until
+from conftest import announce_task, wait_until
+from test_replay_validation import start_replay_node
 from test_stack import REACH, RUN, pids_of
 
 pytestmark = pytest.mark.integration
@@ -31,7 +36,7 @@ def decoded(bag_path):
                 for _, _, raw in reader.messages()]
 
 
-def test_a_recorded_run_bag_is_the_buffer_and_survives_a_kill(processes, tmp_path):
+def test_a_recorded_run_bag_is_the_buffer_and_survives_a_kill(processes, ros_client, tmp_path):
     run_dir = tmp_path / "rec"
     out = processes.run([RUN, REACH, "--run-dir", str(run_dir), "--record",
                          "--set", "learner_node.n_epochs=2"], timeout=600)
@@ -49,6 +54,27 @@ def test_a_recorded_run_bag_is_the_buffer_and_survives_a_kill(processes, tmp_pat
     assert info.returncode == 0, info.stderr
     assert f"Count: {b.size}" in info.stdout and "cdp_msgs/msg/Episode" in info.stdout
     assert "Storage id:        mcap" in info.stdout
+
+    # Played into a fresh replay node in recorded order, the bag rebuilds the buffer: the
+    # same episode keys, the same arrays, bit for bit.
+    (topic,) = read_metadata(str(run_dir / "bag")).topics  # /cdp_<run id>/episodes
+    announce_task(ros_client.node)
+    replayed = tmp_path / "replayed.npz"
+    start_replay_node(processes, tmp_path, f"checkpoint_path:={replayed}", name="replayed")
+    play = processes.run([*ROS2, "bag", "play", str(run_dir / "bag"), "--no-loss",
+                          "--wait-for-subscriptions", "1", "--remap", f"{topic}:=/episodes"],
+                         timeout=120)
+    assert play.returncode == 0 and f"[play] {b.size} messages" in play.stderr, play.stderr
+    refit = ros_client.node.create_client(RefitDensity, "refit_density")
+    wait_until(lambda: ros_client.call(refit, RefitDensity.Request(epoch=0)).stored_episodes
+               == b.size, 60, interval=0.5, what="every played episode stored")
+    again, again_admission = read_held(str(replayed), "FetchReach-v4")
+    _, admission = read_held(str(run_dir / "checkpoints" / "replay.npz"), "FetchReach-v4")
+    assert again.buffer.size == b.size
+    assert sorted(again_admission.state()) == sorted(admission.state())
+    for name in ("o", "ag", "g", "u"):
+        np.testing.assert_array_equal(getattr(again.buffer, name)[:b.size],
+                                      getattr(b, name)[:b.size])
 
     # Resumed with recording on, the replay node killed mid-run: its bag is cut.
     proc = processes.popen([RUN, REACH, "--run-dir", str(run_dir), "--resume", "--record",

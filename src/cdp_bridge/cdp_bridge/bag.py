@@ -20,11 +20,51 @@ EPISODE_TYPE = "cdp_msgs/msg/Episode"
 CHUNK_BYTES = 128 << 10
 
 
-def message_definition(type_name: str) -> str:
-    """The .msg text of a cdp_msgs type (what a bag embeds so that any reader decodes it)."""
-    package, _, name = type_name.split("/")
-    with open(os.path.join(get_package_share_directory(package), "msg", name + ".msg")) as f:
+_PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16",
+               "uint16", "int32", "uint32", "int64", "uint64", "string", "wstring"}
+_SEPARATOR = "=" * 80
+
+
+def _msg_text(package: str, name: str) -> str:
+    path = os.path.join(get_package_share_directory(package), "msg", name + ".msg")
+    with open(path) as f:
         return f.read()
+
+
+def _nested_types(package: str, text: str) -> list[str]:
+    """pkg/Name of every message type the fields of a .msg text use."""
+    out = []
+    for line in text.splitlines():
+        tokens = line.split("#", 1)[0].split()
+        if len(tokens) < 2 or "=" in tokens[1] or "=" in tokens[0]:
+            continue  # a comment, blank, or a constant
+        base = re.split(r"[\[<]", tokens[0], maxsplit=1)[0]
+        if base in _PRIMITIVES:
+            continue
+        if base == "Header":
+            base = "std_msgs/Header"
+        nested_package, _, nested_name = base.rpartition("/")
+        out.append(f"{nested_package or package}/{nested_name.split('/')[-1]}")
+    return out
+
+
+def message_definition(type_name: str) -> str:
+    """The type's .msg text followed by that of every message type it uses (each once,
+    under a `MSG: pkg/Name` line): the ros2msg schema of MCAP, what lets any reader
+    decode a bag's messages without the package installed."""
+    package, _, name = type_name.split("/")
+    parts, seen = [_msg_text(package, name)], {f"{package}/{name}"}
+    queue = _nested_types(package, parts[0])
+    while queue:
+        dependency = queue.pop(0)
+        if dependency in seen:
+            continue
+        seen.add(dependency)
+        dep_package, dep_name = dependency.split("/")
+        text = _msg_text(dep_package, dep_name)
+        parts.append(f"{_SEPARATOR}\nMSG: {dependency}\n{text}")
+        queue += _nested_types(dep_package, text)
+    return "\n".join(p.rstrip("\n") for p in parts) + "\n"
 
 
 def free_bag_path(path: str) -> str:

@@ -1,12 +1,16 @@
-"""ros2 bag info | reindex, for the rosbag2 (MCAP) folders of cdp_core.bag."""
+"""ros2 bag record | play | info | reindex, for rosbag2 folders with MCAP storage
+(cdp_core.bag): any topic, recorded and played as the CDR bytes on the wire."""
 from __future__ import annotations
 
 import os
+import sys
 import time
 
-from cdp_core.bag import BagError, read_metadata, reindex
+from cdp_core.bag import BagError, BagWriter, read_messages, read_metadata, reindex
 
 from .common import CliError
+from .graph import _fq, _is_hidden, ros_node, wait_for
+from .messages import import_interface
 
 
 def _size(path: str) -> str:
@@ -56,4 +60,149 @@ def cmd_bag_reindex(args) -> int:
     except BagError as err:
         raise CliError(str(err)) from None
     print(f"reindexed {args.bag}: {len(info.files)} file(s), {info.message_count} messages")
+    return 0
+
+
+def _matching_qos(publishers, depth: int = 1000):
+    """A QoS that matches every publisher: reliable only if all are, transient-local only
+    if all are (what ros2 bag record does)."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    qos = [p.qos_profile for p in publishers]
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if qos and all(
+            q.reliability == ReliabilityPolicy.RELIABLE for q in qos)
+        else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if qos and all(
+            q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in qos)
+        else DurabilityPolicy.VOLATILE)
+
+
+def cmd_bag_record(args) -> int:
+    """Subscribe (raw CDR) to the topics as they appear and write what arrives, stamped
+    with its arrival time, until Ctrl-C or SIGTERM; the bag is then closed complete."""
+    import rclpy
+
+    from cdp_bridge.bag import message_definition
+
+    if not args.topics and not args.all:
+        raise CliError("name the topics to record, or -a/--all")
+    wanted = {_fq(t) for t in args.topics}
+    out = args.output or time.strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
+    try:
+        bag = BagWriter(out, split_bytes=args.max_bag_size or (1 << 62))
+    except BagError as err:
+        raise CliError(str(err)) from None
+    counts: dict[str, int] = {}
+    try:
+        with ros_node() as node:
+            subscribed: set[str] = set()
+
+            def subscribe_new() -> None:
+                for topic, types in node.get_topic_names_and_types():
+                    if topic in subscribed or not (args.all or topic in wanted):
+                        continue
+                    if args.all and _is_hidden(topic) and not args.include_hidden_topics:
+                        continue
+                    publishers = node.get_publishers_info_by_topic(topic)
+                    if not publishers or len(types) != 1:
+                        continue  # not yet published, or ambiguous (ros2 bag skips it too)
+                    type_name = types[0]
+                    try:
+                        msg_class = import_interface(type_name)
+                        definition = message_definition(type_name)
+                    except (CliError, OSError, LookupError) as err:
+                        print(f"[record] skipping {topic}: {err}", file=sys.stderr)
+                        subscribed.add(topic)
+                        continue
+                    bag.add_topic(topic, type_name, definition)
+                    counts[topic] = 0
+
+                    def on_message(data, topic=topic):
+                        bag.write(topic, data)
+                        counts[topic] += 1
+                    node.create_subscription(msg_class, topic, on_message,
+                                             _matching_qos(publishers), raw=True)
+                    subscribed.add(topic)
+                    print(f"[record] subscribed to {topic} ({type_name})", file=sys.stderr)
+
+            print(f"[record] recording to {out}", file=sys.stderr)
+            deadline = time.monotonic() + args.max_duration if args.max_duration else None
+            next_look = 0.0
+            while deadline is None or time.monotonic() < deadline:
+                if time.monotonic() >= next_look:
+                    subscribe_new()
+                    next_look = time.monotonic() + args.polling_interval
+                rclpy.spin_once(node, timeout_sec=0.05)
+    finally:
+        bag.close()
+        print(f"[record] {out}: " + (", ".join(f"{t} {n}" for t, n in counts.items())
+                                     or "nothing recorded"), file=sys.stderr)
+    return 0
+
+
+def _remaps(pairs) -> dict[str, str]:
+    out = {}
+    for pair in pairs or ():
+        old, sep, new = pair.partition(":=")
+        if not sep or not old or not new:
+            raise CliError(f"--remap takes FROM:=TO, not {pair!r}")
+        out[_fq(old)] = _fq(new)
+    return out
+
+
+def cmd_bag_play(args) -> int:
+    """Publish a bag's messages (raw CDR, in recorded order) at --rate times the recorded
+    pace, or with --no-loss as fast as every subscriber acknowledges them."""
+    import rclpy
+    from rclpy.duration import Duration
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    if not args.rate > 0:
+        raise CliError(f"--rate must be > 0, not {args.rate}")
+    remap = _remaps(args.remap)
+    try:
+        info = read_metadata(args.bag)
+    except BagError as err:
+        raise CliError(str(err)) from None
+    topics = [t for t in info.topics.values()
+              if not args.topics or t.name in {_fq(x) for x in args.topics}]
+    if not topics:
+        raise CliError(f"{args.bag} holds none of the topics {args.topics}")
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                     reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+    played = 0
+    with ros_node() as node:
+        publishers = {t.name: node.create_publisher(import_interface(t.type),
+                                                    remap.get(t.name, t.name), qos)
+                      for t in topics}
+        if args.wait_for_subscriptions:
+            need = args.wait_for_subscriptions
+            if not wait_for(node, lambda: all(p.get_subscription_count() >= need
+                                              for p in publishers.values()), args.timeout):
+                raise CliError(f"fewer than {need} subscription(s) matched within "
+                               f"{args.timeout:g} s")
+        started = first = None
+        try:
+            for topic, _type, data, log_time in read_messages(args.bag, list(publishers)):
+                publisher = publishers[topic]
+                if args.no_loss:
+                    publisher.publish(data)
+                    while not publisher.wait_for_all_acked(Duration(seconds=1)):
+                        rclpy.spin_once(node, timeout_sec=0)
+                else:
+                    if first is None:
+                        started, first = time.monotonic(), log_time
+                    due = started + (log_time - first) / 1e9 / args.rate
+                    while (left := due - time.monotonic()) > 0:
+                        rclpy.spin_once(node, timeout_sec=min(left, 0.05))
+                    publisher.publish(data)
+                played += 1
+        except BagError as err:
+            raise CliError(f"{err} (after {played} messages)") from None
+        for publisher in publishers.values():  # what is in flight reaches the subscribers
+            publisher.wait_for_all_acked(Duration(seconds=5))
+    print(f"[play] {played} messages from {args.bag}", file=sys.stderr)
     return 0

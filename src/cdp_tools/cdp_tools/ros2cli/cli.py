@@ -12,7 +12,7 @@ from .service import cmd_service_call, cmd_service_list
 from .param import cmd_param_describe, cmd_param_dump, cmd_param_get, cmd_param_list, cmd_param_set
 from .node import cmd_node_info, cmd_node_list
 from .interface import cmd_interface_show
-from .bag import cmd_bag_info, cmd_bag_reindex
+from .bag import cmd_bag_info, cmd_bag_play, cmd_bag_record, cmd_bag_reindex
 
 
 def _add_spin_time(parser):
@@ -191,6 +191,35 @@ def build_parser() -> argparse.ArgumentParser:
 
     bag = verbs.add_parser("bag", help="Various rosbag related sub-commands")
     bag_cmds = bag.add_subparsers(title="Commands", metavar="<command>")
+    p = bag_cmds.add_parser("record", help="Record ROS data to a bag (MCAP storage)")
+    p.add_argument("topics", nargs="*", help="topics to record, e.g. /chatter")
+    p.add_argument("-a", "--all", action="store_true", help="record every topic")
+    p.add_argument("--include-hidden-topics", action="store_true",
+                   help="with --all, also hidden topics")
+    p.add_argument("-o", "--output", help="bag folder to write (must not exist, or be empty; "
+                                          "default: rosbag2_<date>-<time>)")
+    p.add_argument("-b", "--max-bag-size", type=int, default=0,
+                   help="bytes after which a new .mcap file is started (default: 0, never)")
+    p.add_argument("-d", "--max-duration", type=float, default=0.0,
+                   help="stop after this many seconds (default: 0, at Ctrl-C)")
+    p.add_argument("-p", "--polling-interval", type=float, default=0.1,
+                   help="seconds between looks for new topics (default: %(default)s)")
+    p.set_defaults(func=cmd_bag_record)
+    p = bag_cmds.add_parser("play", help="Play back ROS data from a bag")
+    p.add_argument("bag", help="Bag to open")
+    p.add_argument("-r", "--rate", type=float, default=1.0,
+                   help="rate at which to play back messages (default: %(default)s)")
+    p.add_argument("--topics", nargs="+", default=[], help="play only these topics")
+    p.add_argument("-m", "--remap", nargs="+", default=[], metavar="FROM:=TO",
+                   help="publish a recorded topic under another name, e.g. "
+                        "/episodes:=/cdp_ab12/episodes")
+    p.add_argument("--no-loss", action="store_true",
+                   help="ignore the recorded timing: publish each message as soon as every "
+                        "matched subscription has acknowledged the previous one (reliable)")
+    p.add_argument("--wait-for-subscriptions", type=int, default=0, metavar="N",
+                   help="start once every played topic has N matched subscriptions")
+    _add_timeout(p, default=60.0, what="the subscriptions")
+    p.set_defaults(func=cmd_bag_play)
     p = bag_cmds.add_parser("info", help="Print information about a bag to the screen")
     p.add_argument("bag", help="Bag to open (a rosbag2 folder with MCAP storage)")
     p.set_defaults(func=cmd_bag_info)
@@ -206,7 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: Commands whose normal end is Ctrl-C: exit status 0 then.
-_STREAMING = {cmd_topic_echo, cmd_topic_hz, cmd_topic_pub}
+_STREAMING = {cmd_topic_echo, cmd_topic_hz, cmd_topic_pub, cmd_bag_record}
 
 
 def main(argv=None) -> int:
