@@ -30,10 +30,10 @@ def decoded(bag_path):
 
     store = get_typestore(Stores.EMPTY)
     with Reader(bag_path) as reader:
-        (connection,) = reader.connections
+        (connection,) = [c for c in reader.connections if c.msgtype == "cdp_msgs/msg/Episode"]
         store.register(get_types_from_msg(connection.msgdef.data, connection.msgtype))
         return [store.deserialize_cdr(raw, connection.msgtype)
-                for _, _, raw in reader.messages()]
+                for _, _, raw in reader.messages(connections=[connection])]
 
 
 def test_a_recorded_run_bag_is_the_buffer_and_survives_a_kill(processes, ros_client, tmp_path):
@@ -57,12 +57,14 @@ def test_a_recorded_run_bag_is_the_buffer_and_survives_a_kill(processes, ros_cli
 
     # Played into a fresh replay node in recorded order, the bag rebuilds the buffer: the
     # same episode keys, the same arrays, bit for bit.
-    (topic,) = read_metadata(str(run_dir / "bag")).topics  # /cdp_<run id>/episodes
+    (topic,) = [t.name for t in read_metadata(str(run_dir / "bag")).topics.values()
+                if t.type == "cdp_msgs/msg/Episode"]  # /cdp_<run id>/episodes
     announce_task(ros_client.node)
     replayed = tmp_path / "replayed.npz"
     start_replay_node(processes, tmp_path, f"checkpoint_path:={replayed}", name="replayed")
     play = processes.run([*ROS2, "bag", "play", str(run_dir / "bag"), "--no-loss",
-                          "--wait-for-subscriptions", "1", "--remap", f"{topic}:=/episodes"],
+                          "--wait-for-subscriptions", "1", "--topics", topic,
+                          "--remap", f"{topic}:=/episodes"],
                          timeout=120)
     assert play.returncode == 0 and f"[play] {b.size} messages" in play.stderr, play.stderr
     refit = ros_client.node.create_client(RefitDensity, "refit_density")

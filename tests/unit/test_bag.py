@@ -111,3 +111,83 @@ def test_the_recorder_of_the_replay_node_writes_cdr_of_its_messages(tmp_path):
     back = deserialize_message(data, Episode)  # (CDR padding bytes are not always zeroed)
     assert (back.sequence, back.source, list(back.actions)) == (msg.sequence, msg.source,
                                                                 list(msg.actions))
+
+
+def test_a_recording_starts_with_its_task_spec_and_exports_to_arrays_and_back(tmp_path):
+    from cdp_bridge.bag import TASK_TYPE
+    from cdp_core.rewards import GoalReward
+    from cdp_core.spec import EpisodeSpec, TaskSpec
+    from cdp_tools.bag import ConvertError, export_bag, import_arrays, main
+
+    task = TaskSpec(EpisodeSpec("FetchReach-v4", T, OBS, GOAL, ACT, 1.0, 50.0, 5.0),
+                    GoalReward("distance", 0.05))
+    recorder = EpisodeRecorder(str(tmp_path / "bag"), 1 << 20, TOPIC, task, "/cdp_x/task_spec")
+    rng = np.random.default_rng(2)
+    sent = [episode(k, rng) for k in range(7)]
+    for msg in sent:
+        recorder.write(msg)
+    recorder.close()
+    assert [m[1] for m in bag.read_messages(recorder.path)] == [TASK_TYPE] + [EPISODE_TYPE] * 7
+
+    assert export_bag(recorder.path, str(tmp_path / "out.npz")) == 7
+    with np.load(tmp_path / "out.npz") as f:
+        arrays = {k: f[k] for k in f.files}
+    assert arrays["observations"].shape == (7, T + 1, OBS) and arrays["actions"].shape == (7, T, ACT)
+    np.testing.assert_array_equal(arrays["desired_goals"][3].ravel(),
+                                  np.asarray(sent[3].desired_goals, np.float32))
+    assert list(arrays["sequence"]) == list(range(7)) and str(arrays["env_id"]) == "FetchReach-v4"
+    import json
+    assert TaskSpec.from_dict(json.loads(str(arrays["task_spec"]))) == task
+
+    # Back into a bag: the same episodes, keys and task.
+    assert import_arrays(str(tmp_path / "out.npz"), str(tmp_path / "again")) == 7
+    again = [deserialize_message(data, Episode) for _, type_name, data, _ in
+             bag.read_messages(str(tmp_path / "again")) if type_name == EPISODE_TYPE]
+    for ours, theirs in zip(sent, again):
+        assert (ours.source, ours.incarnation, ours.sequence, ours.policy_version) == (
+            theirs.source, theirs.incarnation, theirs.sequence, theirs.policy_version)
+        for name in ("observations", "achieved_goals", "desired_goals", "actions", "is_success"):
+            assert list(getattr(ours, name)) == list(getattr(theirs, name)), name
+
+    # Arrays from elsewhere: only the five arrays and a task name are needed.
+    np.savez(tmp_path / "plain.npz", **{k: arrays[k] for k in
+                                        ("observations", "achieved_goals", "desired_goals",
+                                         "actions", "is_success")})
+    with pytest.raises(ConvertError, match="names no env_id"):
+        import_arrays(str(tmp_path / "plain.npz"), str(tmp_path / "b1"))
+    assert import_arrays(str(tmp_path / "plain.npz"), str(tmp_path / "b2"), "FetchReach-v4") == 7
+    keys = [(m.source, m.sequence) for m in (deserialize_message(d, Episode) for *_, d, _ in
+                                             bag.read_messages(str(tmp_path / "b2")))]
+    assert keys == [("import", k) for k in range(7)]
+    bad = dict(arrays, actions=arrays["actions"][:, :-1])
+    np.savez(tmp_path / "bad.npz", **bad)
+    with pytest.raises(ConvertError, match="must start"):
+        import_arrays(str(tmp_path / "bad.npz"), str(tmp_path / "b3"))
+    (tmp_path / "junk.npz").write_bytes(b"junk")
+    assert main(["import", str(tmp_path / "junk.npz"), str(tmp_path / "b4")]) == 1
+    assert main(["export", str(tmp_path), str(tmp_path / "x.npz")]) == 1  # not a bag
+
+
+def test_a_definition_carries_its_nested_types(tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    kind = "diagnostic_msgs/msg/DiagnosticArray"
+    text = message_definition(kind)
+    for nested in ("MSG: std_msgs/Header", "MSG: builtin_interfaces/Time",
+                   "MSG: diagnostic_msgs/DiagnosticStatus", "MSG: diagnostic_msgs/KeyValue"):
+        assert text.count(nested) == 1, nested
+    assert "MSG:" not in message_definition(EPISODE_TYPE)
+    writer = bag.BagWriter(str(tmp_path / "diag"))
+    writer.add_topic("/diagnostics", kind, text)
+    status = DiagnosticStatus(name="n", values=[KeyValue(key="k", value="v")])
+    writer.write("/diagnostics", serialize_message(DiagnosticArray(status=[status])))
+    writer.close()
+    store = get_typestore(Stores.EMPTY)  # knows no ROS type: all from the bag
+    with Reader(tmp_path / "diag") as reader:
+        (connection,) = reader.connections
+        store.register(get_types_from_msg(connection.msgdef.data, kind))
+        ((_, _, raw),) = reader.messages()
+        back = store.deserialize_cdr(raw, kind)
+    assert back.status[0].values[0].value == "v"

@@ -9,6 +9,7 @@ Run after `source scripts/env.sh` (the ROS environment and the install space mus
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -455,3 +456,62 @@ def test_run(fake_prefix):
     assert rc == 1 and "hello, other_tool" in err
     rc, out, err = ros2(fake_prefix, "run", "no_such_pkg", "hello")
     assert rc == 1 and "Package 'no_such_pkg' not found" in err
+
+
+def test_bag_record_play_and_info(ros_env, demo_node, tmp_path):
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    out = tmp_path / "bag"
+    rc, _, err = ros2(ros_env, "bag", "record", "/cli_test/chatter", "/cli_test/arrays",
+                      "-o", str(out), "-d", "3")
+    assert rc == 0, err
+    rc, info, err = ros2(ros_env, "bag", "info", str(out))
+    assert rc == 0, err
+    counts = dict(re.findall(r"Topic: (\S+) \| Type: \S+ \| Count: (\d+)", info))
+    assert set(counts) == {"/cli_test/chatter", "/cli_test/arrays"}, info
+    chatter = int(counts["/cli_test/chatter"])
+    assert chatter > 5, info  # 20 Hz for up to 3 s, less discovery
+    store = get_typestore(Stores.EMPTY)  # an independent reader, with the bag's definitions
+    with Reader(out) as reader:
+        (arrays,) = [c for c in reader.connections if c.topic == "/cli_test/arrays"]
+        store.register(get_types_from_msg(arrays.msgdef.data, arrays.msgtype))
+        raw = next(r for _, _, r in reader.messages(connections=[arrays]))
+        assert list(store.deserialize_cdr(raw, arrays.msgtype).data) == [1.0, 2.0, 3.0]
+
+    # Played under another name, none lost: an echo sees every recorded message.
+    echo = subprocess.Popen([sys.executable, "-m", "cdp_tools.ros2cli", "topic", "echo",
+                             "/cli_test/replayed", "std_msgs/msg/String", "--qos-depth",
+                             "1000"], env=ros_env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        rc, _, err = ros2(ros_env, "bag", "play", str(out), "--topics", "/cli_test/chatter",
+                          "--remap", "/cli_test/chatter:=/cli_test/replayed", "--no-loss",
+                          "--wait-for-subscriptions", "1", timeout=90)
+        assert rc == 0 and f"[play] {chatter} messages" in err, err
+    finally:
+        echo.send_signal(signal.SIGINT)
+        printed, _ = echo.communicate(timeout=10)
+    assert printed.count("data: hello") == chatter
+
+    # Ctrl-C ends a recording with a complete bag; bad input gets one clear line.
+    proc = subprocess.Popen([sys.executable, "-m", "cdp_tools.ros2cli", "bag", "record",
+                             "-a", "-o", str(tmp_path / "all")], env=ros_env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline, seen = time.monotonic() + 30, ""
+    while "subscribed to /cli_test/chatter" not in seen and time.monotonic() < deadline:
+        seen += proc.stderr.readline()
+    time.sleep(1)  # a second of what the demo node sends
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=10)
+    err = seen + err
+    assert proc.returncode == 0 and "Traceback" not in err, err
+    rc, info, err = ros2(ros_env, "bag", "info", str(tmp_path / "all"))
+    assert rc == 0 and int(dict(re.findall(r"Topic: (\S+) \| Type: \S+ \| Count: (\d+)",
+                                           info))["/cli_test/chatter"]) > 0, info + err
+    for args, pattern in ((("bag", "record", "-o", str(out), "/x"), "never appended"),
+                          (("bag", "record"), "name the topics"),
+                          (("bag", "play", str(tmp_path)), "is not a bag"),
+                          (("bag", "play", str(out), "--rate", "0"), "--rate must be > 0")):
+        rc, _, err = ros2(ros_env, *args)
+        assert rc == 1 and re.search(pattern, err) and "Traceback" not in err, (args, err)

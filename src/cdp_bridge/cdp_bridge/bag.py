@@ -12,11 +12,15 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from cdp_core.bag import BagError, BagWriter, read_messages
 from cdp_core.episode import EpisodeAdmission, EpisodeRejected
+from cdp_core.spec import TaskSpec
 from cdp_msgs.msg import Episode
+from cdp_msgs.msg import TaskSpec as TaskSpecMsg
 
 from .convert import episode_fields
+from .task import fill_task_msg
 
 EPISODE_TYPE = "cdp_msgs/msg/Episode"
+TASK_TYPE = "cdp_msgs/msg/TaskSpec"
 CHUNK_BYTES = 128 << 10
 
 
@@ -76,11 +80,19 @@ def free_bag_path(path: str) -> str:
 
 
 class EpisodeRecorder:
-    def __init__(self, path: str, split_bytes: int, topic: str):
+    """The run's accepted episodes, and first the TaskSpec they were accepted under (so that
+    a bag describes its own task: `python -m cdp_tools.bag export` keeps it)."""
+
+    def __init__(self, path: str, split_bytes: int, topic: str, task: TaskSpec | None = None,
+                 task_topic: str = ""):
         self.path = free_bag_path(path)
         self.topic = topic
         # A kill -9 loses at most what came after the last flush (10 s, one chunk, an epoch).
         self.bag = BagWriter(self.path, split_bytes=split_bytes, chunk_bytes=CHUNK_BYTES)
+        if task is not None:
+            self.bag.add_topic(task_topic, TASK_TYPE, message_definition(TASK_TYPE))
+            self.bag.write(task_topic, serialize_message(
+                fill_task_msg(TaskSpecMsg(), task, "replay_node")))
         self.bag.add_topic(topic, EPISODE_TYPE, message_definition(EPISODE_TYPE))
 
     def write(self, msg) -> None:

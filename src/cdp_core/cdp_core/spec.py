@@ -63,6 +63,16 @@ class TaskSpec:
         return math.isfinite(self.episode.max_abs_observation) and math.isfinite(
             self.episode.max_abs_goal)
 
+    def as_dict(self) -> dict:
+        """{'episode': {...}, 'success': {...}} (JSON-able; unbounded values are inf)."""
+        return {"episode": {f.name: getattr(self.episode, f.name) for f in fields(self.episode)},
+                "success": {f.name: getattr(self.success, f.name) for f in fields(self.success)}}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TaskSpec":
+        """The inverse of as_dict; ValueError (TypeError for unknown fields) otherwise."""
+        return cls(EpisodeSpec(**d["episode"]), GoalReward(**d["success"]))
+
     def differences(self, other: "TaskSpec") -> list[str]:
         """'field: ours vs theirs' for every field that differs (empty: the same task)."""
         ours, theirs = _flat(self), _flat(other)

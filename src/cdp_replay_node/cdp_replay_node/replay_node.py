@@ -33,7 +33,7 @@ from cdp_bridge.nodeutil import (check_params_files, declare_config, ignore_furt
                                  limit_blas_threads, shutdown_quietly)
 from cdp_bridge.auth import Refusals, SeenNonces, node_auth, tag_of
 from cdp_bridge.health import Health
-from cdp_bridge.task import TaskListener
+from cdp_bridge.task import TASK_TOPIC, TaskListener
 from cdp_bridge.bag import EpisodeRecorder, preload_episodes
 
 
@@ -66,7 +66,8 @@ class ReplayNode(Node):
         if node_config.record_path:
             self.recorder = EpisodeRecorder(node_config.record_path,
                                             node_config.record_split_mb << 20,
-                                            self.resolve_topic_name(node_config.episodes_topic))
+                                            self.resolve_topic_name(node_config.episodes_topic),
+                                            self.task, self.resolve_topic_name(TASK_TOPIC))
             self.get_logger().info(f"recording accepted episodes to {self.recorder.path}")
         if node_config.resume:
             self.restore()

@@ -152,6 +152,20 @@ def _remaps(pairs) -> dict[str, str]:
     return out
 
 
+def _ack_window(node, publishers, window: int) -> int:
+    """How many messages --no-loss may leave unacknowledged: `window`, or half the smallest
+    history of the matched subscriptions where DDS reports it (Fast DDS reports 0, unknown,
+    for other processes' endpoints), so that a reliable KEEP_LAST reader whose node takes
+    what arrives within an acknowledgement round never overwrites an unread one. Waiting
+    for each message alone would cost a DDS heartbeat (0.1-3 s) per message."""
+    from rclpy.qos import HistoryPolicy
+
+    depths = [s.qos_profile.depth for p in publishers.values()
+              for s in node.get_subscriptions_info_by_topic(p.topic_name)
+              if s.qos_profile.history == HistoryPolicy.KEEP_LAST and s.qos_profile.depth > 0]
+    return max(1, min([window] + [d // 2 for d in depths]))
+
+
 def cmd_bag_play(args) -> int:
     """Publish a bag's messages (raw CDR, in recorded order) at --rate times the recorded
     pace, or with --no-loss as fast as every subscriber acknowledges them."""
@@ -161,6 +175,8 @@ def cmd_bag_play(args) -> int:
 
     if not args.rate > 0:
         raise CliError(f"--rate must be > 0, not {args.rate}")
+    if args.ack_window < 1:
+        raise CliError(f"--ack-window must be >= 1, not {args.ack_window}")
     remap = _remaps(args.remap)
     try:
         info = read_metadata(args.bag)
@@ -185,13 +201,18 @@ def cmd_bag_play(args) -> int:
                 raise CliError(f"fewer than {need} subscription(s) matched within "
                                f"{args.timeout:g} s")
         started = first = None
+        window, unacked = _ack_window(node, publishers, args.ack_window), 0
         try:
             for topic, _type, data, log_time in read_messages(args.bag, list(publishers)):
                 publisher = publishers[topic]
                 if args.no_loss:
+                    if unacked >= window:
+                        for p in publishers.values():
+                            while not p.wait_for_all_acked(Duration(seconds=1)):
+                                rclpy.spin_once(node, timeout_sec=0)
+                        unacked = 0
                     publisher.publish(data)
-                    while not publisher.wait_for_all_acked(Duration(seconds=1)):
-                        rclpy.spin_once(node, timeout_sec=0)
+                    unacked += 1
                 else:
                     if first is None:
                         started, first = time.monotonic(), log_time

@@ -214,8 +214,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="publish a recorded topic under another name, e.g. "
                         "/episodes:=/cdp_ab12/episodes")
     p.add_argument("--no-loss", action="store_true",
-                   help="ignore the recorded timing: publish each message as soon as every "
-                        "matched subscription has acknowledged the previous one (reliable)")
+                   help="ignore the recorded timing: publish as fast as the matched "
+                        "subscriptions acknowledge (reliable; each subscriber's history "
+                        "must hold twice --ack-window messages)")
+    p.add_argument("--ack-window", type=int, default=100, metavar="N",
+                   help="with --no-loss, messages sent before waiting for their "
+                        "acknowledgements (default: %(default)s; the replay node keeps 2000)")
     p.add_argument("--wait-for-subscriptions", type=int, default=0, metavar="N",
                    help="start once every played topic has N matched subscriptions")
     _add_timeout(p, default=60.0, what="the subscriptions")
