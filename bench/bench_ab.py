@@ -2,7 +2,7 @@
 runs alternating in one session on this machine, so that both see the same load.
 
     scripts/bench.sh ab --baseline /path/to/checkout [--pairs 2] [--cycles 10] [--epochs 3]
-                        [--out bench/results/ab.json]
+                        [--out bench/results/ab.json] [--this-args=--record]
 
 Each run is `scripts/run.sh config/FetchPush-v4.yaml` of its own checkout with the same
 overrides (n_cycles an epoch, n_epochs), on a ROS domain of its own; epoch 0 (start-up)
@@ -32,11 +32,13 @@ def commit_of(checkout: str) -> str:
     return out.stdout.strip() or "unknown"
 
 
-def one_run(checkout: str, run_dir: str, cycles: int, epochs: int, domain: int) -> list[float]:
+def one_run(checkout: str, run_dir: str, cycles: int, epochs: int, domain: int,
+            extra: list[str] = ()) -> list[float]:
     """Epoch times (s) of epochs 1.. of one run of `checkout`'s stack."""
     cmd = [os.path.join(checkout, "scripts", "run.sh"),
            os.path.join(checkout, "config", "FetchPush-v4.yaml"), "--run-dir", run_dir,
-           "--set", f"learner_node.n_cycles={cycles}", "--set", f"learner_node.n_epochs={epochs}"]
+           "--set", f"learner_node.n_cycles={cycles}", "--set", f"learner_node.n_epochs={epochs}",
+           *extra]
     # The checkout's own environment: no variable of this process's venv leaks into it.
     env = {k: v for k, v in os.environ.items()
            if not k.startswith(("AMENT", "COLCON", "CDP_", "_ROS_WHEELS"))
@@ -59,6 +61,9 @@ def main(argv=None) -> int:
     ap.add_argument("--domain", type=int, default=71, help="ROS domain of the first run")
     ap.add_argument("--out", default=os.path.join(ROOT, "bench", "results", "ab.json"),
                     help="where the figures go (JSON)")
+    ap.add_argument("--this-args", default="",
+                    help="run.sh arguments of this side only, e.g. --this-args=--record "
+                         "(with --baseline . an A/B of one option)")
     args = ap.parse_args(argv)
     baseline = os.path.abspath(args.baseline)
     sides = {"baseline": baseline, "this": ROOT}
@@ -68,14 +73,16 @@ def main(argv=None) -> int:
             for k, (name, checkout) in enumerate(sides.items()):
                 run_dir = os.path.join(tmp, f"{name}{pair}")
                 epochs = one_run(checkout, run_dir, args.cycles, args.epochs,
-                                 args.domain + 2 * pair + k)
+                                 args.domain + 2 * pair + k,
+                                 args.this_args.split() if name == "this" else [])
                 times[name].append(epochs)
                 print(f"[ab] {name} ({commit_of(checkout)}) run {pair}: epochs "
                       + ", ".join(f"{t:.2f}" for t in epochs) + " s", flush=True)
     means = {name: float(np.mean([t for run in runs for t in run])) for name, runs in times.items()}
     result = {"baseline": baseline, "baseline_commit": commit_of(baseline),
               "this_commit": commit_of(ROOT), "cycles_per_epoch": args.cycles,
-              "epochs_per_run": args.epochs, "epoch_s": times, "mean_epoch_s": means,
+              "epochs_per_run": args.epochs, "this_args": args.this_args,
+              "epoch_s": times, "mean_epoch_s": means,
               "ratio_this_over_baseline": means["this"] / means["baseline"]}
     print(f"[ab] mean epoch: baseline {means['baseline']:.2f} s, this {means['this']:.2f} s, "
           f"ratio {result['ratio_this_over_baseline']:.3f}")
