@@ -78,6 +78,21 @@ def test_a_recorded_run_bag_is_the_buffer_and_survives_a_kill(processes, ros_cli
         np.testing.assert_array_equal(getattr(again.buffer, name)[:b.size],
                                       getattr(b, name)[:b.size])
 
+    # A new run preloaded with the bag: its replay node stores every recorded episode
+    # before its own, and its learner's normalizers take them.
+    preloaded = tmp_path / "preloaded"
+    out = processes.run([RUN, REACH, "--run-dir", str(preloaded), "--set",
+                         f"all.preload={run_dir / 'bag'}", "--set", "learner_node.n_epochs=1"],
+                        timeout=600)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    assert f"preload: took {b.size} episodes" in (preloaded / "logs" / "replay_node.log").read_text()
+    learner_log = (preloaded / "logs" / "learner_node.log").read_text()
+    assert f"preload: took {b.size} episodes" in learner_log and "into the normalizers" in learner_log
+    mixed, _ = read_held(str(preloaded / "checkpoints" / "replay.npz"), "FetchReach-v4")
+    own = sum(r["episodes"] for r in read_csv(preloaded / "progress.csv")[-1:])
+    assert mixed.buffer.size >= b.size + own > b.size
+    np.testing.assert_array_equal(mixed.buffer.o[:b.size], b.o[:b.size])
+
     # Resumed with recording on, the replay node killed mid-run: its bag is cut.
     proc = processes.popen([RUN, REACH, "--run-dir", str(run_dir), "--resume", "--record",
                             "--set", "learner_node.n_epochs=4"],
