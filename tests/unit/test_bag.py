@@ -191,3 +191,27 @@ def test_a_definition_carries_its_nested_types(tmp_path):
         ((_, _, raw),) = reader.messages()
         back = store.deserialize_cdr(raw, kind)
     assert back.status[0].values[0].value == "v"
+
+
+def test_a_bag_cut_or_damaged_anywhere_gives_a_bag_error_or_a_prefix(tmp_path):
+    writer, sent = record(tmp_path / "bag", 12)
+    writer.close()
+    whole = (tmp_path / "bag" / "bag_0.mcap").read_bytes()
+    meta = (tmp_path / "bag" / "metadata.yaml").read_text()
+    for k, at in enumerate(range(0, len(whole), max(1, len(whole) // 60))):
+        for damaged in (whole[:at], whole[:at] + bytes([whole[at] ^ 0x5A]) + whole[at + 1:]):
+            folder = tmp_path / f"cut{k}_{len(damaged)}"
+            folder.mkdir()
+            (folder / "metadata.yaml").write_text(meta)
+            (folder / "bag_0.mcap").write_bytes(damaged)
+            try:
+                got = [deserialize_message(d, Episode).sequence
+                       for *_, d, _ in bag.read_messages(str(folder))]
+                assert got == list(range(len(got)))
+            except bag.BagError:
+                pass
+            try:  # reindex keeps a prefix of what it can read, or says why it cannot
+                info = bag.reindex(str(folder))
+                assert info.message_count <= len(sent)
+            except bag.BagError:
+                pass

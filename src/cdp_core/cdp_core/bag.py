@@ -7,12 +7,13 @@ CDR bytes rclpy serialized, so any MCAP or rosbag2 reader decodes it without thi
 
 Chunks are zstd-compressed (1 MB by default) and written out at least every flush_s seconds
 and at each flush(). A writer killed mid-file leaves a file without its summary (and loses
-what came after its last flush) and metadata.yaml with the counts of the last flush; `reindex` rebuilds both
-from what the files hold (`python -m cdp_tools.bag reindex BAG`).
+what came after its last flush) and metadata.yaml with the counts of the last flush; `reindex`
+rebuilds both from what the files hold (`ros2 bag reindex BAG`).
 """
 from __future__ import annotations
 
 import os
+import struct
 import time
 from dataclasses import dataclass, field
 
@@ -21,6 +22,12 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
+from zstandard import ZstdError
+
+# What reading a cut or corrupted MCAP file raises (found by cutting and flipping bytes of
+# a recorded file at hundreds of offsets): the reader's own errors, bad lengths, bad zstd
+# frames, bad UTF-8 in names.
+DAMAGED = (McapError, ValueError, EOFError, AssertionError, struct.error, ZstdError)
 
 METADATA = "metadata.yaml"
 ROSBAG2_VERSION = 8  # Jazzy's rosbag2 writes 8 and reads every earlier one
@@ -204,13 +211,13 @@ def read_messages(path: str, topics=None):
         file_path = os.path.join(path, entry.path)
         try:
             with open(file_path, "rb") as f:
-                reader = make_reader(f)
+                reader = make_reader(f, validate_crcs=True)  # a damaged chunk is an error
                 for schema, channel, message in reader.iter_messages(
                         topics=list(topics) if topics else None, log_time_order=False):
                     yield channel.topic, schema.name, message.data, message.log_time
         except OSError as err:
             raise BagError(f"cannot read {file_path}: {err.strerror}") from None
-        except (McapError, ValueError, EOFError, AssertionError) as err:
+        except DAMAGED as err:
             raise BagError(f"{file_path} is not a complete MCAP file ({err!r}): a recording "
                            "that was killed? `python -m cdp_tools.bag reindex` mends it") from None
 
@@ -231,7 +238,7 @@ def reindex(path: str) -> BagInfo:
         messages, schemas, channels = [], {}, {}
         with open(file_path, "rb") as f:
             try:
-                for record in StreamReader(f, skip_magic=False).records:
+                for record in StreamReader(f, skip_magic=False, validate_crcs=True).records:
                     kind = type(record).__name__
                     if kind == "Schema":
                         schemas[record.id] = record
@@ -239,7 +246,7 @@ def reindex(path: str) -> BagInfo:
                         channels[record.id] = record
                     elif kind == "Message":
                         messages.append(record)
-            except (McapError, ValueError, EOFError, AssertionError, Exception):
+            except DAMAGED:
                 pass  # the cut end of a killed writer's file: keep what came before
         tmp = file_path + ".reindex"
         with open(tmp, "wb") as out:
