@@ -58,3 +58,42 @@ def test_evaluate_reports_a_missing_checkpoint(processes, tmp_path):
     out = processes.run(["ros2", "run", "cdp_learner_node", "evaluate",
                          str(tmp_path / "nope.pt")], timeout=120, cwd=ROOT)
     assert out.returncode == 1 and "cannot load" in out.stderr
+
+
+def test_evaluate_runs_the_task_as_the_run_made_it(processes, tmp_path):
+    """A run's env_kwargs and success rule (PointMaze: a continuing task with a fixed target,
+    success told by info['success']) reach evaluate through the run's params file."""
+    import yaml
+
+    from cdp_core.config import TaskConfig
+
+    task = TaskConfig(env_kwargs='{"continuing_task": true, "reset_target": false}',
+                      max_abs_observation=29.0, max_abs_goal=14.0)
+    worker = RolloutWorker("PointMaze_UMaze-v3", 1, seed=5, noise_eps=0.0, random_eps=0.0,
+                           task_config=task)
+    agent = DDPGAgent(worker.spec, DDPGConfig(hidden_size=32))
+    run_dir = tmp_path / "run"
+    (run_dir / "checkpoints").mkdir(parents=True)
+    (run_dir / "params").mkdir()
+    path = str(run_dir / "checkpoints" / "latest.pt")
+    save_checkpoint_file(checkpoint_state(agent.state_dict(), env_id="PointMaze_UMaze-v3",
+                                          epoch=0, version=1, best_success=0.0,
+                                          totals={"episodes": 1, "env_steps": 1}), path)
+    (run_dir / "params" / "env_node_0.yaml").write_text(yaml.safe_dump({"env_node_0": {
+        "ros__parameters": {"seed": 1000, **{f"task.{k}": v for k, v in vars(task).items()}}}}))
+    out = processes.run(["ros2", "run", "cdp_learner_node", "evaluate", path, "--episodes", "2",
+                         "--seed", "5"], timeout=300, cwd=ROOT)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "task parameters from" in out.stdout and "env_node_0.yaml" in out.stdout
+    found = re.search(r"success rate ([0-9.]+) over 2 episodes, mean return (-?[0-9.]+)",
+                      out.stdout)
+    batches = [worker.collect(NumpyActor(agent.snapshot(1)), explore=False) for _ in range(2)]
+    worker.close()
+    assert float(found.group(1)) == pytest.approx(np.mean([b.final_success[0] for b in batches]))
+    assert float(found.group(2)) == pytest.approx(np.mean([b.returns[0] for b in batches]),
+                                                  abs=0.05)
+    (run_dir / "params" / "env_node_0.yaml").write_text(yaml.safe_dump({"env_node_0": {
+        "ros__parameters": {"task.env_kwargs": "{not json"}}}))
+    bad = processes.run(["ros2", "run", "cdp_learner_node", "evaluate", path], timeout=120,
+                        cwd=ROOT)
+    assert bad.returncode == 1 and "cannot use the params file" in bad.stderr, bad.stderr

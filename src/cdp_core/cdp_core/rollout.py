@@ -79,7 +79,7 @@ class RolloutWorker:
 
     def __init__(self, env_id: str, n_envs: int, seed: int, noise_eps: float = 0.2,
                  random_eps: float = 0.3, indexed_lookups: bool = True,
-                 task_config: TaskConfig | None = None):
+                 task_config: TaskConfig | None = None, render_mode: str | None = None):
         if n_envs < 1:
             raise ValueError("n_envs must be >= 1")
         task_config = task_config or TaskConfig()
@@ -87,7 +87,7 @@ class RolloutWorker:
         self.envs = []
         for i in range(n_envs):
             self.envs.append(make_env(env_id, seed=seed + i, indexed_lookups=indexed_lookups,
-                                      env_kwargs=kwargs))
+                                      env_kwargs=kwargs, render_mode=render_mode))
         self.task = task_config.task_of(self.envs[0], env_id)
         self.spec = self.task.episode
         self.noise_eps = noise_eps
@@ -99,9 +99,11 @@ class RolloutWorker:
     def n_envs(self) -> int:
         return len(self.envs)
 
-    def collect(self, actor: NumpyActor | None, explore: bool = True) -> RolloutBatch:
+    def collect(self, actor: NumpyActor | None, explore: bool = True,
+                after_step=None) -> RolloutBatch:
         """One episode per env. actor None: uniform random actions (before any policy arrives).
-        explore False: deterministic actions (test rollouts)."""
+        explore False: deterministic actions (test rollouts). after_step(): called after
+        each step of all envs (e.g. to render a frame)."""
         N, s = self.n_envs, self.spec
         T = s.horizon
         o = np.empty((N, T + 1, s.obs_dim), np.float32)
@@ -133,6 +135,8 @@ class RolloutWorker:
                 if key is not None:
                     success[i, t], told = bool(info[key]), True
                 returns[i] += reward
+            if after_step is not None:
+                after_step()
         if not told:  # the task's own rule, on the whole batch at once
             success[:] = self.task.success.success(ag[:, 1:], g)
         return RolloutBatch(o, ag, g, u, success, returns)

@@ -1,11 +1,14 @@
 """Evaluate a checkpoint: N deterministic test episodes, the success rate, optionally a video.
 
     ros2 run cdp_learner_node evaluate CHECKPOINT [--episodes N] [--seed S]
+        [--params RUN_DIR/params/env_node_0.yaml]
         [--video out.mp4] [--video-episodes K] [--fps F] [--size W H]
 
 Loads a learner checkpoint (checkpoints/latest.pt or best.pt; torch.load with
-weights_only=True), acts with the same numpy actor the env nodes use, and prints the
-success rate. With --video the first K episodes are rendered offscreen by MuJoCo and
+weights_only=True), runs the env node's own rollout code (cdp_core.rollout.RolloutWorker)
+with the same numpy actor, deterministic, on the task as the run made it (its env node's
+task.* parameters: env_kwargs, success rule; read from --params, by default the params file
+of the checkpoint's run folder), and prints the success rate at the last step. With --video the first K episodes are rendered offscreen by MuJoCo and
 written as mp4 (or .gif). Rendering is offscreen and needs no display or GPU: OSMesa (Mesa's
 software renderer; scripts/setup.sh provides Debian's libosmesa6) where it loads, else EGL;
 an exported MUJOCO_GL overrides the choice.
@@ -28,6 +31,28 @@ def offscreen_backend() -> str:
         return "egl"
 
 
+def task_config_of(params: str | None, checkpoint: str):
+    """(the TaskConfig of an env node's params file, its path); the default file is the
+    run's own (RUN_DIR/params/env_node_0.yaml beside RUN_DIR/checkpoints/); none: defaults."""
+    import yaml
+
+    from cdp_core.config import TaskConfig
+
+    if params is None:
+        run_dir = os.path.dirname(os.path.dirname(os.path.abspath(checkpoint)))
+        params = os.path.join(run_dir, "params", "env_node_0.yaml")
+        if not os.path.exists(params):
+            return TaskConfig(), ""
+    with open(params) as f:
+        sections = yaml.safe_load(f) or {}
+    values = {}
+    for section in sections.values():
+        for key, value in (section or {}).get("ros__parameters", {}).items():
+            if key.startswith("task."):
+                values[key[len("task."):]] = value
+    return TaskConfig(**values), params
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="evaluate a CDP learner checkpoint")
     ap.add_argument("checkpoint")
@@ -37,6 +62,10 @@ def main(argv=None) -> int:
     ap.add_argument("--video-episodes", type=int, default=1)
     ap.add_argument("--fps", type=int, default=25)
     ap.add_argument("--size", type=int, nargs=2, default=(480, 480), metavar=("W", "H"))
+    ap.add_argument("--params", default=None,
+                    help="an env node's params file, for the task's env_kwargs and success "
+                         "rule (default: RUN_DIR/params/env_node_0.yaml of the checkpoint's "
+                         "run, where it exists)")
     args = ap.parse_args(argv)
     if args.episodes < 1:
         print("evaluate: --episodes must be >= 1", file=sys.stderr)
@@ -48,8 +77,8 @@ def main(argv=None) -> int:
     import torch
 
     from cdp_core.ddpg import DDPGAgent, DDPGConfig
-    from cdp_core.envs import make_env, spec_of
     from cdp_core.policy import NumpyActor
+    from cdp_core.rollout import RolloutWorker
 
     try:
         state = torch.load(args.checkpoint, weights_only=True)
@@ -57,33 +86,36 @@ def main(argv=None) -> int:
         print(f"evaluate: cannot load {args.checkpoint}: {err}", file=sys.stderr)
         return 1
     env_id = state["env_id"]
+    try:
+        task_config, params = task_config_of(args.params, args.checkpoint)
+    except (OSError, ValueError, TypeError) as err:
+        print(f"evaluate: cannot use the params file: {err}", file=sys.stderr)
+        return 1
+    if params:
+        print(f"task parameters from {params}")
     render = args.video is not None
-    env = make_env(env_id, seed=args.seed, render_mode="rgb_array" if render else None)
+    worker = RolloutWorker(env_id, 1, args.seed, 0.0, 0.0, task_config=task_config,
+                           render_mode="rgb_array" if render else None)
+    env = worker.envs[0]
     if render:
         env.unwrapped.width, env.unwrapped.height = args.size
         env.unwrapped.mujoco_renderer.width, env.unwrapped.mujoco_renderer.height = args.size
-    spec = spec_of(env, env_id)
     config = DDPGConfig(**{k: v for k, v in state["agent"]["config"].items()
                            if k in DDPGConfig.__dataclass_fields__})
     config.device = "cpu"  # the policy runs in numpy; a GPU-trained checkpoint loads here too
-    agent = DDPGAgent(spec, config)
+    agent = DDPGAgent(worker.spec, config)
     agent.load_state_dict(state["agent"])
     actor = NumpyActor(agent.snapshot(int(state["version"])))
 
     frames, successes, returns = [], [], []
     for episode in range(args.episodes):
-        obs, _ = env.reset()
-        total, success = 0.0, False
-        for _ in range(spec.horizon):
-            action = actor.act(obs["observation"], obs["desired_goal"])
-            obs, reward, _, _, info = env.step(action)
-            total += float(reward)
-            success = bool(info.get("is_success", 0.0))
-            if render and episode < args.video_episodes:
-                frames.append(env.render())
-        successes.append(success)
-        returns.append(total)
-    env.close()
+        filming = render and episode < args.video_episodes
+        batch = worker.collect(actor, explore=False,
+                               after_step=(lambda: frames.append(env.render())) if filming
+                               else None)
+        successes.append(bool(batch.final_success[0]))
+        returns.append(float(batch.returns[0]))
+    worker.close()
     rate = float(np.mean(successes))
     print(f"{env_id}: checkpoint epoch {state['epoch']} (policy version {state['version']}): "
           f"success rate {rate:.3f} over {args.episodes} episodes, mean return "
