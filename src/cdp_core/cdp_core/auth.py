@@ -114,8 +114,10 @@ def _is_array(ros_type: str) -> bool:
     return ros_type.startswith("sequence<") or ros_type.endswith("]")
 
 
-def encode_field(ros_type: str, value) -> bytes:
-    """One field's canonical bytes: its length then its wire-typed content."""
+def field_parts(ros_type: str, value) -> tuple[bytes, object]:
+    """One field's canonical form: its length (8 bytes) and its little-endian wire-typed
+    content, as a buffer: an array field already in its wire type (rclpy's array.array,
+    a contiguous numpy array) is hashed in place, not copied (a policy's weights, a batch)."""
     element = _element_type(ros_type)
     if element == "string" and not _is_array(ros_type):
         data = str(value).encode("utf-8")
@@ -124,15 +126,27 @@ def encode_field(ros_type: str, value) -> bytes:
         if dtype is None:
             raise TypeError(f"cannot authenticate a field of type {ros_type}")
         if isinstance(value, array.array):
-            data = np.frombuffer(value, dtype=value.typecode).astype(dtype, copy=False).tobytes()
+            arr = np.frombuffer(value, dtype=value.typecode) if len(value) else np.zeros(0, dtype)
+        elif isinstance(value, (bytes, bytearray, memoryview)):
+            arr = np.frombuffer(value, np.uint8)
         else:
-            data = np.asarray(value, dtype=dtype).tobytes()
+            arr = np.asarray(value)
+        wire = np.dtype(dtype).newbyteorder("<")
+        if arr.dtype != wire or not arr.flags.c_contiguous:
+            arr = np.ascontiguousarray(arr, dtype=wire)
+        data = memoryview(arr).cast("B")
     else:
         fmt = _SCALAR_FORMATS.get(element)
         if fmt is None:
             raise TypeError(f"cannot authenticate a field of type {ros_type}")
         data = struct.pack("<" + fmt, value)
-    return struct.pack("<Q", len(data)) + data
+    return struct.pack("<Q", len(data)), data
+
+
+def encode_field(ros_type: str, value) -> bytes:
+    """field_parts as one bytes object."""
+    length, data = field_parts(ros_type, value)
+    return length + bytes(data)
 
 
 class RunAuth:
@@ -150,8 +164,9 @@ class RunAuth:
         mac.update(kind.encode() + b"\0" + self.run_id.encode() + b"\0")
         mac.update(struct.pack("<Q", len(context)) + bytes(context))
         for name, ros_type, value in fields:
-            mac.update(name.encode() + b"\0")
-            mac.update(encode_field(ros_type, value))
+            length, data = field_parts(ros_type, value)
+            mac.update(name.encode() + b"\0" + length)
+            mac.update(data)
         return mac.digest()
 
     def problem(self, kind: str, run_id: str, tag, fields, context: bytes = b"") -> str:
