@@ -36,19 +36,20 @@ REACH = 0.3          # the goal lies within +-REACH of the start in each coordin
 ARENA = 2.0          # walls: positions stay in [-2, 2]^2 (never met when heading for a goal)
 SUCCESS_DISTANCE = 0.05
 
-# The QoS of docs/contract.md.
-EPISODE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
-LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                     reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-POLICY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
-REPORT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
+
+def reliable(depth: int, latched: bool = False) -> QoSProfile:
+    """The stack's QoS (docs/contract.md): reliable, keep-last `depth`; latched ones
+    (transient-local) reach subscribers that join later."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
+                                  else DurabilityPolicy.VOLATILE))
+
+
+EPISODE_QOS = reliable(2000)
+LATCHED = reliable(1, latched=True)
+POLICY_QOS = reliable(2, latched=True)
+REPORT_QOS = reliable(100)
 
 
 # ---- the run's signature (docs/robustness.md, "The tag, exactly") ------------------------
