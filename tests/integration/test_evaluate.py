@@ -6,6 +6,12 @@ import imageio.v2 as imageio
 import numpy as np
 import pytest
 
+from cdp_msgs.msg import Episode
+from cdp_msgs.msg import TaskSpec as TaskSpecMsg
+from rclpy.serialization import deserialize_message
+
+from cdp_bridge.task import task_from_msg
+from cdp_core.bag import read_messages
 from cdp_core.ddpg import DDPGAgent, DDPGConfig
 from cdp_core.envs import make_env, spec_of
 from cdp_core.policy import NumpyActor
@@ -82,7 +88,7 @@ def test_evaluate_runs_the_task_as_the_run_made_it(processes, tmp_path):
     (run_dir / "params" / "env_node_0.yaml").write_text(yaml.safe_dump({"env_node_0": {
         "ros__parameters": {"seed": 1000, **{f"task.{k}": v for k, v in vars(task).items()}}}}))
     out = processes.run(["ros2", "run", "cdp_learner_node", "evaluate", path, "--episodes", "2",
-                         "--seed", "5"], timeout=300, cwd=ROOT)
+                         "--seed", "5", "--bag", str(tmp_path / "demos")], timeout=300, cwd=ROOT)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "task parameters from" in out.stdout and "env_node_0.yaml" in out.stdout
     found = re.search(r"success rate ([0-9.]+) over 2 episodes, mean return (-?[0-9.]+)",
@@ -92,6 +98,13 @@ def test_evaluate_runs_the_task_as_the_run_made_it(processes, tmp_path):
     assert float(found.group(1)) == pytest.approx(np.mean([b.final_success[0] for b in batches]))
     assert float(found.group(2)) == pytest.approx(np.mean([b.returns[0] for b in batches]),
                                                   abs=0.05)
+    # The episodes as a bag, with the task they ran under: demonstrations to preload.
+    recorded = list(read_messages(str(tmp_path / "demos")))
+    assert [m[1] for m in recorded] == ["cdp_msgs/msg/TaskSpec"] + ["cdp_msgs/msg/Episode"] * 2
+    assert task_from_msg(deserialize_message(recorded[0][2], TaskSpecMsg)) == worker.task
+    first = deserialize_message(recorded[1][2], Episode)
+    np.testing.assert_array_equal(np.asarray(first.actions, np.float32).reshape(-1, 2),
+                                  batches[0].actions[0])
     (run_dir / "params" / "env_node_0.yaml").write_text(yaml.safe_dump({"env_node_0": {
         "ros__parameters": {"task.env_kwargs": "{not json"}}}))
     bad = processes.run(["ros2", "run", "cdp_learner_node", "evaluate", path], timeout=120,

@@ -80,12 +80,14 @@ def free_bag_path(path: str) -> str:
 
 
 class EpisodeRecorder:
-    """The run's accepted episodes, and first the TaskSpec they were accepted under (so that
-    a bag describes its own task: `python -m cdp_tools.bag export` keeps it)."""
+    """A bag of one task's episodes, the TaskSpec first (so that a bag describes its own
+    task: `python -m cdp_tools.bag export` keeps it): the replay node's recording, an
+    import, evaluate's episodes. new_only: refuse a used path (BagError) rather than take
+    the next free `<path>_<k>` (a restarted replay node's)."""
 
     def __init__(self, path: str, split_bytes: int, topic: str, task: TaskSpec | None = None,
-                 task_topic: str = ""):
-        self.path = free_bag_path(path)
+                 task_topic: str = "", new_only: bool = False):
+        self.path = path if new_only else free_bag_path(path)
         self.topic = topic
         # A kill -9 loses at most what came after the last flush (10 s, one chunk, an epoch).
         self.bag = BagWriter(self.path, split_bytes=split_bytes, chunk_bytes=CHUNK_BYTES)

@@ -2,13 +2,15 @@
 
     ros2 run cdp_learner_node evaluate CHECKPOINT [--episodes N] [--seed S]
         [--params RUN_DIR/params/env_node_0.yaml]
-        [--video out.mp4] [--video-episodes K] [--fps F] [--size W H]
+        [--video out.mp4] [--video-episodes K] [--fps F] [--size W H] [--bag DIR]
 
 Loads a learner checkpoint (checkpoints/latest.pt or best.pt; torch.load with
 weights_only=True), runs the env node's own rollout code (cdp_core.rollout.RolloutWorker)
 with the same numpy actor, deterministic, on the task as the run made it (its env node's
 task.* parameters: env_kwargs, success rule; read from --params, by default the params file
-of the checkpoint's run folder), and prints the success rate at the last step. With --video the first K episodes are rendered offscreen by MuJoCo and
+of the checkpoint's run folder), and prints the success rate at the last step. With --bag
+the episodes are also written as a bag (TaskSpec, then Episodes from source "evaluate"):
+demonstrations of a trained policy, to preload into a new run (all.preload). With --video the first K episodes are rendered offscreen by MuJoCo and
 written as mp4 (or .gif). Rendering is offscreen and needs no display or GPU: OSMesa (Mesa's
 software renderer; scripts/setup.sh provides Debian's libosmesa6) where it loads, else EGL;
 an exported MUJOCO_GL overrides the choice.
@@ -62,6 +64,8 @@ def main(argv=None) -> int:
     ap.add_argument("--video-episodes", type=int, default=1)
     ap.add_argument("--fps", type=int, default=25)
     ap.add_argument("--size", type=int, nargs=2, default=(480, 480), metavar=("W", "H"))
+    ap.add_argument("--bag", default=None,
+                    help="also write the episodes to this new bag folder (demonstrations)")
     ap.add_argument("--params", default=None,
                     help="an env node's params file, for the task's env_kwargs and success "
                          "rule (default: RUN_DIR/params/env_node_0.yaml of the checkpoint's "
@@ -107,6 +111,19 @@ def main(argv=None) -> int:
     agent.load_state_dict(state["agent"])
     actor = NumpyActor(agent.snapshot(int(state["version"])))
 
+    recorder = None
+    if args.bag:
+        from cdp_bridge.bag import EpisodeRecorder
+        from cdp_bridge.convert import fill_episode_msg
+        from cdp_core.bag import BagError
+        from cdp_msgs.msg import Episode
+
+        try:
+            recorder = EpisodeRecorder(args.bag, 256 << 20, "/episodes", worker.task,
+                                       "/task_spec", new_only=True)
+        except BagError as err:
+            print(f"evaluate: {err}", file=sys.stderr)
+            return 1
     frames, successes, returns = [], [], []
     for episode in range(args.episodes):
         filming = render and episode < args.video_episodes
@@ -115,7 +132,13 @@ def main(argv=None) -> int:
                                else None)
         successes.append(bool(batch.final_success[0]))
         returns.append(float(batch.returns[0]))
+        if recorder is not None:
+            recorder.write(fill_episode_msg(Episode(), worker.spec, batch.episode(0),
+                                            "evaluate", episode, int(state["version"])))
     worker.close()
+    if recorder is not None:
+        recorder.close()
+        print(f"wrote {args.episodes} episodes to {args.bag}")
     rate = float(np.mean(successes))
     print(f"{env_id}: checkpoint epoch {state['epoch']} (policy version {state['version']}): "
           f"success rate {rate:.3f} over {args.episodes} episodes, mean return "

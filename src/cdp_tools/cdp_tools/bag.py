@@ -20,7 +20,7 @@ import sys
 
 import numpy as np
 
-from cdp_core.bag import BagError, BagWriter, read_messages
+from cdp_core.bag import BagError, read_messages
 
 EPISODE_TOPIC = "/episodes"
 TASK_TOPIC = "/task_spec"
@@ -95,14 +95,11 @@ def _load(path: str) -> dict:
 def import_arrays(path: str, bag: str, env_id: str = "", source: str = "import") -> int:
     """Write the npz's episodes to a new bag (Episode messages, unsigned: a bag is the
     user's own input to preload); returns how many."""
-    from rclpy.serialization import serialize_message
-
-    from cdp_bridge.bag import EPISODE_TYPE, TASK_TYPE, message_definition
-    from cdp_bridge.convert import f32
-    from cdp_bridge.task import fill_task_msg
-    from cdp_core.spec import TaskSpec
+    from cdp_bridge.bag import EpisodeRecorder
+    from cdp_bridge.convert import fill_episode_msg
+    from cdp_core.episode import EpisodeArrays
+    from cdp_core.spec import EpisodeSpec, TaskSpec
     from cdp_msgs.msg import Episode
-    from cdp_msgs.msg import TaskSpec as TaskSpecMsg
 
     data = _load(path)
     missing = [k for k in ARRAYS if k not in data]
@@ -132,31 +129,27 @@ def import_arrays(path: str, bag: str, env_id: str = "", source: str = "import")
     for k, v in extra.items():
         if v is not None and v.shape != (n,):
             raise ConvertError(f"{k} must have one value per episode ({n}), not {v.shape}")
-    writer = BagWriter(bag)
+    task = None
+    if "task_spec" in data:
+        try:
+            task = TaskSpec.from_dict(json.loads(str(data["task_spec"])))
+        except (ValueError, TypeError, KeyError) as err:
+            raise ConvertError(f"task_spec is not a TaskSpec: {err!r}") from None
+    spec = EpisodeSpec(env_id, T, o.shape[2], g.shape[2], u.shape[2])
+    bag_out = EpisodeRecorder(bag, 256 << 20, EPISODE_TOPIC, task, TASK_TOPIC, new_only=True)
     try:
-        if "task_spec" in data:
-            try:
-                task = TaskSpec.from_dict(json.loads(str(data["task_spec"])))
-            except (ValueError, TypeError, KeyError) as err:
-                raise ConvertError(f"task_spec is not a TaskSpec: {err!r}") from None
-            writer.add_topic(TASK_TOPIC, TASK_TYPE, message_definition(TASK_TYPE))
-            writer.write(TASK_TOPIC, serialize_message(fill_task_msg(TaskSpecMsg(), task, source)))
-        writer.add_topic(EPISODE_TOPIC, EPISODE_TYPE, message_definition(EPISODE_TYPE))
         for i in range(n):
-            msg = Episode(
+            episode = EpisodeArrays(o[i], ag[i], g[i], u[i], success[i])
+            bag_out.write(fill_episode_msg(
+                Episode(), spec, episode,
                 source=str(extra["source"][i]) if extra["source"] is not None else source,
-                incarnation=int(extra["incarnation"][i]) if extra["incarnation"] is not None else 0,
                 sequence=int(extra["sequence"][i]) if extra["sequence"] is not None else i,
                 policy_version=(int(extra["policy_version"][i])
                                 if extra["policy_version"] is not None else -1),
-                env_id=env_id, horizon=T, obs_dim=o.shape[2], goal_dim=g.shape[2],
-                action_dim=u.shape[2])
-            msg.observations, msg.achieved_goals = f32(o[i]), f32(ag[i])
-            msg.desired_goals, msg.actions = f32(g[i]), f32(u[i])
-            msg.is_success = success[i].astype(bool).tolist()
-            writer.write(EPISODE_TOPIC, serialize_message(msg))
+                incarnation=(int(extra["incarnation"][i])
+                             if extra["incarnation"] is not None else 0)))
     finally:
-        writer.close()
+        bag_out.close()
     return n
 
 
