@@ -134,15 +134,21 @@ def _reason(err: Exception) -> str:
     return re.sub(r"(?<![\w.])-?\d+(\.\d+)?(e[-+]?\d+)?", "N", str(err))
 
 
-def preload_episodes(paths: list[str], admission: EpisodeAdmission, take) -> PreloadReport:
+def preload_episodes(paths: list[str], admission: EpisodeAdmission, take,
+                     tick=None) -> PreloadReport:
     """Every Episode of the bags, in recorded order, through `admission` (the rules of live
     episodes, any source allowed) and to take(episode, key); a repeat of an episode already
-    held is skipped. A bag that cannot be read to its end keeps what came before."""
+    held is skipped. A bag that cannot be read to its end keeps what came before. tick():
+    called every 100 messages (a health beat: a long preload is not a hang)."""
     report = PreloadReport()
+    seen = 0
     taken: set[tuple[str, int, int]] = set()  # a repeat within the bags is refused
     for path in paths:
         try:
             for _topic, type_name, data, _time in read_messages(path):
+                seen += 1
+                if tick is not None and seen % 100 == 0:
+                    tick()
                 if type_name != EPISODE_TYPE:
                     continue
                 try:

@@ -125,7 +125,7 @@ class LearnerNode(Node):
                 self.trainer.update_normalizers(chunk)
                 chunk.clear()
 
-        report = preload_episodes(paths, self.admission, take)
+        report = preload_episodes(paths, self.admission, take, self.health.beat)
         if chunk:
             self.trainer.update_normalizers(chunk)
         for problem in report.unreadable:

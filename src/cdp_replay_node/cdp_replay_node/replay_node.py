@@ -122,17 +122,22 @@ class ReplayNode(Node):
         them and does not take them twice)."""
         started = time.monotonic()
         report = preload_episodes(paths, self.admission,
-                                  lambda episode, key: self.memory.add_episode(episode, key))
+                                  lambda episode, key: self.memory.add_episode(episode, key),
+                                  self.health.beat)
         for problem in report.unreadable:
             self.get_logger().error(f"preload: {problem}")
         self.get_logger().info(f"{report.summary(paths)}; {self.memory.buffer.size} in the "
                                f"buffer ({time.monotonic() - started:.1f} s)")
+        if report.taken and self.memory.sampler.fits_model:  # CDP from the first batch on
+            threading.Thread(target=self.refit_restored, args=(0, "preload"),
+                             daemon=True).start()
 
-    def refit_restored(self, epoch: int) -> None:
+    def refit_restored(self, epoch: int, why: str = "resume") -> None:
+        """A refit in the background of a buffer that starts full (resumed or preloaded)."""
         try:
-            self.get_logger().info(f"resume: {self.memory.refit(epoch).message}")
+            self.get_logger().info(f"{why}: {self.memory.refit(epoch).message}")
         except (RequestRefused, ValueError) as err:
-            self.get_logger().warn(f"resume: refit of the restored buffer failed: {err}")
+            self.get_logger().warn(f"{why}: refit of the buffer failed: {err}")
 
     def save_checkpoint(self, epoch: int) -> None:
         if self.recorder is not None:
