@@ -24,7 +24,8 @@ stops all of them on Ctrl-C, when a node keeps failing, or when training ends.
                     (docs/networking.md); give every host the same configs and --workers,
                     and the run's DIR/run.key (copied owner-only)
   --record          record every episode the replay node accepts to DIR/bag (rosbag2,
-                    MCAP; `ros2 bag info DIR/bag`; a restarted replay node goes on in DIR/bag_1)
+                    MCAP; `ros2 bag info DIR/bag`; a restarted replay node goes on in DIR/bag_1);
+                    `--set all.preload=BAG[,BAG]` starts a run from bags' episodes (README)
   --max-restarts N, --hang-timeout-s S   the supervisor's limits
 
 Results: DIR/progress.csv, checkpoints/, logs/, config.yaml and params/ (README, Running).
