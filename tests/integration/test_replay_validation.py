@@ -110,8 +110,8 @@ def test_bad_input_is_rejected_and_the_node_keeps_serving(replay_node, ros_clien
     assert report.success and report.stored_episodes == 1 and report.stored_transitions == T
     wait_until(lambda: stats and stats[-1].rejected_episodes == len(bad_episodes), 10,
                what="stats counting the rejected episodes")
-    # 3 bad requests, plus "empty" answers while the good episode was in flight
-    assert stats[-1].accepted_episodes == 1 and stats[-1].rejected_requests >= 3
+    # the 2 bad sizes; an empty buffer's "not yet" answers are no rejection
+    assert stats[-1].accepted_episodes == 1 and stats[-1].rejected_requests == 2
     assert "is_success" in stats[-1].last_rejection or "SampleBatch" in stats[-1].last_rejection
     assert replay_node.poll() is None, "replay node died"
     log = open(tmp_path / "replay.log").read()
