@@ -2,7 +2,7 @@
 same seed, steps of the run's own interaction to 50% (and 90%) test success, side by side.
 
     scripts/bench.sh preload --bag SOURCE_RUN/bag --run-dir DIR [--seed 0] [--epochs 8]
-        [--fresh DIR/progress.csv | --run-fresh] [--out bench/results/preload.json]
+        [--fresh DIR/progress.csv | --run-fresh] [--existing] [--out bench/results/preload.json]
 
 The preloaded run is `scripts/run.sh config/FetchPush-v4.yaml --set all.preload=BAG` (the
 shipped config, seed --seed, stopping after the first epoch at 90%); the fresh one is run the
@@ -41,8 +41,8 @@ def run(run_dir: str, seed: int, epochs: int, extra: list[str]) -> list[dict]:
 
 def code_of(run_dir: str) -> str:
     try:
-        with open(os.path.join(run_dir, "code_version")) as f:
-            return f.read().split()[0]
+        with open(os.path.join(run_dir, "code_version")) as f:  # "<time> start <commit>"
+            return f.readline().split()[-1]
     except (OSError, IndexError):
         return "unknown"
 
@@ -56,11 +56,17 @@ def main(argv=None) -> int:
     side = ap.add_mutually_exclusive_group(required=True)
     side.add_argument("--fresh", help="progress.csv of a fresh run of the same seed and config")
     side.add_argument("--run-fresh", action="store_true", help="run the fresh one too")
+    ap.add_argument("--existing", action="store_true",
+                    help="read the preloaded run in --run-dir instead of running it")
     ap.add_argument("--out", default=os.path.join(ROOT, "bench", "results", "preload.json"))
     args = ap.parse_args(argv)
     bag = read_metadata(args.bag)
     episodes = sum(t.count for t in bag.topics.values() if t.type == "cdp_msgs/msg/Episode")
-    preloaded = run(args.run_dir, args.seed, args.epochs, ["--set", f"all.preload={args.bag}"])
+    if args.existing:
+        preloaded = read_csv(os.path.join(args.run_dir, "progress.csv"))
+    else:
+        preloaded = run(args.run_dir, args.seed, args.epochs,
+                        ["--set", f"all.preload={args.bag}"])
     if args.run_fresh:
         fresh_dir = args.run_dir.rstrip("/") + "-fresh"
         fresh = run(fresh_dir, args.seed, args.epochs * 3, [])
