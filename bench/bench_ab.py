@@ -13,7 +13,6 @@ and writes the figures to --out (bench/results/ab.json). The baseline checkout m
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -22,6 +21,7 @@ import tempfile
 import numpy as np
 
 from cdp_core.training import read_csv
+from cdp_tools.results import write_result
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -86,9 +86,7 @@ def main(argv=None) -> int:
               "ratio_this_over_baseline": means["this"] / means["baseline"]}
     print(f"[ab] mean epoch: baseline {means['baseline']:.2f} s, this {means['this']:.2f} s, "
           f"ratio {result['ratio_this_over_baseline']:.3f}")
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(result, f, indent=2)
+    write_result(args.out, result)
     return 0
 
 

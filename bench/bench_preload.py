@@ -13,13 +13,13 @@ bag's are reported beside them.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
 
 from cdp_core.bag import read_metadata
 from cdp_core.training import read_csv
+from cdp_tools.results import write_result
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -83,9 +83,7 @@ def main(argv=None) -> int:
               + ", ".join(f"{s:.2f}" for s in result[name]["success"])
               + f"; 50% at {result[name]['steps_to_50']}, 90% at {result[name]['steps_to_90']}")
     print(f"[preload] the bag holds {episodes} episodes")
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(result, f, indent=2)
+    write_result(args.out, result)
     return 0
 
 

@@ -12,7 +12,6 @@ The A/B of whole stack epochs with and without --record is `scripts/bench.sh ab 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
@@ -23,6 +22,7 @@ from rclpy.serialization import deserialize_message
 from cdp_bridge.bag import EPISODE_TYPE, EpisodeRecorder
 from cdp_core.bag import read_messages, read_metadata
 from cdp_msgs.msg import Episode
+from cdp_tools.results import write_result
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -71,9 +71,7 @@ def main(argv=None) -> int:
         result["share_of_epoch"] = per_epoch / args.epoch_s
         print(f"[record] 800 episodes (a FetchPush epoch): {per_epoch:.2f} s CPU, "
               f"{100 * per_epoch / args.epoch_s:.2f}% of a {args.epoch_s:.0f} s epoch")
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(result, f, indent=2)
+    write_result(args.out, result)
     return 0
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 import warnings
 from functools import lru_cache
 
@@ -280,3 +281,12 @@ def comparison_lines(task: str, her: list[list[dict]], cdp: list[list[dict]]) ->
                 + (f"; {e['missed']:.1%} of resamples never reached {level:.0%}, left out"
                    if e["missed"] else "") + ".")
     return lines + ["", c["verdict"], ""]
+
+
+def write_result(path: str, result: dict) -> None:
+    """A bench's figures as JSON (its folder made if need be)."""
+    import json
+
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(result, f, indent=2)

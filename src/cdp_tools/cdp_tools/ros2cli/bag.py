@@ -9,7 +9,7 @@ import time
 from cdp_core.bag import BagError, BagWriter, read_messages, read_metadata, reindex
 
 from .common import CliError
-from .graph import _fq, _is_hidden, ros_node, wait_for
+from .graph import _fq, _is_hidden, _qos_from_args, ros_node, wait_for
 from .messages import import_interface
 
 
@@ -64,19 +64,13 @@ def cmd_bag_reindex(args) -> int:
 
 
 def _matching_qos(publishers, depth: int = 1000):
-    """A QoS that matches every publisher: reliable only if all are, transient-local only
-    if all are (what ros2 bag record does)."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    """A QoS that matches every publisher (topic echo's rule: reliable only if all are,
+    transient-local only if all are), with a deep history."""
+    from types import SimpleNamespace
 
-    qos = [p.qos_profile for p in publishers]
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=depth,
-        reliability=ReliabilityPolicy.RELIABLE if qos and all(
-            q.reliability == ReliabilityPolicy.RELIABLE for q in qos)
-        else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if qos and all(
-            q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in qos)
-        else DurabilityPolicy.VOLATILE)
+    return _qos_from_args(SimpleNamespace(qos_profile=None, qos_depth=depth,
+                                          qos_reliability=None, qos_durability=None,
+                                          qos_history=None), publishers)
 
 
 def cmd_bag_record(args) -> int:
