@@ -3,11 +3,12 @@ learns as the nodes do, resumes, and runs each replay method's feedback path."""
 import logging
 import math
 
+import numpy as np
 import pytest
 
 from cdp_core.local import LocalStack
 from cdp_core.stack import StackConfig
-from cdp_core.training import read_csv
+from cdp_core.training import DensityTdCorrelation, read_csv
 
 TASK = "FetchReach-v4"
 LOG = logging.getLogger("test_trainer")
@@ -58,7 +59,11 @@ def test_trainer_learns_fetch_reach_in_process_and_resumes(tmp_path):
 
 
 @pytest.mark.parametrize("method", ["cdp", "per"])
-def test_trainer_runs_each_methods_feedback(tmp_path, method):
+def test_trainer_runs_each_methods_feedback(tmp_path, method, monkeypatch):
+    drawn = []  # the complementary densities of the trajectories each batch drew
+    add = DensityTdCorrelation.add
+    monkeypatch.setattr(DensityTdCorrelation, "add", lambda self, slots, td, comp: (
+        drawn.append(np.asarray(comp).copy()), add(self, slots, td, comp)))
     trainer, stack = make(tmp_path, method, n_epochs=2, n_cycles=4, n_batches=10)
     try:
         trainer.run()
@@ -69,8 +74,16 @@ def test_trainer_runs_each_methods_feedback(tmp_path, method):
     if method == "cdp":
         # Refit at the end of epoch 0; epoch 1 trains on complementary densities.
         assert math.isnan(rows[0]["density_td_correlation"])
-        assert -1 <= rows[1]["density_td_correlation"] <= 1 and rows[0]["refit_time_s"] > 0
-        assert stack.memory.sampler.log_normalizer is not None
+        sampler = stack.memory.sampler
+        assert rows[0]["refit_time_s"] > 0 and sampler.log_normalizer is not None
+        # With 8 trajectories of 153 dimensions the complementary densities drawn may all
+        # tie at 1.0 (density.complementary_density): the correlation is then undefined,
+        # while the ranks, broken by log density, still differ.
+        assert len(drawn) == 4 * 10
+        tied = np.unique(np.concatenate(drawn)).size == 1
+        assert -1 <= rows[1]["density_td_correlation"] <= 1 or tied
+        probs = sampler.probabilities()
+        assert probs.max() > probs.min() and probs.sum() == pytest.approx(1.0)
     else:
         assert all(r["mean_importance_weight"] < 0.99 for r in rows)
         assert stack.memory.sampler.per.max_priority != 1.0  # the |TD| feedback arrived

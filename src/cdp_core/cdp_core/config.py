@@ -414,6 +414,11 @@ class DDPGConfig:
     """Normalized observations and goals are clipped to +-clip_obs."""
     norm_eps: float = 0.01
     """Lower bound on the normalizers' std."""
+    norm_trim_episodes: int = 5
+    """Episodes per dimension and side left out of the normalizers' statistics (the most
+    extreme episode means and variances): any this many episodes, whatever in-bound values
+    they carry, cannot move the normalizers beyond the genuine episodes' range
+    (cdp_core.normalizer). 0 gives HER's plain running statistics."""
     max_action: float = 1.0
     """Actions lie in [-max_action, max_action]."""
     clip_return: bool = True
@@ -439,6 +444,8 @@ class DDPGConfig:
         if not (self.action_l2 >= 0 and self.clip_obs > 0 and self.norm_eps > 0
                 and self.max_action > 0):
             raise ValueError("action_l2 must be >= 0 and clip_obs, norm_eps, max_action > 0")
+        if self.norm_trim_episodes < 0:
+            raise ValueError(f"norm_trim_episodes must be >= 0, not {self.norm_trim_episodes}")
 
 
 @dataclass

@@ -174,8 +174,10 @@ class DDPGAgent:
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, fused=True)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr, fused=True)
 
-        self.obs_normalizer = RunningNormalizer(spec.obs_dim, config.norm_eps, config.clip_obs)
-        self.goal_normalizer = RunningNormalizer(spec.goal_dim, config.norm_eps, config.clip_obs)
+        self.obs_normalizer = RunningNormalizer(spec.obs_dim, config.norm_eps, config.clip_obs,
+                                                config.norm_trim_episodes)
+        self.goal_normalizer = RunningNormalizer(spec.goal_dim, config.norm_eps, config.clip_obs,
+                                                 config.norm_trim_episodes)
 
     @property
     def gamma(self) -> float:
@@ -185,7 +187,8 @@ class DDPGAgent:
     # ---- inputs -------------------------------------------------------------------------
 
     def update_normalizers(self, o: np.ndarray, g: np.ndarray) -> None:
-        """Adds observations (..., obs_dim) and goals (..., goal_dim) to the statistics."""
+        """Adds observations and goals to the statistics: (episodes, samples, dim), one
+        block per episode (what the trimming counts), or (samples, dim), one episode."""
         self.obs_normalizer.update(o)
         self.goal_normalizer.update(g)
 
@@ -327,23 +330,14 @@ class DDPGAgent:
 
     @staticmethod
     def _normalizer_state(norm: RunningNormalizer) -> dict[str, Any]:
-        # Tensors and floats only: torch.load(weights_only=True) rejects numpy arrays.
-        s = norm.state_dict()
-        return {
-            "sum": torch.from_numpy(s["sum"]),
-            "sumsq": torch.from_numpy(s["sumsq"]),
-            "count": float(s["count"]),
-            "eps": float(s["eps"]),
-            "clip_range": float(s["clip_range"]),
-        }
+        # Tensors and numbers only: torch.load(weights_only=True) rejects numpy arrays.
+        return {key: torch.from_numpy(value) if isinstance(value, np.ndarray) else value
+                for key, value in norm.state_dict().items()}
 
     @staticmethod
     def _load_normalizer(norm: RunningNormalizer, state: dict[str, Any]) -> None:
-        norm.load_state_dict({
-            **state,
-            "sum": torch.as_tensor(state["sum"]).numpy(),
-            "sumsq": torch.as_tensor(state["sumsq"]).numpy(),
-        })
+        norm.load_state_dict({key: value.numpy() if isinstance(value, torch.Tensor) else value
+                              for key, value in state.items()})
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume; loadable with torch.load(..., weights_only=True)."""

@@ -124,16 +124,19 @@ class Trainer:
             self.totals["env_steps"] += len(episodes) * self.spec.horizon
 
     def update_normalizers(self, episodes: list[EpisodeArrays]) -> None:
-        """As baselines: normalizer statistics from HER-relabelled transitions of new episodes."""
+        """As baselines: normalizer statistics from HER-relabelled transitions of new
+        episodes, T of each episode, kept per episode so that the normalizers can trim the
+        most extreme episodes."""
         o = np.stack([e.observations for e in episodes])
         ag = np.stack([e.achieved_goals for e in episodes])
         g = np.stack([e.desired_goals for e in episodes])
         u = np.stack([e.actions for e in episodes])
-        n = len(episodes) * self.spec.horizon
-        slots = self.rng.integers(0, len(episodes), n)
-        t = self.rng.integers(0, self.spec.horizon, n)
+        T = self.spec.horizon
+        slots = np.repeat(np.arange(len(episodes)), T)
+        t = self.rng.integers(0, T, len(slots))
         tr = sample_transitions(o, ag, g, u, slots, t, self.future_p, self.reward_fn, self.rng)
-        self.agent.update_normalizers(tr["o"], tr["g"])
+        self.agent.update_normalizers(tr["o"].reshape(len(episodes), T, -1),
+                                      tr["g"].reshape(len(episodes), T, -1))
 
     def train_cycle(self, sums: dict, times: dict, correlation: DensityTdCorrelation) -> None:
         for _ in range(self.config.n_batches):
