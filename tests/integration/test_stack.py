@@ -428,6 +428,59 @@ def test_strangers_on_the_domain_change_nothing_that_is_learned(processes, ros_c
     assert all(abs(n - CYCLES * 2) <= 2 for n in episodes_per_epoch(rows)), rows
 
 
+def test_a_handful_of_in_bound_extreme_episodes_of_the_run_itself_changes_nothing_learned(
+        processes, ros_client, tmp_path):
+    """Bounded influence: five episodes made with the run's own key (what a faulty env node
+    or a preloaded bag could bring), every value at the edge of the task's bounds, sent after
+    the first epoch. They are authentic and in bounds, so both nodes take them (the issue's
+    probe: one such episode gave test success 0.0 for good); the learner's normalizers trim
+    them, and the run learns as a clean one. Run with learner_node.norm_trim_episodes=0 this
+    test fails (docs/testing.md)."""
+    import torch
+    from cdp_msgs.msg import Episode
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from cdp_bridge.auth import MessageAuth
+    from cdp_core.normalizer import RunningNormalizer
+
+    run_dir = tmp_path / "handful"
+    ns = run_namespace(run_dir)
+    run_auth = MessageAuth(ensure_run_key(str(run_dir)))
+    seen = ros_client.subscribe(Episode, f"{ns}/episodes")
+    pub = ros_client.node.create_publisher(Episode, f"{ns}/episodes", QoSProfile(
+        depth=50, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE))
+    extra = os.environ.get("CDP_TEST_TRIM")  # to show the test fails without trimming
+    proc = processes.popen([RUN, REACH, "--run-dir", str(run_dir), "--set",
+                            "learner_node.n_epochs=4",
+                            *(["--set", f"learner_node.norm_trim_episodes={extra}"]
+                              if extra else [])],
+                           stdout=open(tmp_path / "run.out", "w"), stderr=-2)
+    csv = run_dir / "progress.csv"
+    wait_until(lambda: csv.exists() and len(read_csv(csv)) >= 1 and
+               pub.get_subscription_count() >= 2, 300, what="the first epoch done")
+    real = seen[-1]
+    n_obs, n_goal, n_act = len(real.observations), len(real.achieved_goals), len(real.actions)
+    for k in range(5):
+        msg = Episode(**{f: getattr(real, f) for f in real.get_fields_and_field_types()})
+        msg.sequence = 20_000 + k
+        msg.observations, msg.actions = [99.0] * n_obs, [0.99] * n_act
+        msg.achieved_goals, msg.desired_goals = [9.9] * n_goal, [9.9] * len(real.desired_goals)
+        pub.publish(run_auth.sign(msg))
+    assert proc.wait(timeout=600) == 0, (tmp_path / "run.out").read_text()[-3000:]
+    replay_log = (run_dir / "logs" / "replay_node.log").read_text()
+    learner_log = (run_dir / "logs" / "learner_node.log").read_text()
+    assert "refused episode" not in replay_log + learner_log  # taken: authentic, in bounds
+    memory, _ = read_held(str(run_dir / "checkpoints" / "replay.npz"), "FetchReach-v4")
+    o = memory.buffer.o[:memory.buffer.size]
+    assert int((o.max(axis=(1, 2)) == np.float32(99.0)).sum()) == 5  # all five held
+    agent = torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=True)["agent"]
+    norm = RunningNormalizer(real.obs_dim)
+    norm.load_state_dict({k: v.numpy() if isinstance(v, torch.Tensor) else v
+                          for k, v in agent["obs_normalizer"].items()})
+    assert norm.std.max() < 1.0 and np.abs(norm.mean).max() < 5.0, (norm.mean, norm.std)
+    assert_reach_learned(read_csv(csv))
+
+
 def test_every_node_reports_on_diagnostics_and_a_stopped_env_node_is_restarted(
         processes, ros_client, tmp_path):
     """SIGSTOP of an env node mid-run: the supervisor sees it go silent on /diagnostics, kills
