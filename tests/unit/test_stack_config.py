@@ -185,6 +185,10 @@ def test_preload_is_shared_checked_and_made_absolute(tmp_path, monkeypatch):
     params = cfg.node_params()
     assert params["replay_node"]["preload"] == params["learner_node"]["preload"] == str(bag)
     assert "preload" not in params["env_node_0"]
+    listed = StackConfig.load([REACH], ["all.preload=[demos, demos]"], check_task=False)
+    assert listed.node_params()["replay_node"]["preload"] == f"{bag},{bag}"  # a YAML list
+    with pytest.raises(ConfigError, match=r"env_id .* must be a string"):  # lists: bags only
+        StackConfig.load([REACH], ["all.env_id=[FetchReach-v4]"], check_task=False)
     (tmp_path / "empty").mkdir()
     with pytest.raises(ConfigError, match=r"preload.*empty is not a bag"):
         StackConfig.load([REACH], ["all.preload=demos,empty"], check_task=False)

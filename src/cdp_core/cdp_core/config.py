@@ -13,6 +13,16 @@ from dataclasses import dataclass, field
 from .her import relabel_probability
 
 
+YAML_FORM = "yaml_form"
+"""Field metadata key: how a run's config may write a string field other than as a string
+(cdp_core.stack): "list", a YAML list of strings, joined by commas; "json", a YAML mapping,
+written as JSON."""
+
+
+def yaml_form(form: str) -> dict:
+    return {YAML_FORM: form}
+
+
 def require(config, **minimum) -> None:
     """Raise ValueError naming the first field of `config` below its minimum."""
     for name, low in minimum.items():
@@ -44,7 +54,7 @@ class SharedConfig:
     """HER ratio: relabelled transitions per original one ('future'). The replay node's
     batches and the learner's normalizer statistics both use it."""
 
-    preload: str = ""
+    preload: str = field(default="", metadata=yaml_form("list"))
     """Comma-separated rosbag2 folders (a recording of an earlier run: `--record`; or
     `python -m cdp_tools.bag import` of arrays from elsewhere) whose Episodes start the run:
     the replay node stores them and the learner's normalizers take their statistics, each
@@ -117,7 +127,7 @@ class TaskConfig:
     """How an env node makes its task and states its TaskSpec (parameters task.*). The paper's
     tasks need none of these; another goal env may need its success rule and bounds."""
 
-    env_kwargs: str = ""
+    env_kwargs: str = field(default="", metadata=yaml_form("json"))
     """Keyword arguments for gym.make, as a JSON object, e.g. '{"continuing_task": true}' (in
     a run's config or --set, a YAML mapping is taken too)."""
     success_rule: str = ""
@@ -314,7 +324,7 @@ class ReplayNodeConfig:
     `<record_path>_<k>`. Empty: no recording (scripts/run.sh --record sets RUN_DIR/bag)."""
     record_split_mb: int = 256
     """Start a new .mcap file of the bag once the current one holds this many MB."""
-    preload: str = SharedConfig.preload
+    preload: str = field(default=SharedConfig.preload, metadata=yaml_form("list"))
     """Bags whose episodes start the buffer (shared with the learner: SharedConfig)."""
 
     def __post_init__(self) -> None:
@@ -383,7 +393,7 @@ class LearnerNodeConfig:
     /diagnostics) that it holds the newest policy and waits for a newer one, the episodes
     still missing for the cycle were lost in transit: they are written off (logged, counted
     in the learner's diagnostics) and training goes on. 0: wait for ever."""
-    preload: str = SharedConfig.preload
+    preload: str = field(default=SharedConfig.preload, metadata=yaml_form("list"))
     """Bags whose episodes the normalizers start from (shared with the replay node:
     SharedConfig)."""
 

@@ -39,7 +39,7 @@ import yaml
 from .auth import KEY_FILE
 from .config import (BUILTIN_REPLAY_METHODS, TEST_SEED_OFFSET, DDPGConfig, EnvNodeConfig,
                      LearnerNodeConfig, ReplayConfig, ReplayNodeConfig, RunIdentityConfig,
-                     SharedConfig, TrainerConfig)
+                     SharedConfig, TrainerConfig, YAML_FORM)
 
 SECTIONS: dict[str, tuple[type, ...]] = {
     "env_node": (EnvNodeConfig, RunIdentityConfig),
@@ -123,11 +123,13 @@ def _field_default(f: dataclasses.Field):
 
 @dataclass(frozen=True)
 class Param:
-    """One parameter: its dotted name, the dataclass that holds it and its default."""
+    """One parameter: its dotted name, the dataclass that holds it, its default and how a
+    YAML value of another type may be written into it (config.YAML_FORM)."""
 
     name: str
     owner: type
     default: object
+    yaml_form: str = ""
 
 
 def section_params(section: str) -> dict[str, Param]:
@@ -141,7 +143,8 @@ def section_params(section: str) -> dict[str, Param]:
             if dataclasses.is_dataclass(default):
                 add(type(default), owner, f"{prefix}{f.name}.")
             else:
-                out.setdefault(prefix + f.name, Param(prefix + f.name, owner, default))
+                out.setdefault(prefix + f.name, Param(prefix + f.name, owner, default,
+                                                      f.metadata.get(YAML_FORM, "")))
 
     for cls in SECTIONS[section]:
         add(cls, cls)
@@ -153,8 +156,9 @@ def _suggest(key: str, valid) -> str:
     return f' (did you mean {close[0]}?)' if close else ""
 
 
-def _coerce(where: str, value, default):
-    """value as the type of its field's default, or ConfigError."""
+def _coerce(where: str, value, default, yaml_form: str = ""):
+    """value as the type of its field's default (or in the field's YAML form), or
+    ConfigError."""
     kind = type(default)
     if kind is bool:
         if isinstance(value, bool):
@@ -168,11 +172,11 @@ def _coerce(where: str, value, default):
     elif kind is str:
         if isinstance(value, str):
             return value
-        if (isinstance(value, list) and all(isinstance(v, str) for v in value)
-                and where.split(" ")[0].endswith("preload")):
-            return ",".join(value)  # a YAML list of bags
-        if isinstance(value, dict) and where.split(" ")[0].endswith("env_kwargs"):
-            import json  # a YAML mapping, as a params file or --set writes one naturally
+        if (yaml_form == "list" and isinstance(value, list)
+                and all(isinstance(v, str) for v in value)):
+            return ",".join(value)
+        if yaml_form == "json" and isinstance(value, dict):
+            import json
 
             return json.dumps(value)
     elif kind is list:
@@ -327,9 +331,10 @@ class StackConfig:
                     raise ConfigError(f"unknown parameter {where(section, key)}"
                                       f"{_suggest(key, valid)}")
                 given[section][key] = _coerce(where(section, key), given[section][key],
-                                              valid[key].default)
-        shared_defaults = {f.name: _field_default(f) for f in fields(SharedConfig)}
-        shared_values = {k: _coerce(where("/**", k), v, shared_defaults[k])
+                                              valid[key].default, valid[key].yaml_form)
+        shared_fields = {f.name: f for f in fields(SharedConfig)}
+        shared_values = {k: _coerce(where("/**", k), v, _field_default(shared_fields[k]),
+                                    shared_fields[k].metadata.get(YAML_FORM, ""))
                          for k, v in given["/**"].items()}
         workers_value = _coerce(where("run", "workers"), given["run"].get("workers", 1), 1)
         drivers = _coerce(where("run", "drivers"), given["run"].get("drivers", []), [])
