@@ -89,6 +89,12 @@ SUITES = {
     # epoch 14, 2026-12-14), so that HER reaches it with margin and CDP has room to be ahead.
     "pickandplace": Suite("pickandplace", ("FetchPickAndPlace-v4",), ("her", "cdp"), (0, 1, 2, 3, 4),
                           1_200_000),
+    # A maze (issue: any goal task): the config's 30 epochs, 0.9M steps. The budget run (HER
+    # seed 0, 2026-12-18) never reached 50% in them (0.05-0.2 for 13 epochs, then 0.25-0.4), so
+    # the budget is not twice HER's steps to 50% as for PickAndPlace: the comparison asks
+    # whether CDP gets further than HER in the same steps. The budget run is HER seed 0.
+    "pointmaze": Suite("pointmaze", ("PointMaze_UMaze-v3",), ("her", "cdp"), (0, 1, 2),
+                       900_000),
     # The paper's scale (19 workers, 200 epochs, six tasks): for bigger machines / several hosts.
     "paper": Suite("paper", ("FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4",
                              "HandManipulateEgg-v1", "HandManipulateBlock-v1",
