@@ -36,6 +36,7 @@ def decoded(bag_path):
                 for _, _, raw in reader.messages(connections=[connection])]
 
 
+@pytest.mark.timeout(900)  # three runs of the stack: 2-4 minutes idle, over 5 beside other runs
 def test_a_recorded_run_bag_is_the_buffer_and_survives_a_kill(processes, ros_client, tmp_path):
     run_dir = tmp_path / "rec"
     out = processes.run([RUN, REACH, "--run-dir", str(run_dir), "--record",
