@@ -5,7 +5,7 @@ genuine episodes and with a handful of in-bound extreme ones added.
     scripts/bench.sh normalizer episodes.npz [--trims 0,5,10,20] [--out bench/results/normalizer.json]
 
 The episodes go through the normalizers in their recorded order, 16 a cycle, each
-contributing T HER-relabelled samples as in the learner (cdp_core.her.sample_transitions;
+contributing T HER-relabelled samples as in the learner (cdp_core.her.normalizer_blocks;
 the relabelling draws are the same for every trim). Printed per epoch (800 episodes): for each
 trim, the largest |std / plain std - 1| and |mean - plain mean| / plain std over the
 dimensions, where plain is trim 0 (HER's statistics). Then the attack: `--poison` episodes
@@ -22,7 +22,7 @@ import sys
 
 import numpy as np
 
-from cdp_core.her import relabel_probability, sample_transitions
+from cdp_core.her import normalizer_blocks, relabel_probability
 from cdp_core.normalizer import RunningNormalizer
 from cdp_core.spec import TaskSpec
 from cdp_tools.results import write_result
@@ -36,15 +36,10 @@ def relabelled(arrays, rng, future_p):
     """Per cycle: (o, g) blocks of shape (episodes, T, dim), drawn once for all trims."""
     o, ag, g, u = (arrays[k] for k in ("observations", "achieved_goals", "desired_goals",
                                        "actions"))
-    T = u.shape[1]
     no_reward = lambda achieved, goal: np.zeros(len(goal))  # noqa: E731 (unused here)
     for start in range(0, len(u), CYCLE):
         sl = slice(start, start + CYCLE)
-        n = len(u[sl])
-        slots = np.repeat(np.arange(n), T)
-        tr = sample_transitions(o[sl], ag[sl], g[sl], u[sl], slots, rng.integers(0, T, n * T),
-                                future_p, no_reward, rng)
-        yield tr["o"].reshape(n, T, -1), tr["g"].reshape(n, T, -1)
+        yield normalizer_blocks(o[sl], ag[sl], g[sl], u[sl], future_p, no_reward, rng)
 
 
 def difference(norm, ref):

@@ -63,3 +63,16 @@ def sample_uniform(size: int, horizon: int, batch_size: int,
                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Slots uniform over the filled buffer and time steps uniform over 0..T-1."""
     return rng.integers(0, size, batch_size), rng.integers(0, horizon, batch_size)
+
+
+def normalizer_blocks(o: np.ndarray, ag: np.ndarray, g: np.ndarray, u: np.ndarray,
+                      future_p: float, reward_fn: RewardFn,
+                      rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """What the learner's normalizers take from new episodes (as baselines): T
+    HER-relabelled transitions of each, as (observations, goals) of shape (episodes, T, dim),
+    one block per episode so that the normalizers can trim the most extreme episodes."""
+    n, T = u.shape[0], u.shape[1]
+    slots = np.repeat(np.arange(n), T)
+    tr = sample_transitions(o, ag, g, u, slots, rng.integers(0, T, n * T), future_p,
+                            reward_fn, rng)
+    return tr["o"].reshape(n, T, -1), tr["g"].reshape(n, T, -1)

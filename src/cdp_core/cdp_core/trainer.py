@@ -27,7 +27,7 @@ import torch
 from .config import DDPGConfig, TrainerConfig
 from .ddpg import DDPGAgent
 from .episode import EpisodeArrays
-from .her import RewardFn, relabel_probability, sample_transitions
+from .her import RewardFn, normalizer_blocks, relabel_probability
 from .policy import PolicySnapshot
 from .replay import Batch
 from .spec import EpisodeSpec
@@ -124,19 +124,14 @@ class Trainer:
             self.totals["env_steps"] += len(episodes) * self.spec.horizon
 
     def update_normalizers(self, episodes: list[EpisodeArrays]) -> None:
-        """As baselines: normalizer statistics from HER-relabelled transitions of new
-        episodes, T of each episode, kept per episode so that the normalizers can trim the
-        most extreme episodes."""
+        """Normalizer statistics from HER-relabelled transitions of new episodes
+        (her.normalizer_blocks)."""
         o = np.stack([e.observations for e in episodes])
         ag = np.stack([e.achieved_goals for e in episodes])
         g = np.stack([e.desired_goals for e in episodes])
         u = np.stack([e.actions for e in episodes])
-        T = self.spec.horizon
-        slots = np.repeat(np.arange(len(episodes)), T)
-        t = self.rng.integers(0, T, len(slots))
-        tr = sample_transitions(o, ag, g, u, slots, t, self.future_p, self.reward_fn, self.rng)
-        self.agent.update_normalizers(tr["o"].reshape(len(episodes), T, -1),
-                                      tr["g"].reshape(len(episodes), T, -1))
+        self.agent.update_normalizers(*normalizer_blocks(o, ag, g, u, self.future_p,
+                                                         self.reward_fn, self.rng))
 
     def train_cycle(self, sums: dict, times: dict, correlation: DensityTdCorrelation) -> None:
         for _ in range(self.config.n_batches):
