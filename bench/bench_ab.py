@@ -1,5 +1,5 @@
 """A/B of a FetchPush-v4 stack epoch: this checkout against another one (a baseline commit),
-runs alternating in one session on this machine, so that both see the same load.
+runs alternating in one bench run on this machine, so that both see the same load.
 
     scripts/bench.sh ab --baseline /path/to/checkout [--pairs 2] [--cycles 10] [--epochs 3]
                         [--out bench/results/ab.json] [--this-args=--record]

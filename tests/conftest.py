@@ -185,7 +185,7 @@ def assert_reach_learned(rows):
     runs beside other work have read 0.3/0.8/0.7 (10 tests an epoch, one env node stopped)
     and 0.5/0.6/0.8/0.85 (20 tests, 5% frame loss), policies not yet converged rather than
     unlucky tests. A policy corrupted by a fault or by poisoned data scores 0.0-0.1 at
-    every epoch (the issue on strangers measured 0.0 after one poisoned episode), far
+    every epoch (untrimmed normalizers gave 0.0 after one poisoned episode), far
     below either bound."""
     success = [r["test_success_rate"] for r in rows]
     assert max(success) >= 0.8 and success[-1] >= 0.6, success

@@ -334,7 +334,7 @@ def test_run_script_refuses_a_used_run_folder_without_resume(processes, tmp_path
 
 def test_strangers_on_the_domain_change_nothing_that_is_learned(processes, ros_client,
                                                                 tmp_path):
-    """The issue's probes, from another process on the domain, into a live run: in-bound
+    """Attacks from another process on the domain, into a live run: in-bound
     extreme episodes from an "intruder", episodes spoofing env_node_0 (its real incarnation,
     sequences 1000-1099) with a tag made without the run's key, episodes of another run, a
     forged policy and forged service requests, besides a poisoned and a duplicated episode
@@ -432,8 +432,8 @@ def test_a_handful_of_in_bound_extreme_episodes_of_the_run_itself_changes_nothin
         processes, ros_client, tmp_path):
     """Bounded influence: five episodes made with the run's own key (what a faulty env node
     or a preloaded bag could bring), every value at the edge of the task's bounds, sent after
-    the first epoch. They are authentic and in bounds, so both nodes take them (the issue's
-    probe: one such episode gave test success 0.0 for good); the learner's normalizers trim
+    the first epoch. They are authentic and in bounds, so both nodes take them (untrimmed,
+    one such episode gave test success 0.0 for good); the learner's normalizers trim
     them, and the run learns as a clean one. Run with learner_node.norm_trim_episodes=0 this
     test fails (docs/testing.md)."""
     import torch

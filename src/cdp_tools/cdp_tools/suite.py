@@ -81,7 +81,7 @@ SUITES = {
                        "runs recorded their commit. The 5-seed comparison with 100 test "
                        "episodes an epoch, [push-5seeds](../push-5seeds/results.md), replaces "
                        "it; see [the results page](../README.md)."),
-    # The results issue's comparison on this machine: HER against CDP over 5 seeds, with 100
+    # The FetchPush comparison on this machine: HER against CDP over 5 seeds, with 100
     # test episodes an epoch (about 70 minutes a run), and PickAndPlace at its own budget.
     "push-5seeds": Suite("push-5seeds", ("FetchPush-v4",), ("her", "cdp"), (0, 1, 2, 3, 4),
                          600_000),
@@ -89,7 +89,7 @@ SUITES = {
     # epoch 14, 2026-12-14), so that HER reaches it with margin and CDP has room to be ahead.
     "pickandplace": Suite("pickandplace", ("FetchPickAndPlace-v4",), ("her", "cdp"), (0, 1, 2, 3, 4),
                           1_200_000),
-    # A maze (issue: any goal task): the config's 30 epochs, 0.9M steps. The budget run (HER
+    # A maze, beyond the paper's tasks: the config's 30 epochs, 0.9M steps. The budget run (HER
     # seed 0, 2026-12-18) never reached 50% in them (0.05-0.2 for 13 epochs, then 0.25-0.4), so
     # the budget is not twice HER's steps to 50% as for PickAndPlace: the comparison asks
     # whether CDP gets further than HER in the same steps. The budget run is HER seed 0.
