@@ -87,10 +87,19 @@ def test_evaluate_runs_the_task_as_the_run_made_it(processes, tmp_path):
                                           totals={"episodes": 1, "env_steps": 1}), path)
     (run_dir / "params" / "env_node_0.yaml").write_text(yaml.safe_dump({"env_node_0": {
         "ros__parameters": {"seed": 1000, **{f"task.{k}": v for k, v in vars(task).items()}}}}))
+    video = tmp_path / "maze.mp4"
     out = processes.run(["ros2", "run", "cdp_learner_node", "evaluate", path, "--episodes", "2",
-                         "--seed", "5", "--bag", str(tmp_path / "demos")], timeout=300, cwd=ROOT)
+                         "--seed", "5", "--bag", str(tmp_path / "demos"), "--video", str(video),
+                         "--video-episodes", "1", "--size", "64", "48"], timeout=300, cwd=ROOT)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "task parameters from" in out.stdout and "env_node_0.yaml" in out.stdout
+    # A maze renders through the robot env it wraps; the frames take the asked size.
+    assert "no MuJoCo renderer" not in out.stderr, out.stderr
+    reader = imageio.get_reader(str(video), format="ffmpeg")
+    frames = [frame for _, frame in zip(range(1000), reader)]
+    reader.close()
+    assert len(frames) == worker.spec.horizon and frames[0].shape == (48, 64, 3)
+    assert frames[0].std() > 5
     found = re.search(r"success rate ([0-9.]+) over 2 episodes, mean return (-?[0-9.]+)",
                       out.stdout)
     batches = [worker.collect(NumpyActor(agent.snapshot(1)), explore=False) for _ in range(2)]

@@ -33,6 +33,22 @@ def offscreen_backend() -> str:
         return "egl"
 
 
+def set_render_size(env, width: int, height: int) -> bool:
+    """Size the offscreen frames. Fetch and Hand envs render through their own
+    mujoco_renderer; a maze env renders through the MuJoCo robot env it wraps (PointMaze's
+    point_env, AntMaze's ant_env), found among its attributes. False: none found."""
+    import gymnasium as gym
+
+    base = env.unwrapped
+    for target in [base, *(v for v in vars(base).values() if isinstance(v, gym.Env))]:
+        renderer = getattr(target, "mujoco_renderer", None)
+        if renderer is not None:
+            target.width, target.height = width, height
+            renderer.width, renderer.height = width, height
+            return True
+    return False
+
+
 def task_config_of(params: str | None, checkpoint: str):
     """(the TaskConfig of an env node's params file, its path); the default file is the
     run's own (RUN_DIR/params/env_node_0.yaml beside RUN_DIR/checkpoints/); none: defaults."""
@@ -101,9 +117,9 @@ def main(argv=None) -> int:
     worker = RolloutWorker(env_id, 1, args.seed, 0.0, 0.0, task_config=task_config,
                            render_mode="rgb_array" if render else None)
     env = worker.envs[0]
-    if render:
-        env.unwrapped.width, env.unwrapped.height = args.size
-        env.unwrapped.mujoco_renderer.width, env.unwrapped.mujoco_renderer.height = args.size
+    if render and not set_render_size(env, *args.size):
+        print(f"evaluate: {env_id} has no MuJoCo renderer to size; frames keep its default size",
+              file=sys.stderr)
     config = DDPGConfig(**{k: v for k, v in state["agent"]["config"].items()
                            if k in DDPGConfig.__dataclass_fields__})
     config.device = "cpu"  # the policy runs in numpy; a GPU-trained checkpoint loads here too
