@@ -69,6 +69,12 @@ class SharedConfig:
         return relabel_probability(self.replay_strategy, self.replay_k)
 
 
+def shared_field(name: str):
+    """A node config's copy of a SharedConfig field: its default and metadata, kept once."""
+    shared = SharedConfig.__dataclass_fields__[name]
+    return field(default=shared.default, metadata=shared.metadata)
+
+
 @dataclass
 class DensityConfig:
     """Settings of the V-GMM density model (defaults: the paper's / sklearn's).
@@ -324,7 +330,7 @@ class ReplayNodeConfig:
     `<record_path>_<k>`. Empty: no recording (scripts/run.sh --record sets RUN_DIR/bag)."""
     record_split_mb: int = 256
     """Start a new .mcap file of the bag once the current one holds this many MB."""
-    preload: str = field(default=SharedConfig.preload, metadata=yaml_form("list"))
+    preload: str = shared_field("preload")
     """Bags whose episodes start the buffer (shared with the learner: SharedConfig)."""
 
     def __post_init__(self) -> None:
@@ -393,7 +399,7 @@ class LearnerNodeConfig:
     /diagnostics) that it holds the newest policy and waits for a newer one, the episodes
     still missing for the cycle were lost in transit: they are written off (logged, counted
     in the learner's diagnostics) and training goes on. 0: wait for ever."""
-    preload: str = field(default=SharedConfig.preload, metadata=yaml_form("list"))
+    preload: str = shared_field("preload")
     """Bags whose episodes the normalizers start from (shared with the replay node:
     SharedConfig)."""
 

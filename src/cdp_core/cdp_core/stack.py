@@ -131,6 +131,10 @@ class Param:
     default: object
     yaml_form: str = ""
 
+    @classmethod
+    def of(cls, f: dataclasses.Field, name: str, owner: type) -> "Param":
+        return cls(name, owner, _field_default(f), f.metadata.get(YAML_FORM, ""))
+
 
 def section_params(section: str) -> dict[str, Param]:
     """{parameter name: Param} of a node section: every field of its dataclasses, nested
@@ -143,8 +147,7 @@ def section_params(section: str) -> dict[str, Param]:
             if dataclasses.is_dataclass(default):
                 add(type(default), owner, f"{prefix}{f.name}.")
             else:
-                out.setdefault(prefix + f.name, Param(prefix + f.name, owner, default,
-                                                      f.metadata.get(YAML_FORM, "")))
+                out.setdefault(prefix + f.name, Param.of(f, prefix + f.name, owner))
 
     for cls in SECTIONS[section]:
         add(cls, cls)
@@ -332,9 +335,8 @@ class StackConfig:
                                       f"{_suggest(key, valid)}")
                 given[section][key] = _coerce(where(section, key), given[section][key],
                                               valid[key].default, valid[key].yaml_form)
-        shared_fields = {f.name: f for f in fields(SharedConfig)}
-        shared_values = {k: _coerce(where("/**", k), v, _field_default(shared_fields[k]),
-                                    shared_fields[k].metadata.get(YAML_FORM, ""))
+        shared = {f.name: Param.of(f, f.name, SharedConfig) for f in fields(SharedConfig)}
+        shared_values = {k: _coerce(where("/**", k), v, shared[k].default, shared[k].yaml_form)
                          for k, v in given["/**"].items()}
         workers_value = _coerce(where("run", "workers"), given["run"].get("workers", 1), 1)
         drivers = _coerce(where("run", "drivers"), given["run"].get("drivers", []), [])
