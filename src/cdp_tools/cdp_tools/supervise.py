@@ -185,6 +185,8 @@ class Supervisor:
         self.count: dict[str, int] = {n: 0 for n in nodes}
         self.due: dict[str, float] = {}  # node -> when to restart it
         self.stopping = False
+        self.interrupted = False  # set by the signal handler: run() stops even if the
+        # KeyboardInterrupt it raised was lost somewhere in library code
         self.lock = threading.Lock()
         self.hangs = HangDetector(hang_timeout_s, startup_timeout_s) if hang_timeout_s > 0 else None
         self.hung_reason: dict[str, str] = {}
@@ -306,6 +308,8 @@ class Supervisor:
             self.start(node)
         say(f"started {' '.join(self.nodes)}")
         while True:
+            if self.interrupted:
+                raise KeyboardInterrupt
             self.kill_hung()
             for node, proc in list(self.procs.items()):
                 if node in self.due:
@@ -348,6 +352,7 @@ def main(argv=None) -> int:
         # the first one interrupts, so that the stop of every node is never cut short.
         signals.append(signum)
         if len(signals) == 1:
+            supervisor.interrupted = True
             raise KeyboardInterrupt
 
     # Set explicitly: run.sh starts this in the background, where SIGINT comes ignored.
