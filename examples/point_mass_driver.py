@@ -5,7 +5,9 @@ here in numpy, trained through the stack's replay node and learner over ROS.
 It uses rclpy, numpy and cdp_msgs only (nothing of cdp_core or cdp_bridge), and follows
 docs/contract.md: it announces its TaskSpec, publishes signed Episodes, keeps to the pacing
 rule, acts with the newest PolicyParams through its own forward pass, and answers test
-requests with TestResults. Start a run for it with config/examples/point_mass.yaml:
+requests with TestResults; it takes only fresh policies (a recorded one sent again is
+refused: docs/contract.md, "Every message fresh"). Start a run for it with
+config/examples/point_mass.yaml:
 
     scripts/run.sh config/examples/point_mass.yaml --run-dir runs/point_mass
     # it prints the namespace and key; then, in another shell (after `source scripts/env.sh`):
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import secrets
 import struct
 import threading
 import time
@@ -27,6 +30,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from cdp_msgs.msg import Episode, PolicyParams, TaskSpec, TestResult
+from cdp_msgs.srv import CurrentPolicy
 
 TASK_ID = "PointMass2D"
 HORIZON = 25
@@ -74,10 +78,11 @@ class Signer:
         self.run_id = (hashlib.sha256(b"cdp run id\0" + self.key).hexdigest()[:16]
                        if self.key else "")
 
-    def tag(self, msg) -> bytes:
+    def tag(self, msg, context: bytes = b"") -> bytes:
+        """context: for a service's answer, its request's tag; empty for everything else."""
         mac = hmac.new(self.key, digestmod=hashlib.sha256)
         mac.update(type(msg).__name__.encode() + b"\0" + self.run_id.encode() + b"\0")
-        mac.update(struct.pack("<Q", 0))  # no context: only answers have one
+        mac.update(struct.pack("<Q", len(context)) + context)
         for name, ros_type in msg.get_fields_and_field_types().items():
             if name in ("run_id", "auth"):
                 continue
@@ -87,13 +92,15 @@ class Signer:
 
     def sign(self, msg):
         if self.key:
+            if hasattr(msg, "nonce"):  # a request: fresh each time
+                msg.nonce = secrets.randbits(64)
             msg.run_id = self.run_id
             msg.auth = list(self.tag(msg))
         return msg
 
-    def genuine(self, msg) -> bool:
-        return not self.key or (msg.run_id == self.run_id
-                                and hmac.compare_digest(bytes(msg.auth), self.tag(msg)))
+    def genuine(self, msg, context: bytes = b"") -> bool:
+        return not self.key or (msg.run_id == self.run_id and hmac.compare_digest(
+            bytes(msg.auth), self.tag(msg, context)))
 
 
 # ---- the robot ------------------------------------------------------------------------------
@@ -134,6 +141,7 @@ class Policy:
         self.clip, self.max_action = msg.clip_obs, msg.max_action
         self.version, self.incarnation, self.test_epoch = (msg.version, msg.incarnation,
                                                            msg.test_epoch)
+        self.order = (msg.incarnation, msg.sequence)  # its freshness
 
     def act(self, o: np.ndarray, g: np.ndarray) -> np.ndarray:
         om, os_, gm, gs = self.stats
@@ -163,6 +171,13 @@ class Driver(Node):
         self.first_version: int | None = None
         self.batches = 0  # counted from the first policy of the learner incarnation followed
         self.tests: list[Policy] = []
+        # Freshness (docs/contract.md): take a policy only when (incarnation, sequence) is
+        # above the newest taken and not below the floor the learner confirmed by a signed
+        # answer to this process's challenge; until then keep the newest one seen.
+        self.newest: tuple[int, int] | None = None
+        self.floor: tuple[int, int] | None = None if self.signer.key else (0, 0)
+        self.held: Policy | None = None
+        self.challenge = None  # (future, request tag, time) of the CurrentPolicy call
 
         self.task_pub = self.create_publisher(TaskSpec, "task_spec", LATCHED)
         self.task_pub.publish(self.signer.sign(TaskSpec(
@@ -174,6 +189,7 @@ class Driver(Node):
         self.episode_pub = self.create_publisher(Episode, "episodes", EPISODE_QOS)
         self.test_pub = self.create_publisher(TestResult, "test_results", REPORT_QOS)
         self.create_subscription(PolicyParams, "policy", self.on_policy, POLICY_QOS)
+        self.current_policy = self.create_client(CurrentPolicy, "current_policy")
 
     def on_policy(self, msg) -> None:
         if not self.signer.genuine(msg):
@@ -185,13 +201,49 @@ class Driver(Node):
             self.get_logger().error(f"refused PolicyParams {msg.version}: {err}")
             return
         with self.lock:
-            old = self.policy
-            if old is None or policy.incarnation != old.incarnation or policy.version < old.version:
-                self.first_version, self.batches = policy.version, 0  # a (re)started learner
-            self.policy = policy
-            if policy.test_epoch >= 0:
-                self.tests.append(policy)
-            self.lock.notify_all()
+            if self.newest is not None and policy.order <= self.newest:
+                self.get_logger().warn(f"refused a stale PolicyParams {policy.order}: a "
+                                       "recorded one sent again", throttle_duration_sec=10.0)
+            elif self.floor is None:  # not yet confirmed: keep the newest seen
+                if self.held is None or policy.order > self.held.order:
+                    self.held = policy
+            elif policy.order >= self.floor:
+                self.take(policy)
+
+    def take(self, policy: Policy) -> None:
+        """Act with a fresh policy from now on (the lock held)."""
+        old, self.newest = self.policy, policy.order
+        if old is None or policy.incarnation != old.incarnation:
+            self.first_version, self.batches = policy.version, 0  # a (re)started learner
+        self.policy = policy
+        if policy.test_epoch >= 0:
+            self.tests.append(policy)
+        self.lock.notify_all()
+
+    def ask_current_policy(self) -> None:
+        """The signed challenge: until the learner answers, ask it every 2 s."""
+        if self.floor is not None:
+            return
+        now = time.monotonic()
+        if self.challenge is not None:
+            if now - self.challenge[2] < 2.0:
+                return
+            self.current_policy.remove_pending_request(self.challenge[0])
+        request = self.signer.sign(CurrentPolicy.Request())
+        future = self.current_policy.call_async(request)
+        self.challenge = (future, bytes(request.auth), now)
+        future.add_done_callback(self.on_current_policy)
+
+    def on_current_policy(self, future) -> None:
+        answer = future.result()
+        if (answer is None or self.challenge is None or future is not self.challenge[0]
+                or not answer.success or not self.signer.genuine(answer, self.challenge[1])):
+            return
+        with self.lock:
+            self.floor = (answer.incarnation, answer.sequence)
+            held, self.held = self.held, None
+            if held is not None and held.order >= self.floor:
+                self.take(held)
 
     def may_collect(self) -> bool:
         """The pacing rule: batch b may start once version - first_version >= b - max_lag;
@@ -237,6 +289,8 @@ class Driver(Node):
                  for _ in range(self.test_rollouts)]
         self.test_pub.publish(self.signer.sign(TestResult(
             source=self.get_name(), epoch=policy.test_epoch, policy_version=policy.version,
+            learner_incarnation=policy.incarnation, policy_sequence=policy.order[1],
+            incarnation=self.incarnation,
             episodes=len(final), success_rate=float(np.mean(final)), mean_return=0.0)))
 
     def run(self) -> None:
@@ -244,9 +298,11 @@ class Driver(Node):
         while rclpy.ok() and self.episode_pub.get_subscription_count() < 2:
             time.sleep(0.05)
         while rclpy.ok():
+            self.ask_current_policy()
             with self.lock:
                 while rclpy.ok() and not self.tests and not self.may_collect():
                     self.lock.wait(timeout=0.5)
+                    self.ask_current_policy()
                 tests, self.tests = self.tests, []
                 policy = self.policy
             for test in tests:

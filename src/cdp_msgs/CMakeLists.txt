@@ -15,6 +15,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/SampleBatch.srv"
   "srv/RefitDensity.srv"
   "srv/UpdatePriorities.srv"
+  "srv/CurrentPolicy.srv"
 )
 
 ament_export_dependencies(rosidl_default_runtime)

@@ -17,8 +17,9 @@ SPEC = EpisodeSpec("FetchPush-v4", horizon=5, obs_dim=3, goal_dim=2, action_dim=
     ("observations", -3.4e38, "observations holds 3.4e"),
     ("achieved_goals", 1e30, "achieved_goals holds 1e"),
     ("desired_goals", -11.0, "desired_goals holds 11"),
-    ("actions", 5.0, r"actions holds 5, outside this task's bound \|x\| <= 1"),
-    ("actions", 1.001, "actions holds 1"),
+    ("actions", 5.0, r"actions holds 5.0, outside this task's bound \|x\| <= 1.0"),
+    ("actions", 1.001, r"actions holds 1\.001, "),  # as sent, not rounded to 1
+    ("observations", 100.1, r"observations holds 100\.1, "),
 ])
 def test_finite_but_absurd_values_are_refused(field, value, reason):
     n = len(flat_episode(spec=SPEC)[field])

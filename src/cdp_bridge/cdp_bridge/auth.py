@@ -10,6 +10,7 @@ from __future__ import annotations
 import array
 import collections
 import secrets
+import time
 
 from cdp_core.auth import RunAuth, load_run_key, namespace_of
 
@@ -96,23 +97,84 @@ class SeenNonces:
 
 
 class Refusals:
-    """Messages refused as not this run's: counted, and logged the first time from each
-    claimed sender (name and run) and then at each power of ten (a flood does not flood the
-    log)."""
+    """Messages refused (not this run's, stale, duplicates, invalid): counted in bounded
+    memory and logged in bounded volume, whatever a flood sends. The first refusal of each
+    kind (the reason up to its first ' (' or ':') is logged at once, in full; after that one
+    summary line per `interval_s` says how many were refused in it, of which kinds and from
+    which claimed senders (the 5 commonest; at most MAX_SENDERS are counted an interval, the
+    rest as others). `tick()` (the node's health timer) writes a due summary when the flood
+    has stopped."""
 
-    def __init__(self, logger):
+    MAX_KINDS = 32
+    MAX_SENDERS = 1000
+
+    def __init__(self, logger, interval_s: float = 10.0, clock=time.monotonic):
         self.logger = logger
+        self.interval_s = interval_s
+        self.clock = clock
         self.count = 0
-        self.by_sender: collections.Counter = collections.Counter()
+        self.by_kind: collections.Counter = collections.Counter()
         self.last = ""
+        self._since = clock()
+        self._window = 0
+        self._window_kinds: collections.Counter = collections.Counter()
+        self._window_senders: collections.Counter = collections.Counter()
+        self._window_other_senders = 0
 
-    def refuse(self, what: str, sender: str, reason: str, run_id: str = "") -> None:
-        """sender: the name the message claims; run_id: the run it claims (a spoofer of
-        this run's env_node_0 and another run's env_node_0 are two senders)."""
+    @staticmethod
+    def kind_of(reason: str) -> str:
+        cut = min((i for i in (reason.find(" ("), reason.find(":")) if i >= 0),
+                  default=len(reason))
+        return reason[:cut].strip() or "other"
+
+    def refuse(self, what: str, sender: str, reason: str, run_id: str = "",
+               kind: str = "") -> None:
+        """sender: the name the message claims; run_id: the run it claims (shown with the
+        sender when it is not this run's); kind: the summary's heading for it (default: from
+        the reason)."""
+        kind = kind or self.kind_of(reason)
+        if kind not in self.by_kind and len(self.by_kind) >= self.MAX_KINDS:
+            kind = "other"
+        first = kind not in self.by_kind
         self.count += 1
-        self.by_sender[sender, run_id] += 1
-        n = self.by_sender[sender, run_id]
+        self.by_kind[kind] += 1
         self.last = f"{what}: {reason}"
-        if str(n).rstrip("0") == "1":  # 1, 10, 100, ...
-            self.logger.warn(f"refused {what} from {sender!r}: {reason}"
-                             + (f" ({n} refused from it so far)" if n > 1 else ""))
+        self._window += 1
+        self._window_kinds[kind] += 1
+        who = sender if not run_id else f"{sender} of run {run_id}"
+        if who in self._window_senders or len(self._window_senders) < self.MAX_SENDERS:
+            self._window_senders[who] += 1
+        else:
+            self._window_other_senders += 1
+        if first:
+            self.logger.warn(f"refused {what} from {sender!r}: {reason}")
+            self._window -= 1  # logged in full: the summary counts the others
+            self._window_kinds[kind] -= 1
+            self._window_senders[who] -= 1
+        self.tick()
+
+    def tick(self) -> None:
+        now = self.clock()
+        if now - self._since < self.interval_s:
+            return
+        if self._window:
+            kinds = ", ".join(f"{k} {n}" for k, n in self._window_kinds.most_common() if n)
+            top = [(s, n) for s, n in self._window_senders.most_common(5) if n]
+            rest = sum(self._window_senders.values()) - sum(n for _, n in top)
+            rest += self._window_other_senders
+            senders = ", ".join(f"{s!r} {n}" for s, n in top) + (f", others {rest}" if rest
+                                                                 else "")
+            self.logger.warn(f"refused {self._window} messages in the last "
+                             f"{now - self._since:.0f} s ({self.count} in all): {kinds}; "
+                             f"claimed senders: {senders}; last: {self.last}")
+        self._since = now
+        self._window = 0
+        self._window_kinds.clear()
+        self._window_senders.clear()
+        self._window_other_senders = 0
+
+
+def episode_refusal_kind(err: Exception) -> str:
+    """The summary heading of a refused episode: a duplicate (a recorded one sent again) or
+    an invalid one (whatever its values: a flood of them logs one line)."""
+    return "duplicate" if str(err).startswith("duplicate") else "invalid episode"

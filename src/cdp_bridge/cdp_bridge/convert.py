@@ -84,9 +84,11 @@ def admit_episode_msg(admission: EpisodeAdmission, msg) -> tuple[EpisodeArrays, 
     return admission.admit(msg.source, msg.incarnation, msg.sequence, **episode_fields(msg))
 
 
-def fill_policy_msg(msg, snapshot: PolicySnapshot, test_epoch: int = -1, incarnation: int = 0):
+def fill_policy_msg(msg, snapshot: PolicySnapshot, test_epoch: int = -1, incarnation: int = 0,
+                    sequence: int = 0):
     msg.version = int(snapshot.version)
     msg.incarnation = int(incarnation)
+    msg.sequence = int(sequence)
     msg.env_id = snapshot.env_id
     msg.test_epoch = int(test_epoch)
     msg.layer_sizes = u32(np.asarray(snapshot.layer_sizes))

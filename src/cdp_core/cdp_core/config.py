@@ -222,6 +222,9 @@ class EnvNodeConfig:
     """Topic for finished episodes."""
     policy_topic: str = "policy"
     """Topic of the learner's PolicyParams."""
+    current_policy_service: str = "current_policy"
+    """The learner's CurrentPolicy service: asked at start which policy is current, so that
+    no older (recorded) policy is taken."""
     test_topic: str = "test_results"
     """Topic for TestResult reports."""
 

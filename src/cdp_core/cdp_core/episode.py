@@ -8,6 +8,11 @@ import numpy as np
 from .spec import EpisodeSpec
 
 
+def exact(value: float) -> str:
+    """A float32 value as its shortest exact form (100.1, not 100; 1e+30): what was sent."""
+    return str(np.float32(value))
+
+
 class EpisodeRejected(ValueError):
     """An episode that does not fit the buffer's task; the message says why."""
 
@@ -66,8 +71,8 @@ def episode_from_flat(spec: EpisodeSpec, *, env_id: str, horizon: int, obs_dim: 
             raise EpisodeRejected(f"{name} contains NaN or Inf")
         largest = float(np.abs(values).max())
         if largest > bounds[name]:
-            raise EpisodeRejected(f"{name} holds {largest:.3g}, outside this task's bound "
-                                  f"|x| <= {bounds[name]:.3g}")
+            raise EpisodeRejected(f"{name} holds {exact(largest)}, outside this task's bound "
+                                  f"|x| <= {exact(bounds[name])}")
         arrays[name] = values
     success = np.asarray(is_success, dtype=bool).reshape(-1)
     if success.size != T:

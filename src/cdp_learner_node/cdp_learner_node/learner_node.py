@@ -20,7 +20,6 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import collections
 import dataclasses
-import math
 import threading
 import time
 
@@ -32,14 +31,15 @@ from rclpy.node import Node
 from cdp_core.config import (DDPGConfig, LearnerNodeConfig, RunIdentityConfig, TrainerConfig,
                              bag_paths)
 from cdp_core.episode import EpisodeAdmission, EpisodeArrays, EpisodeRejected
+from cdp_core.freshness import TestLedger, TestRequest, next_incarnation
 from cdp_core.policy import PolicySnapshot
 from cdp_core.replay import Batch
 from cdp_core.trainer import Trainer
 from cdp_core.training import EpochRecord, LostEpisodeStall
 from cdp_msgs.msg import Episode, EpochStats, PolicyParams, TestResult
 from diagnostic_msgs.msg import DiagnosticArray
-from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
-from cdp_bridge.auth import Refusals, node_auth, tag_of
+from cdp_msgs.srv import CurrentPolicy, RefitDensity, SampleBatch, UpdatePriorities
+from cdp_bridge.auth import Refusals, episode_refusal_kind, node_auth, tag_of
 from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, admit_episode_msg,
                                batch_from_response, f32, fill_policy_msg, u32)
 from cdp_bridge.health import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, WAITING_FOR_POLICY_KEY,
@@ -70,6 +70,7 @@ class LearnerNode(Node):
         identity = declare_config(self, RunIdentityConfig)
         self.auth = node_auth(self, identity.run_key_file)
         self.refusals = Refusals(self.get_logger())
+        self.rejections = Refusals(self.get_logger())  # the run's own, but not taken
         self.doing = f"waiting for a TaskSpec of {config.env_id}"
         self.trainer = None
         self.health = Health(self, self.health_report)
@@ -85,12 +86,11 @@ class LearnerNode(Node):
         self.new_episodes: collections.deque = collections.deque()
         self.episodes_received = 0
         self.admission = EpisodeAdmission(self.spec, identity.senders())
-        self.test_results: dict[int, list[TestResult]] = collections.defaultdict(list)
+        self.tests = TestLedger()
         self.pending_batch = None
         self.pending_refit = None
         self.refit_time_s = 0.0
         self.episodes_stored = 0
-        self.incarnation = time.time_ns()  # tells env nodes when this learner restarted
         self.doing = "starting"
         self.ignored = 0
         self.written_off = 0  # episodes lost in transit that the pacing no longer waits for
@@ -98,10 +98,17 @@ class LearnerNode(Node):
 
         self.trainer = Trainer(config, ddpg, self.spec, reward_fn, episodes=self, batches=self,
                                outlet=self, log=self.get_logger())
+        # Above every earlier incarnation of this run's learner (kept in the run folder), so
+        # that its policies are newer than any of theirs: cdp_core.freshness.
+        self.incarnation = next_incarnation(os.path.join(self.trainer.run_dir,
+                                                         "learner.incarnation"))
+        self.sequence = 0  # of the next PolicyParams
+        self.newest_policy = (0, -1)  # (sequence, version) of the newest published
         self.policy_pub = self.create_publisher(PolicyParams, "policy", POLICY_QOS)
         self.stats_pub = self.create_publisher(EpochStats, "epoch_stats", REPORT_QOS)
         self.create_subscription(Episode, "episodes", self.on_episode, EPISODE_QOS)
         self.create_subscription(TestResult, "test_results", self.on_test_result, REPORT_QOS)
+        self.create_service(CurrentPolicy, "current_policy", self.on_current_policy)
         self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self.on_diagnostics,
                                  DIAGNOSTICS_QOS)
         self.sample_client = self.create_client(SampleBatch, "sample_batch")
@@ -133,6 +140,8 @@ class LearnerNode(Node):
         self.get_logger().info(report.summary(paths) + " into the normalizers")
 
     def health_report(self):
+        self.refusals.tick()
+        self.rejections.tick()
         t = self.trainer
         if t is None:
             return ("ok", self.doing, {"refused_not_this_run": self.refusals.count})
@@ -143,6 +152,7 @@ class LearnerNode(Node):
                                    "episodes_written_off": self.written_off,
                                    "updates": t.totals["updates"],
                                    "refused_not_this_run": self.refusals.count,
+                                   "refused_of_this_run": self.rejections.count,
                                    "replay_episodes_stored": self.episodes_stored})
 
     # ---- callbacks (executor thread) -----------------------------------------------------
@@ -158,7 +168,8 @@ class LearnerNode(Node):
         try:  # the replay node's rules: what it refuses never reaches the normalizers
             episode, _ = admit_episode_msg(self.admission, msg)
         except EpisodeRejected as err:
-            self.get_logger().warn(f"ignored episode {msg.sequence} from {msg.source!r}: {err}")
+            self.rejections.refuse(f"episode {msg.sequence}", msg.source, f"ignored: {err}",
+                                   kind=episode_refusal_kind(err))
             self.ignored += 1
             return
         with self.lock:
@@ -189,14 +200,34 @@ class LearnerNode(Node):
             self.refusals.refuse(f"the TestResult of epoch {msg.epoch}", msg.source, problem,
                                  msg.run_id)
             return
+        what = f"the TestResult of epoch {msg.epoch}"
         if msg.episodes == 0 or not 0.0 <= msg.success_rate <= 1.0 or msg.epoch < 0:
-            self.get_logger().warn(
-                f"ignored TestResult from {msg.source!r}: epoch {msg.epoch}, "
-                f"{msg.episodes} episodes, success rate {msg.success_rate}")
+            self.rejections.refuse(what, msg.source, f"invalid: epoch {msg.epoch}, "
+                                   f"{msg.episodes} episodes, success rate {msg.success_rate}")
             return
         with self.lock:
-            self.test_results[msg.epoch].append(msg)
-            self.arrived.notify_all()
+            why = self.tests.offer(msg.source, msg.epoch, msg.policy_version,
+                                   msg.learner_incarnation, msg.policy_sequence, msg.episodes,
+                                   msg.success_rate)
+            if not why:
+                self.arrived.notify_all()
+        if why:
+            self.rejections.refuse(what, msg.source, why)
+
+    def on_current_policy(self, request, response):
+        """The signed challenge of a follower that starts: which policy is current."""
+        problem = self.auth.problem(request)
+        if problem:
+            self.refusals.refuse("a CurrentPolicy request", request.run_id or "unsigned",
+                                 problem, request.run_id)
+            response.success, response.message = False, problem
+        else:
+            with self.lock:
+                sequence, version = self.newest_policy
+            response.success = True
+            response.incarnation, response.sequence, response.version = (
+                self.incarnation, sequence, version)
+        return self.auth.sign(response, tag_of(request))
 
     def check_running(self) -> None:
         if not rclpy.ok():
@@ -361,13 +392,20 @@ class LearnerNode(Node):
     # ---- Outlet -------------------------------------------------------------------------
 
     def publish_policy(self, snapshot: PolicySnapshot, test_epoch: int) -> None:
-        self.policy_pub.publish(self.auth.sign(fill_policy_msg(PolicyParams(), snapshot,
-                                                               test_epoch, self.incarnation)))
+        msg = fill_policy_msg(PolicyParams(), snapshot, test_epoch, self.incarnation,
+                              self.sequence)
+        with self.lock:
+            if test_epoch >= 0:  # open before any answer can come
+                self.tests.ask(TestRequest(test_epoch, msg.version, self.incarnation,
+                                           self.sequence))
+            self.newest_policy = (self.sequence, msg.version)
+            self.sequence += 1
+        self.policy_pub.publish(self.auth.sign(msg))
 
     def test_success(self, epoch: int, episodes: int) -> tuple[float, int]:
         deadline = time.monotonic() + self.node_config.test_timeout_s
         with self.lock:
-            while sum(r.episodes for r in self.test_results[epoch]) < episodes:
+            while self.tests.episodes() < episodes:
                 self.check_running()
                 self.doing = f"waiting for epoch {epoch}'s test results"
                 self.health.beat()
@@ -376,11 +414,7 @@ class LearnerNode(Node):
                                            f"{self.node_config.test_timeout_s} s")
                     break
                 self.arrived.wait(timeout=0.5)
-            results = self.test_results.pop(epoch, [])
-        total = sum(r.episodes for r in results)
-        if total == 0:
-            return math.nan, 0
-        return sum(r.success_rate * r.episodes for r in results) / total, total
+            return self.tests.close()
 
     def report(self, record: EpochRecord) -> None:
         self.stats_pub.publish(EpochStats(**{c: getattr(record, c) for c in EpochRecord.columns()}))

@@ -4,9 +4,17 @@
 
 # Monotonic policy version: the number of training cycles the learner has completed (0 = initial weights).
 int64 version
-# Start time of the learner process (ns since the epoch). A restarted learner, which starts
-# again from its checkpoint's version, has a new one: env nodes then count their lead anew.
+# The learner process's incarnation: its start time (ns since the epoch), or one above the
+# previous incarnation's when the clock says less. A restarted learner, which starts again
+# from its checkpoint's version, has a new, higher one: env nodes then count their lead anew.
 uint64 incarnation
+# This message's number among the learner incarnation's publications: 0, 1, 2, ... (a test
+# request is a publication of its own). Followers take a policy only when (incarnation,
+# sequence) is above every one they took before and not below the floor the learner confirmed
+# to them (srv/CurrentPolicy): a recorded policy sent again is never acted on (docs/contract.md,
+# "Every message fresh"). Learner incarnations only rise: a restarted learner's is above the
+# one it replaces (cdp_core.freshness.next_incarnation).
+uint64 sequence
 # Gymnasium id of the task the policy was trained on.
 string env_id
 # When >= 0, env nodes run their deterministic test rollouts with this policy and report a

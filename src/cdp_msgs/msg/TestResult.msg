@@ -6,6 +6,13 @@ string source
 int64 epoch
 # Version of the tested policy.
 int64 policy_version
+# The request this result answers: the learner incarnation and the sequence of the
+# PolicyParams that asked for it (PolicyParams.incarnation, .sequence). The learner counts a
+# result only for its own open request, and one result per source and request.
+uint64 learner_incarnation
+uint64 policy_sequence
+# Start time (ns since the epoch) of the process that ran the rollouts.
+uint64 incarnation
 # Number of test episodes run.
 uint32 episodes
 # Fraction of them successful at their last step, in [0, 1].

@@ -31,7 +31,7 @@ from cdp_bridge.convert import (EPISODE_QOS, REPORT_QOS, admit_episode_msg, fill
                                read_f32)
 from cdp_bridge.nodeutil import (check_params_files, declare_config, ignore_further_interrupts,
                                  limit_blas_threads, shutdown_quietly)
-from cdp_bridge.auth import Refusals, SeenNonces, node_auth, tag_of
+from cdp_bridge.auth import Refusals, SeenNonces, episode_refusal_kind, node_auth, tag_of
 from cdp_bridge.health import Health
 from cdp_bridge.task import TASK_TOPIC, TaskListener
 from cdp_bridge.bag import EpisodeRecorder, preload_episodes
@@ -46,6 +46,7 @@ class ReplayNode(Node):
         identity = declare_config(self, RunIdentityConfig)
         self.auth = node_auth(self, identity.run_key_file)
         self.refusals = Refusals(self.get_logger())
+        self.rejections = Refusals(self.get_logger())  # the run's own, but not taken
         self.nonces, self.nonce_lock = SeenNonces(), threading.Lock()
         self.checkpoint_path = node_config.checkpoint_path
         self.max_epoch = node_config.max_epoch
@@ -154,9 +155,9 @@ class ReplayNode(Node):
         except OSError as err:  # a full disk must not stop training
             self.get_logger().error(f"could not save the replay checkpoint: {err}")
 
-    def reject(self, what: str, reason: str) -> None:
-        self.last_rejection = f"{what}: {reason}"
-        self.get_logger().warn(f"rejected {what}: {reason}")
+    def reject(self, what: str, sender: str, reason: str, kind: str = "") -> None:
+        self.last_rejection = f"{what} from {sender!r}: {reason}"
+        self.rejections.refuse(what, sender, reason, kind=kind)
 
     def foreign(self, what: str, msg, sender: str) -> str:
         """Why msg is not this run's, counted and logged ('' when it is)."""
@@ -193,7 +194,8 @@ class ReplayNode(Node):
             episode, note = admit_episode_msg(self.admission, msg)
         except EpisodeRejected as err:
             self.rejected += 1
-            self.reject(f"episode {msg.sequence} from {msg.source!r}", str(err))
+            self.reject(f"episode {msg.sequence}", msg.source, str(err),
+                        kind=episode_refusal_kind(err))
             return
         if note:
             self.get_logger().warn(note)
@@ -222,7 +224,8 @@ class ReplayNode(Node):
             return response
         except RequestRefused as err:
             self.rejected_requests += 1
-            self.reject("SampleBatch request", str(err))
+            self.reject("SampleBatch request", "the learner", str(err),
+                        kind="invalid request")
             response.success, response.message, response.batch_size = False, str(err), 0
             response.episodes_stored = self.memory.buffer.size
             return response
@@ -239,12 +242,14 @@ class ReplayNode(Node):
             response.success, response.message = True, ""
         except RequestRefused as err:
             self.rejected_requests += 1
-            self.reject("UpdatePriorities request", str(err))
+            self.reject("UpdatePriorities request", "the learner", str(err), kind="invalid request")
             response.success, response.message, response.updated = False, str(err), 0
         return response
 
     def health_report(self):
         self.health.beat()  # the executor runs: this node's loop is its executor
+        self.refusals.tick()
+        self.rejections.tick()
         if self.memory is None:
             return ("ok", f"waiting for a TaskSpec of {self.tasks.task_id}",
                     {"refused_not_this_run": self.refusals.count})
@@ -275,7 +280,7 @@ class ReplayNode(Node):
         problem = self.refit_epoch_problem(epoch)
         if problem:
             self.rejected_requests += 1
-            self.reject("RefitDensity request", problem)
+            self.reject("RefitDensity request", "the learner", problem, kind="invalid request")
             response.success, response.message = False, problem
             response.stored_episodes = self.memory.buffer.size
             response.stored_transitions = self.memory.buffer.transitions
@@ -286,7 +291,7 @@ class ReplayNode(Node):
             report = self.memory.refit(epoch)
         except (RequestRefused, ValueError) as err:
             self.rejected_requests += 1
-            self.reject("RefitDensity request", str(err))
+            self.reject("RefitDensity request", "the learner", str(err), kind="invalid request")
             response.success, response.message = False, str(err)
             response.stored_episodes = self.memory.buffer.size
             response.stored_transitions = self.memory.buffer.transitions
@@ -295,7 +300,7 @@ class ReplayNode(Node):
             self.refitting_since = None
         response.success, response.message = report.success, report.message
         if not report.success:
-            self.reject("RefitDensity request", report.message)
+            self.reject("RefitDensity request", "the learner", report.message, kind="invalid request")
         response.stored_episodes, response.stored_transitions = (report.stored_episodes,
                                                                  report.stored_transitions)
         response.fit_time_s, response.fit_iterations = report.fit_time_s, report.fit_iterations
