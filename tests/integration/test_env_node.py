@@ -35,9 +35,9 @@ def test_env_node_follows_accepted_policies_and_refuses_others(processes, ros_cl
     assert len({e.incarnation for e in episodes}) == 1 and episodes[0].incarnation > 0
     wait_until(lambda: policy.get_subscription_count() > 0, 30, what="policy subscription")
 
-    wrong = fill_policy_msg(PolicyParams(), agent_for("FetchPush-v4").snapshot(3))
+    wrong = fill_policy_msg(PolicyParams(), agent_for("FetchPush-v4").snapshot(3), sequence=0)
     policy.publish(wrong)
-    wait_until(lambda: "rejected PolicyParams version 3" in log.read_text(), 30,
+    wait_until(lambda: "refused PolicyParams version 3" in log.read_text(), 30,
                what="the refusal in the log")
     assert "policy for 'FetchPush-v4', this node runs 'FetchReach-v4'" in log.read_text()
     assert len(episodes) == 2  # still waiting: a refused policy is no new version
@@ -45,15 +45,17 @@ def test_env_node_follows_accepted_policies_and_refuses_others(processes, ros_cl
     # Versions count from the first one accepted (0): each further version lets one more
     # batch go (batch b needs version >= b - 1). The policy topic keeps the newest 2.
     agent = agent_for("FetchReach-v4")
-    for version in (0, 1):
-        policy.publish(fill_policy_msg(PolicyParams(), agent.snapshot(version)))
+    for version in (0, 1):  # publications 1 and 2 of this "learner"
+        policy.publish(fill_policy_msg(PolicyParams(), agent.snapshot(version),
+                                       sequence=version + 1))
     wait_until(lambda: len(episodes) >= 3, 60, what="an episode with the accepted policy")
-    policy.publish(fill_policy_msg(PolicyParams(), agent.snapshot(2)))
+    policy.publish(fill_policy_msg(PolicyParams(), agent.snapshot(2), sequence=3))
     wait_until(lambda: len(episodes) >= 4, 60, what="one more episode per new version")
     assert {e.policy_version for e in episodes[2:]} <= {0, 1, 2}
     assert [e.sequence for e in episodes] == list(range(len(episodes)))
 
-    policy.publish(fill_policy_msg(PolicyParams(), agent.snapshot(2), test_epoch=5))
+    test_request = fill_policy_msg(PolicyParams(), agent.snapshot(2), test_epoch=5, sequence=4)
+    policy.publish(test_request)
     wait_until(lambda: results, 60, what="a TestResult")
     # The pacing held meanwhile: versions 0..2 allow batches 0..3 (version >= batch - 1).
     assert len(episodes) == 4
@@ -61,6 +63,17 @@ def test_env_node_follows_accepted_policies_and_refuses_others(processes, ros_cl
     assert 0.0 <= results[0].success_rate <= 1.0
     actions = np.frombuffer(episodes[-1].actions, np.float32)
     assert np.abs(actions).max() <= 1.0
+
+    # The test request sent again (a recording) is refused as stale, not run again; so is an
+    # older policy. A fresh one lets one more batch go, and no second TestResult came first
+    # (the node runs a pending test before it collects).
+    policy.publish(test_request)
+    policy.publish(fill_policy_msg(PolicyParams(), agent.snapshot(0), sequence=1))
+    wait_until(lambda: log.read_text().count("stale: incarnation 0, publication") >= 1, 30,
+               what="the stale policy refused")
+    policy.publish(fill_policy_msg(PolicyParams(), agent.snapshot(3), sequence=5))
+    wait_until(lambda: len(episodes) >= 5, 60, what="an episode with the fresh policy")
+    assert len(results) == 1 and episodes[-1].policy_version == 3
 
 
 def test_env_node_resends_its_last_batches_to_a_new_subscription_of_resend_to(

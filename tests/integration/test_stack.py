@@ -339,7 +339,7 @@ def test_strangers_on_the_domain_change_nothing_that_is_learned(processes, ros_c
     sequences 1000-1099) with a tag made without the run's key, episodes of another run, a
     forged policy and forged service requests, besides a poisoned and a duplicated episode
     made with the run's own key (a faulty node of the run). Every one is refused with its
-    reason, logged once per sender (then at 10, 100), counted in ReplayStats; the run learns
+    reason, logged in full once per kind (then in summaries), counted in ReplayStats; the run learns
     as a clean one, each epoch taking exactly its own episodes."""
     from cdp_msgs.msg import Episode, PolicyParams, ReplayStats
     from cdp_msgs.srv import RefitDensity, SampleBatch
@@ -408,8 +408,12 @@ def test_strangers_on_the_domain_change_nothing_that_is_learned(processes, ros_c
     replay_log = (run_dir / "logs" / "replay_node.log").read_text()
     assert "refused episode 0 from 'intruder': not authenticated (no run id" in replay_log
     assert "refused episode 1000 from 'env_node_0': forged or altered" in replay_log
-    assert replay_log.count("from 'env_node_0': forged or altered") == 3  # at 1, 10, 100
-    assert "(100 refused from it so far)" in replay_log
+    # The first of each kind in full, the others in one summary line per 10 s.
+    assert replay_log.count("from 'env_node_0': forged or altered") == 1
+    summaries = re.findall(r"refused (\d+) messages in the last \d+ s \(\d+ in all\): (.*)",
+                           replay_log)
+    assert summaries and any("forged or altered" in kinds and "'env_node_0'" in kinds
+                             for _, kinds in summaries), summaries
     assert "from another run (run id" in replay_log
     assert "source 'intruder' is not one of this run's env nodes (env_node_0)" in replay_log
     assert "achieved_goals holds 1e+30, outside this task's bound" in replay_log
@@ -418,9 +422,12 @@ def test_strangers_on_the_domain_change_nothing_that_is_learned(processes, ros_c
     assert final.refused_not_this_run == 20 + 100 + 5 + 2 + 1, final  # + RefitDensity, sample
     assert final.rejected_episodes == 3, final  # intruder-named, poisoned, duplicate
     learner_log = (run_dir / "logs" / "learner_node.log").read_text()
-    assert learner_log.count("refused episode") == 2 + 3 + 1  # 1 and 10 of intruder, 1, 10, 100
-    # of the spoofer, 1 of the other run
-    assert learner_log.count("ignored episode") == 3  # the replay node's rules: same verdicts
+    # One line in full of each kind (unsigned, forged, another run's; not a sender of the
+    # run, out of bounds, duplicate), the rest in summaries: the replay node's verdicts.
+    assert learner_log.count("refused episode") == 3 + 3, learner_log[-3000:]
+    for reason in ("source 'intruder' is not one of this run's env nodes",
+                   "achieved_goals holds 1e+30", f"duplicate: episode {real.sequence} of"):
+        assert reason in learner_log, reason
     env_log = (run_dir / "logs" / "env_node_0.log").read_text()
     assert "refused PolicyParams version 999" in env_log and "from another run" in env_log
     rows = read_csv(run_dir / "progress.csv")

@@ -175,6 +175,7 @@ class Refusals:
 
 
 def episode_refusal_kind(err: Exception) -> str:
-    """The summary heading of a refused episode: a duplicate (a recorded one sent again) or
-    an invalid one (whatever its values: a flood of them logs one line)."""
-    return "duplicate" if str(err).startswith("duplicate") else "invalid episode"
+    """The summary heading of a refused episode (EpisodeRejected.kind): a duplicate (a
+    recorded one sent again), out of bounds, ... whatever its values, so that a flood of
+    them logs one line of each kind."""
+    return getattr(err, "kind", "invalid episode")

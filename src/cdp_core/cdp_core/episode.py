@@ -14,7 +14,12 @@ def exact(value: float) -> str:
 
 
 class EpisodeRejected(ValueError):
-    """An episode that does not fit the buffer's task; the message says why."""
+    """An episode that does not fit the buffer's task; the message says why, `kind` what
+    sort of refusal it is (the heading it is counted under in the logs)."""
+
+    def __init__(self, message: str, kind: str = "invalid episode"):
+        super().__init__(message)
+        self.kind = kind
 
 
 @dataclass
@@ -39,12 +44,14 @@ def episode_from_flat(spec: EpisodeSpec, *, env_id: str, horizon: int, obs_dim: 
     goals of implausible magnitude).
     """
     if env_id != spec.env_id:
-        raise EpisodeRejected(f"env id {env_id!r} differs from this buffer's {spec.env_id!r}")
+        raise EpisodeRejected(f"env id {env_id!r} differs from this buffer's {spec.env_id!r}",
+                              "another task")
     declared = (horizon, obs_dim, goal_dim, action_dim)
     expected = (spec.horizon, spec.obs_dim, spec.goal_dim, spec.action_dim)
     if declared != expected:
         raise EpisodeRejected(
-            f"dimensions (T, obs, goal, action) = {declared} differ from the buffer's {expected}")
+            f"dimensions (T, obs, goal, action) = {declared} differ from the buffer's {expected}",
+            "another task")
     T = spec.horizon
     shapes = {
         "observations": (T + 1, spec.obs_dim),
@@ -65,18 +72,19 @@ def episode_from_flat(spec: EpisodeSpec, *, env_id: str, horizon: int, obs_dim: 
         if values.size != shape[0] * shape[1]:
             raise EpisodeRejected(
                 f"{name} has {values.size} values, expected {shape[0]} x {shape[1]} = "
-                f"{shape[0] * shape[1]}")
+                f"{shape[0] * shape[1]}", "wrong size")
         values = values.reshape(shape)
         if not np.isfinite(values).all():
-            raise EpisodeRejected(f"{name} contains NaN or Inf")
+            raise EpisodeRejected(f"{name} contains NaN or Inf", "not finite")
         largest = float(np.abs(values).max())
         if largest > bounds[name]:
             raise EpisodeRejected(f"{name} holds {exact(largest)}, outside this task's bound "
-                                  f"|x| <= {exact(bounds[name])}")
+                                  f"|x| <= {exact(bounds[name])}", "out of bounds")
         arrays[name] = values
     success = np.asarray(is_success, dtype=bool).reshape(-1)
     if success.size != T:
-        raise EpisodeRejected(f"is_success has {success.size} values, expected {T}")
+        raise EpisodeRejected(f"is_success has {success.size} values, expected {T}",
+                              "wrong size")
     return EpisodeArrays(is_success=success, **arrays)
 
 
@@ -148,7 +156,8 @@ class EpisodeAdmission:
         from the domain, so its source need not be one of the run's env nodes."""
         if not any_source and self.senders is not None and source not in self.senders:
             raise EpisodeRejected(f"source {source!r} is not one of this run's env nodes "
-                                  f"({', '.join(sorted(self.senders))})")
+                                  f"({', '.join(sorted(self.senders))})",
+                                  "not a sender of this run")
         episode = episode_from_flat(self.spec, **fields)
         key = (source, int(incarnation))
         seen = self.seen.get(key)
@@ -160,7 +169,8 @@ class EpisodeAdmission:
             seen = self.seen[key] = SeenSequences()
         elif sequence in seen:
             raise EpisodeRejected(f"duplicate: episode {sequence} of {source!r} "
-                                  f"(incarnation {incarnation}) was already accepted")
+                                  f"(incarnation {incarnation}) was already accepted",
+                                  "duplicate")
         if not note and sequence > seen.newest + 1:
             note = (f"episodes {seen.newest + 1}..{sequence - 1} of {source!r} have not "
                     "arrived (lost, or late)")

@@ -20,6 +20,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import collections
 import dataclasses
+import json
 import threading
 import time
 
@@ -53,6 +54,9 @@ from cdp_bridge.nodeutil import (BackgroundSpin, check_params_files, declare_con
 # Preloaded episodes reach the normalizers in groups this size: bounded memory per update,
 # statistics as if they had come in cycles.
 PRELOAD_NORMALIZER_CHUNK = 256
+
+
+ADMISSION_FILE = "learner_admission.json"
 
 
 class Stopped(Exception):
@@ -103,6 +107,11 @@ class LearnerNode(Node):
         self.incarnation = next_incarnation(os.path.join(self.trainer.run_dir,
                                                          "learner.incarnation"))
         self.sequence = 0  # of the next PolicyParams
+        # The episodes this learner took in, kept across its restarts: a recorded episode
+        # sent again to a restarted learner is a duplicate, as it is to the replay node.
+        self.admission_path = os.path.join(self.trainer.checkpoint_dir, ADMISSION_FILE)
+        if config.resume:
+            self.restore_admission()
         self.newest_policy = (0, -1)  # (sequence, version) of the newest published
         self.policy_pub = self.create_publisher(PolicyParams, "policy", POLICY_QOS)
         self.stats_pub = self.create_publisher(EpochStats, "epoch_stats", REPORT_QOS)
@@ -211,8 +220,9 @@ class LearnerNode(Node):
                                    msg.success_rate)
             if not why:
                 self.arrived.notify_all()
-        if why:
-            self.rejections.refuse(what, msg.source, why)
+        if why:  # headed apart from episodes' duplicates: both are logged in full once
+            self.rejections.refuse(what, msg.source, why,
+                                   kind=f"test result {Refusals.kind_of(why)}")
 
     def on_current_policy(self, request, response):
         """The signed challenge of a follower that starts: which policy is current."""
@@ -261,7 +271,35 @@ class LearnerNode(Node):
                     waited_since = time.monotonic()
             episodes = list(self.new_episodes)
             self.new_episodes.clear()
+            admitted = self.admission.state()
+        self.save_admission(admitted)
         return episodes
+
+    def save_admission(self, state: list) -> None:
+        """The admitted episodes' keys (compact ranges), replaced atomically each cycle."""
+        tmp = self.admission_path + ".tmp"
+        try:
+            os.makedirs(os.path.dirname(self.admission_path), exist_ok=True)
+            with open(tmp, "w") as f:
+                json.dump(state, f)
+            os.replace(tmp, self.admission_path)
+        except OSError as err:  # a full disk must not stop training
+            self.get_logger().error(f"could not save {self.admission_path}: {err}",
+                                    throttle_duration_sec=60.0)
+
+    def restore_admission(self) -> None:
+        try:
+            with open(self.admission_path) as f:
+                self.admission.restore(json.load(f))
+        except FileNotFoundError:
+            return
+        except (OSError, ValueError, TypeError) as err:
+            self.get_logger().error(f"resume: {self.admission_path} unreadable ({err}); "
+                                    "recorded episodes of earlier incarnations are not known")
+            return
+        n = sum(seen.prefix + len(seen.above) for seen in self.admission.seen.values())
+        self.get_logger().info(f"resume: {n} episodes taken in before the restart are "
+                               "known (a copy of one is a duplicate)")
 
     # ---- BatchSource --------------------------------------------------------------------
 

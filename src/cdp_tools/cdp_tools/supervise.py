@@ -213,8 +213,10 @@ class Supervisor:
 
     def start(self, node: str) -> None:
         package, executable = executable_of(node)
+        # --disable-external-lib-logs: logs/NODE.log (the node's output) is its log; the
+        # ROS file logger would write every line a second time under ROS_LOG_DIR.
         cmd = ["ros2", "run", package, executable, "--ros-args", "-r", f"__node:={node}",
-               "-r", f"__ns:={self.namespace}",
+               "-r", f"__ns:={self.namespace}", "--disable-external-lib-logs",
                "--params-file", os.path.join(self.run_dir, "params", f"{node}.yaml"),
                *self.extra_params(node)]
         log_path = os.path.join(self.run_dir, "logs", f"{node}.log")
