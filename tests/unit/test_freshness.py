@@ -157,3 +157,33 @@ def test_kinds_are_bounded_too():
         r.refuse("m", "s", f"kind{k}: x")
     assert len(r.by_kind) <= r.MAX_KINDS + 1
     assert len(log.lines) <= r.MAX_KINDS + 1
+
+
+# ---- service requests ---------------------------------------------------------------------------
+
+def test_a_request_is_taken_once_and_only_while_fresh():
+    from cdp_core.freshness import RequestWindow
+
+    s = 1_000_000_000
+    now = [100 * s]
+    window = RequestWindow(started_ns=90 * s, window_s=60, skew_s=1, clock=lambda: now[0])
+    assert window.problem(nonce=1, sent_ns=99 * s) == ""
+    assert "a repeat of an earlier request (nonce 1)" in window.problem(1, 99 * s)
+    assert window.problem(2, int(89.5 * s)) == ""  # within the clocks' skew of the start
+    assert "before this node started" in window.problem(3, 80 * s)  # its predecessor's
+    assert "in this host's future" in window.problem(4, 102 * s)
+    now[0] = 200 * s
+    assert "more than the 60 s a request is good for" in window.problem(5, 130 * s)
+    assert window.problem(6, 199 * s) == ""
+    assert list(window.seen) == [6]  # the nonces older than the window are forgotten
+
+
+def test_a_restarted_server_refuses_every_request_its_predecessor_took():
+    from cdp_core.freshness import RequestWindow
+
+    s = 1_000_000_000
+    first = RequestWindow(started_ns=10 * s, clock=lambda: 20 * s)
+    recorded = [(k, (11 + k) * s) for k in range(5)]
+    assert all(first.problem(n, t) == "" for n, t in recorded)
+    restarted = RequestWindow(started_ns=20 * s, clock=lambda: 21 * s)  # remembers nothing
+    assert all("before this node started" in restarted.problem(n, t) for n, t in recorded)

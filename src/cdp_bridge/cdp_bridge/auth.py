@@ -41,10 +41,12 @@ class MessageAuth:
 
     def sign(self, msg, context: bytes = b""):
         """msg with this run's id and its tag (context: the request's tag, for an answer);
-        a request gets a fresh random nonce first."""
+        a request gets a fresh random nonce (and the time it is made, sent_ns) first."""
         if self.core is not None:
             if hasattr(msg, "nonce"):
                 msg.nonce = secrets.randbits(64)
+            if hasattr(msg, "sent_ns"):
+                msg.sent_ns = time.time_ns()
             msg.run_id = self.core.run_id
             msg.auth = array.array("B", self.core.tag(_kind(msg), _fields(msg), context))
         return msg
@@ -76,24 +78,6 @@ def node_auth(node, run_key_file: str) -> MessageAuth:
                          f"key {run_key_file} is the run in {want!r}: start it with "
                          f"--ros-args -r __ns:={want}")
     return MessageAuth(key)
-
-
-class SeenNonces:
-    """The nonces of the last `size` requests: a request seen before (a recorded one sent
-    again) is refused."""
-
-    def __init__(self, size: int = 100_000):
-        self.order: collections.deque = collections.deque(maxlen=size)
-        self.seen: set[int] = set()
-
-    def first_time(self, nonce: int) -> bool:
-        if nonce in self.seen:
-            return False
-        if len(self.order) == self.order.maxlen:
-            self.seen.discard(self.order[0])
-        self.order.append(nonce)
-        self.seen.add(nonce)
-        return True
 
 
 class Refusals:

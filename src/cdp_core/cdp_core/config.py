@@ -335,10 +335,19 @@ class ReplayNodeConfig:
     """Start a new .mcap file of the bag once the current one holds this many MB."""
     preload: str = shared_field("preload")
     """Bags whose episodes start the buffer (shared with the learner: SharedConfig)."""
+    request_window_s: float = 60.0
+    """A service request is taken only within this many seconds of being made (its sent_ns)
+    and once (its nonce): a recorded request sent again is refused."""
+    max_clock_skew_s: float = 1.0
+    """How far the learner's host clock may differ from this node's: a request made before
+    this node started (by more than this) is a recorded one (cdp_core.freshness)."""
 
     def __post_init__(self) -> None:
         if not self.stats_period_s > 0:
             raise ValueError(f"stats_period_s must be > 0, not {self.stats_period_s}")
+        if not self.request_window_s > 0 or not self.max_clock_skew_s >= 0:
+            raise ValueError("request_window_s must be > 0 and max_clock_skew_s >= 0, not "
+                             f"{self.request_window_s}, {self.max_clock_skew_s}")
         if self.record_split_mb < 1:
             raise ValueError(f"record_split_mb must be >= 1, not {self.record_split_mb}")
 

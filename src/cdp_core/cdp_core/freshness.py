@@ -171,3 +171,48 @@ class TestLedger:
         rate = (sum(n * s for n, s in self.results.values()) / total) if total else float("nan")
         self.open, self.results = None, {}
         return rate, total
+
+
+class RequestWindow:
+    """A service request is taken once, and only while fresh: made (by the client's clock,
+    `sent_ns`) after this server process started and within the last `window_s`, and with a
+    nonce not seen in that window. Both clocks must agree within `skew_s` (one host: the
+    same clock); a recorded request is then refused whenever it comes, also by a restarted
+    server, which remembers nothing of its predecessor's requests: it needs not, since each
+    of those was made before it started. Memory: the nonces of the last window_s + skew_s."""
+
+    def __init__(self, started_ns: int, window_s: float = 60.0, skew_s: float = 1.0,
+                 clock=time.time_ns):
+        self.started_ns = int(started_ns)
+        self.window_ns = int(window_s * 1e9)
+        self.skew_ns = int(skew_s * 1e9)
+        self.clock = clock
+        self.seen: dict[int, int] = {}  # nonce -> sent_ns, in arrival order
+
+    def problem(self, nonce: int, sent_ns: int) -> str:
+        """'' when the request is fresh (it is then remembered), else why not."""
+        now = self.clock()
+        self._forget(now)
+        nonce, sent_ns = int(nonce), int(sent_ns)
+        if sent_ns < self.started_ns - self.skew_ns:
+            return (f"stale: made {(self.started_ns - sent_ns) / 1e9:.3f} s before this node "
+                    "started: a recorded request sent again (or a clock more than "
+                    f"{self.skew_ns / 1e9:g} s behind this host's)")
+        if sent_ns < now - self.window_ns:
+            return (f"stale: made {(now - sent_ns) / 1e9:.1f} s ago, more than the "
+                    f"{self.window_ns / 1e9:g} s a request is good for: a recorded request")
+        if sent_ns > now + self.skew_ns:
+            return (f"made {(sent_ns - now) / 1e9:.3f} s in this host's future: the clocks "
+                    f"differ by more than {self.skew_ns / 1e9:g} s")
+        if nonce in self.seen:
+            return f"a repeat of an earlier request (nonce {nonce}): replayed"
+        self.seen[nonce] = sent_ns
+        return ""
+
+    def _forget(self, now: int) -> None:
+        oldest = now - self.window_ns - self.skew_ns
+        while self.seen:
+            nonce = next(iter(self.seen))
+            if self.seen[nonce] >= oldest:
+                break
+            del self.seen[nonce]

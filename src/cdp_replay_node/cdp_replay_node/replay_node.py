@@ -22,6 +22,7 @@ from rclpy.node import Node
 
 from cdp_core.episode import EpisodeAdmission, EpisodeRejected
 from cdp_core.episode_log import EpisodeLog
+from cdp_core.freshness import RequestWindow
 from cdp_core.config import ReplayConfig, ReplayNodeConfig, RunIdentityConfig, bag_paths
 from cdp_core.replay import (CheckpointMismatch, NothingStoredYet, ReplayMemory,
                              RequestRefused, recover_with_filter)
@@ -31,7 +32,7 @@ from cdp_bridge.convert import (EPISODE_QOS, REPORT_QOS, admit_episode_msg, fill
                                read_f32)
 from cdp_bridge.nodeutil import (check_params_files, declare_config, ignore_further_interrupts,
                                  limit_blas_threads, shutdown_quietly)
-from cdp_bridge.auth import Refusals, SeenNonces, episode_refusal_kind, node_auth, tag_of
+from cdp_bridge.auth import Refusals, episode_refusal_kind, node_auth, tag_of
 from cdp_bridge.health import Health
 from cdp_bridge.task import TASK_TOPIC, TaskListener
 from cdp_bridge.bag import EpisodeRecorder, preload_episodes
@@ -47,7 +48,10 @@ class ReplayNode(Node):
         self.auth = node_auth(self, identity.run_key_file)
         self.refusals = Refusals(self.get_logger())
         self.rejections = Refusals(self.get_logger())  # the run's own, but not taken
-        self.nonces, self.nonce_lock = SeenNonces(), threading.Lock()
+        # Requests fresh by time and nonce: none made before this process started is taken.
+        self.requests = RequestWindow(time.time_ns(), node_config.request_window_s,
+                                      node_config.max_clock_skew_s)
+        self.nonce_lock = threading.Lock()
         self.checkpoint_path = node_config.checkpoint_path
         self.max_epoch = node_config.max_epoch
         env_id = node_config.env_id
@@ -164,8 +168,7 @@ class ReplayNode(Node):
         problem = self.auth.problem(msg)
         if not problem and self.auth.enabled and hasattr(msg, "nonce"):
             with self.nonce_lock:  # the three services run in separate callback groups
-                if not self.nonces.first_time(int(msg.nonce)):
-                    problem = f"a repeat of an earlier request (nonce {msg.nonce}): replayed"
+                problem = self.requests.problem(msg.nonce, msg.sent_ns)
         if problem:
             self.refusals.refuse(what, sender, problem, msg.run_id)
         return problem
