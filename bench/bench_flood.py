@@ -24,63 +24,7 @@ import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-KINDS = ("unsigned", "forged", "varied_names", "recorded")
-
-
-def flood(ns: str, run_id: str, kinds: list[str], duration_s: float) -> None:
-    """The flooder (a process of its own): record a few of the run's episodes, then send
-    as fast as one process can until killed or duration_s passes; prints its count."""
-    import rclpy
-    from cdp_msgs.msg import Episode
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-
-    from cdp_bridge.auth import MessageAuth
-    from cdp_core.auth import new_run_key
-
-    rclpy.init()
-    node = rclpy.create_node("flooder")
-    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.VOLATILE)
-    recorded: list = []
-    node.create_subscription(Episode, f"{ns}/episodes", recorded.append, qos)
-    pub = node.create_publisher(Episode, f"{ns}/episodes", qos)
-    while len(recorded) < 8:
-        rclpy.spin_once(node, timeout_sec=0.5)
-    forger = MessageAuth(new_run_key())
-    fields = list(recorded[0].get_fields_and_field_types())
-
-    def copy(real, **change):
-        msg = Episode(**{f: getattr(real, f) for f in fields})
-        for name, value in change.items():
-            setattr(msg, name, value)
-        return msg
-
-    real = recorded[0]
-    made = {"unsigned": copy(real, source="intruder", run_id="", auth=[]),
-            "forged": forger.sign(copy(real, sequence=10**6))}
-    made["forged"].run_id = run_id
-    sent, start, k = 0, time.monotonic(), 0
-    deadline = start + duration_s
-    try:
-        while time.monotonic() < deadline:
-            kind = kinds[k % len(kinds)]
-            k += 1
-            if kind == "varied_names":
-                msg = made["unsigned"]
-                msg.source = f"intruder_{k}"
-            elif kind == "recorded":
-                msg = recorded[k % len(recorded)]
-            else:
-                msg = made[kind]
-            pub.publish(msg)
-            sent += 1
-    except KeyboardInterrupt:
-        pass
-    elapsed = time.monotonic() - start
-    print(json.dumps({"sent": sent, "seconds": round(elapsed, 1),
-                      "per_s": round(sent / max(elapsed, 1e-9))}), flush=True)
-    node.destroy_node()
-    rclpy.try_shutdown()
+from cdp_tools.flood import KINDS  # noqa: E402
 
 
 def rss_mb(pid: int) -> float:
@@ -111,8 +55,8 @@ def one_run(label: str, run_dir: str, args, kinds: list[str] | None) -> dict:
     flooder = None
     if kinds:
         flooder = subprocess.Popen(
-            [sys.executable, os.path.abspath(__file__), "--flooder", ns,
-             MessageAuth(key).run_id, ",".join(kinds)],
+            [sys.executable, "-m", "cdp_tools.flood", ns, MessageAuth(key).run_id,
+             ",".join(kinds)],
             stdout=subprocess.PIPE, text=True, start_new_session=True)
     pids_file = os.path.join(run_dir, "pids")
     rss: dict[str, float] = {}
@@ -167,12 +111,7 @@ def main() -> int:
     ap.add_argument("--epochs", type=int, default=3)
     ap.add_argument("--kinds", default=",".join(KINDS),
                     help=f"what the flood sends, in turn: {', '.join(KINDS)}")
-    ap.add_argument("--flooder", nargs=3, metavar=("NAMESPACE", "RUN_ID", "KINDS"),
-                    help=argparse.SUPPRESS)
     args = ap.parse_args()
-    if args.flooder:
-        flood(args.flooder[0], args.flooder[1], args.flooder[2].split(","), 3600.0)
-        return 0
     import yaml
 
     with open(args.config) as f:

@@ -4,8 +4,8 @@ nothing the run collects, tests, counts or trains on changes."""
 import os
 import re
 import signal
+import subprocess
 import threading
-import time
 
 import pytest
 
@@ -169,3 +169,51 @@ def test_recorded_messages_sent_again_change_nothing_collected_tested_or_counted
         lines = sum(1 for line in text.splitlines() if "refused" in line)
         measured(f"{name}: {lines} log lines about refusals")
         assert lines <= 100, (name, lines)
+
+
+def test_a_flood_of_every_kind_loses_no_episode_and_logs_a_few_lines_once(processes, tmp_path,
+                                                                          measured):
+    """One keyless process floods the run's episodes topic as fast as it can with unsigned,
+    forged, varied-name and recorded episodes, all through a FetchReach run. Every episode
+    the env node published is held by the replay node; each node's refusals take a bounded
+    number of log lines, each written once (no second copy under logs/ros)."""
+    import json
+    import sys
+
+    from cdp_bridge.auth import MessageAuth
+
+    run_dir = tmp_path / "flood"
+    ns = run_namespace(run_dir)
+    run_id = MessageAuth(ensure_run_key(str(run_dir))).run_id
+    out = tmp_path / "run.out"
+    proc = processes.popen([RUN, REACH, "--run-dir", str(run_dir),
+                            "--set", "learner_node.n_epochs=2"],
+                           stdout=open(out, "w"), stderr=-2)
+    flooder = processes.popen([sys.executable, "-m", "cdp_tools.flood", ns, run_id,
+                               "unsigned,forged,varied_names,recorded"],
+                              stdout=subprocess.PIPE, text=True)
+    assert proc.wait(timeout=800) == 0, out.read_text()[-3000:]
+    flooder.send_signal(signal.SIGINT)
+    report = json.loads(flooder.communicate(timeout=60)[0].strip().splitlines()[-1])
+    measured(f"flood: {report['sent']} episodes in {report['seconds']} s "
+             f"({report['per_s']}/s)")
+    assert report["sent"] > 1000, report
+    logs = {name: (run_dir / "logs" / f"{name}.log").read_text()
+            for name in ("env_node_0", "learner_node", "replay_node")}
+    published = int(re.findall(r"stopping: published (\d+) episodes", logs["env_node_0"])[-1])
+    _, admission = read_held(str(run_dir / "checkpoints" / "replay.npz"), "FetchReach-v4")
+    held = {src: seen.prefix for (src, _), seen in admission.seen.items()}
+    measured(f"env_node_0 published {published}, the replay node holds {held}")
+    # The replay node's last snapshot is at the last epoch's end; the env node may have sent
+    # up to max_policy_lag + 1 batches (4 episodes) after it.
+    assert 0 <= published - held["env_node_0"] <= 4, (published, held)
+    assert all(not seen.above for seen in admission.seen.values())  # no gap
+    assert list(held) == ["env_node_0"]  # nothing of the flood
+    rows = read_csv(run_dir / "progress.csv")
+    assert all(abs(n - CYCLES * 2) <= 2 for n in episodes_per_epoch(rows)), rows
+    for name, text in logs.items():
+        measured(f"{name}: {text.count(chr(10))} log lines, {len(text.encode())} bytes")
+        assert sum(1 for line in text.splitlines() if "refused" in line) <= 60, name
+    ros_logs = run_dir / "logs" / "ros"
+    assert not ros_logs.exists() or not any(p.is_file() for p in ros_logs.rglob("*")), \
+        sorted(ros_logs.rglob("*"))

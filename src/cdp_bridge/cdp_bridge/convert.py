@@ -19,6 +19,14 @@ from cdp_core.spec import EpisodeSpec
 EPISODE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
+# What the replay node and the learner subscribe episodes with: KEEP_ALL, so that a flood from
+# another writer never pushes a genuine episode out of the subscription's queue before its
+# callback took it (with KEEP_LAST the oldest queued sample is dropped, and a reliable
+# writer's sample that was queued counts as delivered). A full queue makes every writer wait
+# and resend instead: a flood costs time, never an episode.
+EPISODE_SUBSCRIPTION_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                                      reliability=ReliabilityPolicy.RELIABLE,
+                                      durability=DurabilityPolicy.VOLATILE)
 # Policy: the newest one matters; late-joining env nodes get it at once.
 POLICY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2,
                         reliability=ReliabilityPolicy.RELIABLE,
@@ -27,6 +35,10 @@ POLICY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2,
 REPORT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+# The learner's test results subscription: KEEP_ALL for the reason episodes are.
+REPORT_SUBSCRIPTION_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                                     reliability=ReliabilityPolicy.RELIABLE,
+                                     durability=DurabilityPolicy.VOLATILE)
 
 
 def f32(values: np.ndarray) -> array.array:

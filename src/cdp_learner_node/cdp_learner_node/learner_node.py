@@ -41,7 +41,8 @@ from cdp_msgs.msg import Episode, EpochStats, PolicyParams, TestResult
 from diagnostic_msgs.msg import DiagnosticArray
 from cdp_msgs.srv import CurrentPolicy, RefitDensity, SampleBatch, UpdatePriorities
 from cdp_bridge.auth import Refusals, episode_refusal_kind, node_auth, tag_of
-from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, admit_episode_msg,
+from cdp_bridge.convert import (EPISODE_SUBSCRIPTION_QOS, POLICY_QOS, REPORT_QOS,
+                               REPORT_SUBSCRIPTION_QOS, admit_episode_msg,
                                batch_from_response, f32, fill_policy_msg, u32)
 from cdp_bridge.health import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, WAITING_FOR_POLICY_KEY,
                                Health, value_of)
@@ -115,8 +116,9 @@ class LearnerNode(Node):
         self.newest_policy = (0, -1)  # (sequence, version) of the newest published
         self.policy_pub = self.create_publisher(PolicyParams, "policy", POLICY_QOS)
         self.stats_pub = self.create_publisher(EpochStats, "epoch_stats", REPORT_QOS)
-        self.create_subscription(Episode, "episodes", self.on_episode, EPISODE_QOS)
-        self.create_subscription(TestResult, "test_results", self.on_test_result, REPORT_QOS)
+        self.create_subscription(Episode, "episodes", self.on_episode, EPISODE_SUBSCRIPTION_QOS)
+        self.create_subscription(TestResult, "test_results", self.on_test_result,
+                                 REPORT_SUBSCRIPTION_QOS)
         self.create_service(CurrentPolicy, "current_policy", self.on_current_policy)
         self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self.on_diagnostics,
                                  DIAGNOSTICS_QOS)

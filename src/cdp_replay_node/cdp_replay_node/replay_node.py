@@ -28,8 +28,8 @@ from cdp_core.replay import (CheckpointMismatch, NothingStoredYet, ReplayMemory,
                              RequestRefused, recover_with_filter)
 from cdp_msgs.msg import DensityStats, Episode, ReplayStats
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
-from cdp_bridge.convert import (EPISODE_QOS, REPORT_QOS, admit_episode_msg, fill_sample_response,
-                               read_f32)
+from cdp_bridge.convert import (EPISODE_SUBSCRIPTION_QOS, REPORT_QOS, admit_episode_msg,
+                               fill_sample_response, read_f32)
 from cdp_bridge.nodeutil import (check_params_files, declare_config, ignore_further_interrupts,
                                  limit_blas_threads, shutdown_quietly)
 from cdp_bridge.auth import Refusals, episode_refusal_kind, node_auth, tag_of
@@ -85,7 +85,7 @@ class ReplayNode(Node):
 
         # Sampling and the epoch refit in separate groups: a long refit never blocks sampling.
         self.create_subscription(Episode, node_config.episodes_topic, self.on_episode,
-                                 EPISODE_QOS)
+                                 EPISODE_SUBSCRIPTION_QOS)
         for srv_type, name, handler in ((SampleBatch, "sample_batch", self.sample),
                                         (RefitDensity, "refit_density", self.refit),
                                         (UpdatePriorities, "update_priorities",
