@@ -6,6 +6,7 @@ import re
 import signal
 import subprocess
 import threading
+import time
 
 import pytest
 
@@ -55,16 +56,32 @@ class Replayer:
                 k += 1
 
 
+def answer_of(client, request, timeout: float = 90.0):
+    """The answer to request, asked again every 5 s until one comes (a restarted server's
+    service may still show its dead predecessor's endpoint for a while)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        future = client.call_async(request)
+        done = threading.Event()
+        future.add_done_callback(lambda _: done.set())
+        if done.wait(5.0) and future.result() is not None:
+            return future.result()
+        client.remove_pending_request(future)
+    raise AssertionError(f"no answer from {client.srv_name} within {timeout} s")
+
+
 def test_recorded_messages_sent_again_change_nothing_collected_tested_or_counted(
         processes, ros_client, tmp_path, measured):
     from cdp_msgs.msg import Episode, PolicyParams, TestResult
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
+    from cdp_msgs.srv import SampleBatch
+
+    from cdp_bridge.auth import MessageAuth
     from cdp_bridge.convert import EPISODE_QOS, POLICY_QOS, REPORT_QOS
 
     run_dir = tmp_path / "replays"
     ns = run_namespace(run_dir)
-    ensure_run_key(str(run_dir))  # made by run_namespace; the test never reads it
     record = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
     policies = ros_client.subscribe(PolicyParams, f"{ns}/policy", record)
@@ -99,8 +116,15 @@ def test_recorded_messages_sent_again_change_nothing_collected_tested_or_counted
     n_before = len(episodes)
     replay.thread.start()
 
+    # A service request of the run (made with its key here: what a recording of the
+    # learner's request holds), answered once by the replay node before its kill.
+    sample = node.create_client(SampleBatch, f"{ns}/sample_batch")
+    run_auth = MessageAuth(ensure_run_key(str(run_dir)))
     for victim, after in (("env_node_0", 2), ("learner_node", 3), ("replay_node", 4)):
         wait_until(lambda: epochs() >= after, 400, what=f"{after} epochs")
+        if victim == "replay_node":
+            recorded_request = run_auth.sign(SampleBatch.Request(batch_size=64))
+            assert ros_client.call(sample, recorded_request).success
         pid = pids_of(run_dir)[victim]
         os.kill(pid, signal.SIGKILL)
         wait_until(lambda: pids_of(run_dir)[victim] != pid, 60, what=f"{victim} restarted")
@@ -109,6 +133,10 @@ def test_recorded_messages_sent_again_change_nothing_collected_tested_or_counted
         replay.loop += [(episode_pub, e) for e in episodes[-4:]
                         if (e.source, e.incarnation, e.sequence) not in recorded_keys]
         recorded_keys |= {(e.source, e.incarnation, e.sequence) for e in episodes[-4:]}
+    # The recorded request sent again to the restarted replay node: refused, it was made
+    # before that process started (the restarted node remembers no nonce of its predecessor).
+    again = answer_of(sample, recorded_request)
+    assert not again.success and "before this node started" in again.message, again.message
     assert proc.wait(timeout=700) == 0, out.read_text()[-3000:]
     replay.stop.set()
     replay.thread.join(timeout=5)

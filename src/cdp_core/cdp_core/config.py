@@ -54,6 +54,13 @@ class SharedConfig:
     """HER ratio: relabelled transitions per original one ('future'). The replay node's
     batches and the learner's normalizer statistics both use it."""
 
+    outlier_threshold: float = 6.0
+    """Source health (cdp_core.source_health): an episode whose observation or goal episode
+    means lie more than this many robust spreads (1.4826 MAD + 1% of the plausible bound)
+    from the median of the last 200 episodes of all sources is an outlier, not trained on;
+    a source with 3 outliers in its last 20 episodes is held apart until 20 in a row are
+    inliers. The replay node and the learner screen alike. 0: no screening."""
+
     preload: str = field(default="", metadata=yaml_form("list"))
     """Comma-separated rosbag2 folders (a recording of an earlier run: `--record`; or
     `python -m cdp_tools.bag import` of arrays from elsewhere) whose Episodes start the run:
@@ -63,6 +70,9 @@ class SharedConfig:
 
     def __post_init__(self) -> None:
         relabel_probability(self.replay_strategy, self.replay_k)  # raises with the reason
+        if not self.outlier_threshold >= 0:
+            raise ValueError(f"outlier_threshold must be >= 0 (0: off), not "
+                             f"{self.outlier_threshold}")
 
     @property
     def relabel_probability(self) -> float:
@@ -335,6 +345,8 @@ class ReplayNodeConfig:
     """Start a new .mcap file of the bag once the current one holds this many MB."""
     preload: str = shared_field("preload")
     """Bags whose episodes start the buffer (shared with the learner: SharedConfig)."""
+    outlier_threshold: float = shared_field("outlier_threshold")
+    """Source-health screening of episodes (shared with the learner: SharedConfig)."""
     request_window_s: float = 60.0
     """A service request is taken only within this many seconds of being made (its sent_ns)
     and once (its nonce): a recorded request sent again is refused."""
@@ -414,6 +426,8 @@ class LearnerNodeConfig:
     preload: str = shared_field("preload")
     """Bags whose episodes the normalizers start from (shared with the replay node:
     SharedConfig)."""
+    outlier_threshold: float = shared_field("outlier_threshold")
+    """Source-health screening of episodes (shared with the replay node: SharedConfig)."""
 
     def __post_init__(self) -> None:
         require(self, test_timeout_s=0.0, service_timeout_s=0.1, lost_episode_wait_s=0.0)

@@ -142,16 +142,20 @@ class EpisodeAdmission:
     apart from a resend. The replay node and the learner admit by the same rules, so the
     learner's normalizers never see an episode the replay node would refuse."""
 
-    def __init__(self, spec: EpisodeSpec, senders: frozenset[str] | None = None):
+    def __init__(self, spec: EpisodeSpec, senders: frozenset[str] | None = None,
+                 health=None):
         self.spec = spec
         self.senders = senders  # the run's env nodes; None: any source
         self.seen: dict[tuple[str, int], SeenSequences] = {}
+        self.health = health  # cdp_core.source_health.SourceHealth, or None: no screening
 
     def admit(self, source: str, incarnation: int, sequence: int, *, any_source: bool = False,
               **fields) -> tuple[EpisodeArrays, str]:
         """The validated episode and a note for the log ('' when unremarkable: a new
         incarnation, a gap before this sequence); EpisodeRejected for an invalid episode
-        or a duplicate, or one from a source not of the run, which changes nothing.
+        or a duplicate, or one from a source not of the run, which changes nothing, and
+        for an episode the source-health screening holds apart (kind 'outlier' or 'held
+        apart': counted as seen, so that a copy is a duplicate).
         any_source: the episode comes from the user's own input (a preloaded bag), not
         from the domain, so its source need not be one of the run's env nodes."""
         if not any_source and self.senders is not None and source not in self.senders:
@@ -175,6 +179,10 @@ class EpisodeAdmission:
             note = (f"episodes {seen.newest + 1}..{sequence - 1} of {source!r} have not "
                     "arrived (lost, or late)")
         seen.add(int(sequence))
+        if self.health is not None and not any_source:  # the user's own bags: trusted
+            why = self.health.judge(source, episode)
+            if why:
+                raise EpisodeRejected(why, self.health.kind)
         return episode, note
 
     def holds(self, source: str, incarnation: int, sequence: int) -> bool:

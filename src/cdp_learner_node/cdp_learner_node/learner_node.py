@@ -33,6 +33,7 @@ from cdp_core.config import (DDPGConfig, LearnerNodeConfig, RunIdentityConfig, T
                              bag_paths)
 from cdp_core.episode import EpisodeAdmission, EpisodeArrays, EpisodeRejected
 from cdp_core.freshness import TestLedger, TestRequest, next_incarnation
+from cdp_core.source_health import SourceHealth
 from cdp_core.policy import PolicySnapshot
 from cdp_core.replay import Batch
 from cdp_core.trainer import Trainer
@@ -90,7 +91,9 @@ class LearnerNode(Node):
         self.arrived = threading.Condition(self.lock)
         self.new_episodes: collections.deque = collections.deque()
         self.episodes_received = 0
-        self.admission = EpisodeAdmission(self.spec, identity.senders())
+        self.admission = EpisodeAdmission(
+            self.spec, identity.senders(),
+            SourceHealth(self.spec, self.node_config.outlier_threshold, self.get_logger().warn))
         self.tests = TestLedger()
         self.pending_batch = None
         self.pending_refit = None
@@ -164,6 +167,7 @@ class LearnerNode(Node):
                                    "updates": t.totals["updates"],
                                    "refused_not_this_run": self.refusals.count,
                                    "refused_of_this_run": self.rejections.count,
+                                   **self.admission.health.report(),
                                    "replay_episodes_stored": self.episodes_stored})
 
     # ---- callbacks (executor thread) -----------------------------------------------------
@@ -182,6 +186,11 @@ class LearnerNode(Node):
             self.rejections.refuse(f"episode {msg.sequence}", msg.source, f"ignored: {err}",
                                    kind=episode_refusal_kind(err))
             self.ignored += 1
+            if err.kind in (SourceHealth.OUTLIER, SourceHealth.HELD):
+                with self.lock:  # it was sent for this cycle: the pacing counts it
+                    self.episodes_received += 1
+                    self.stall.arrived(time.monotonic())
+                    self.arrived.notify_all()
             return
         with self.lock:
             self.new_episodes.append(episode)

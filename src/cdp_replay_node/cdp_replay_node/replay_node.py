@@ -23,6 +23,7 @@ from rclpy.node import Node
 from cdp_core.episode import EpisodeAdmission, EpisodeRejected
 from cdp_core.episode_log import EpisodeLog
 from cdp_core.freshness import RequestWindow
+from cdp_core.source_health import SourceHealth
 from cdp_core.config import ReplayConfig, ReplayNodeConfig, RunIdentityConfig, bag_paths
 from cdp_core.replay import (CheckpointMismatch, NothingStoredYet, ReplayMemory,
                              RequestRefused, recover_with_filter)
@@ -66,7 +67,9 @@ class ReplayNode(Node):
             # A fresh run replays nothing of an earlier one.
             self.memory.attach_log(EpisodeLog(self.checkpoint_path + ".episodes", self.spec,
                                               fresh=not node_config.resume))
-        self.admission = EpisodeAdmission(self.spec, identity.senders())
+        self.admission = EpisodeAdmission(
+            self.spec, identity.senders(),
+            SourceHealth(self.spec, node_config.outlier_threshold, self.get_logger().warn))
         self.recorder = None
         if node_config.record_path:
             self.recorder = EpisodeRecorder(node_config.record_path,
@@ -265,6 +268,7 @@ class ReplayNode(Node):
                               "rejected_episodes": self.rejected,
                               "rejected_requests": self.rejected_requests,
                               "refused_not_this_run": self.refusals.count,
+                              **self.admission.health.report(),
                               "batches_served": self.memory.batches_served,
                               "last_rejection": self.last_rejection,
                               "last_refusal": self.refusals.last})
