@@ -158,10 +158,12 @@ class EpisodeAdmission:
         apart': counted as seen, so that a copy is a duplicate).
         any_source: the episode comes from the user's own input (a preloaded bag), not
         from the domain, so its source need not be one of the run's env nodes."""
-        if not any_source and self.senders is not None and source not in self.senders:
-            raise EpisodeRejected(f"source {source!r} is not one of this run's env nodes "
-                                  f"({', '.join(sorted(self.senders))})",
-                                  "not a sender of this run")
+        if not any_source:
+            self.precheck(source, incarnation, sequence)
+        elif self.holds(source, incarnation, sequence):
+            raise EpisodeRejected(f"duplicate: episode {sequence} of {source!r} "
+                                  f"(incarnation {incarnation}) was already accepted",
+                                  "duplicate")
         episode = episode_from_flat(self.spec, **fields)
         key = (source, int(incarnation))
         seen = self.seen.get(key)
@@ -171,10 +173,6 @@ class EpisodeAdmission:
             if known:
                 note = f"new incarnation {incarnation} of {source!r} (a restarted node)"
             seen = self.seen[key] = SeenSequences()
-        elif sequence in seen:
-            raise EpisodeRejected(f"duplicate: episode {sequence} of {source!r} "
-                                  f"(incarnation {incarnation}) was already accepted",
-                                  "duplicate")
         if not note and sequence > seen.newest + 1:
             note = (f"episodes {seen.newest + 1}..{sequence - 1} of {source!r} have not "
                     "arrived (lost, or late)")
@@ -184,6 +182,19 @@ class EpisodeAdmission:
             if why:
                 raise EpisodeRejected(why, self.health.kind)
         return episode, note
+
+    def precheck(self, source: str, incarnation: int, sequence: int) -> None:
+        """EpisodeRejected for an episode refused by its key alone (a source not of the run,
+        or one already admitted): a flood of recorded episodes or invented senders is
+        refused before its signature is checked or its arrays are read."""
+        if self.senders is not None and source not in self.senders:
+            raise EpisodeRejected(f"source {source!r} is not one of this run's env nodes "
+                                  f"({', '.join(sorted(self.senders))})",
+                                  "not a sender of this run")
+        if self.holds(source, incarnation, sequence):
+            raise EpisodeRejected(f"duplicate: episode {sequence} of {source!r} "
+                                  f"(incarnation {incarnation}) was already accepted",
+                                  "duplicate")
 
     def holds(self, source: str, incarnation: int, sequence: int) -> bool:
         """Whether this episode was accepted before (or recovered after a restart)."""

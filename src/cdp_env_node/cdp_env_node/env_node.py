@@ -97,12 +97,20 @@ class EnvNode(Node):
             f"'{c.episodes_topic}', policy from '{c.policy_topic}'")
 
     def on_policy(self, msg: PolicyParams) -> None:
+        order = (msg.incarnation, msg.sequence)
+        if msg.run_id == self.auth.run_id:  # stale by its order alone: no tag check needed
+            with self.lock:
+                verdict = self.follower.judge(order)
+            if verdict not in (PolicyFollower.HOLD, PolicyFollower.TAKE):
+                self.policies_stale += 1
+                self.rejections.refuse(f"PolicyParams version {msg.version}", "the learner",
+                                       verdict)
+                return
         problem = self.auth.problem(msg)
         if problem:  # a forged policy would steer what is collected and tested
             self.refusals.refuse(f"PolicyParams version {msg.version}", msg.run_id or "unsigned",
                                  problem)
             return
-        order = (msg.incarnation, msg.sequence)
         with self.lock:
             verdict = self.follower.judge(order)
             if verdict == PolicyFollower.HOLD:  # until the learner confirms what is current

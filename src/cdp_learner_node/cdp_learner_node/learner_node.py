@@ -173,6 +173,14 @@ class LearnerNode(Node):
     # ---- callbacks (executor thread) -----------------------------------------------------
 
     def on_episode(self, msg: Episode) -> None:
+        if msg.run_id == self.auth.run_id:  # refused by its key alone: no tag check needed
+            try:
+                self.admission.precheck(msg.source, msg.incarnation, msg.sequence)
+            except EpisodeRejected as err:
+                self.rejections.refuse(f"episode {msg.sequence}", msg.source,
+                                       f"ignored: {err}", kind=err.kind)
+                self.ignored += 1
+                return
         problem = self.auth.problem(msg)
         if problem:
             self.refusals.refuse(f"episode {msg.sequence}", msg.source, problem, msg.run_id)

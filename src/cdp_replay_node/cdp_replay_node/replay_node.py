@@ -189,6 +189,13 @@ class ReplayNode(Node):
         return callback
 
     def on_episode(self, msg: Episode) -> None:
+        if msg.run_id == self.auth.run_id:  # refused by its key alone: no tag check needed
+            try:
+                self.admission.precheck(msg.source, msg.incarnation, msg.sequence)
+            except EpisodeRejected as err:
+                self.rejected += 1
+                self.reject(f"episode {msg.sequence}", msg.source, str(err), kind=err.kind)
+                return
         if self.foreign(f"episode {msg.sequence}", msg, msg.source):
             return
         if self.tasks.refuses_episodes_of(msg.source):  # logged once, with its TaskSpec
