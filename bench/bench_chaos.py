@@ -2,8 +2,9 @@
 random node killed (SIGKILL) or stopped (SIGSTOP, a hang) every --every-s seconds; and one
 with strangers on its domain: every --every-s seconds 20 in-bound extreme episodes from an
 "intruder" (unsigned), 100 spoofing env_node_0 (its real incarnation, this run's id, a tag
-made without the key) and a forged policy, while a second run (FetchReach) trains on the
-same domain throughout.
+made without the key), a forged policy, and the run's own messages recorded and sent again
+(its first policy, its newest test request, every TestResult and 20 episodes seen so far),
+while a second run (FetchReach) trains on the same domain throughout.
 
     scripts/bench.sh chaos [--epochs 6] [--cycles 10] [--every-s 90] [--fault-seed 0]
                            [--runs clean,chaos,strangers]
@@ -93,11 +94,11 @@ class Strangers:
     sends in-bound extremes, spoofs and a forged policy into the run's namespace."""
 
     def __init__(self, recorder: DiagnosticsRecorder, run_dir: str):
-        from cdp_msgs.msg import Episode, PolicyParams
+        from cdp_msgs.msg import Episode, PolicyParams, TestResult
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
         from cdp_bridge.auth import MessageAuth
-        from cdp_bridge.convert import POLICY_QOS
+        from cdp_bridge.convert import POLICY_QOS, REPORT_QOS
         from cdp_core.auth import ensure_run_key, namespace_of, new_run_key
 
         os.makedirs(run_dir, exist_ok=True)
@@ -113,7 +114,17 @@ class Strangers:
         self.sub = self.node.create_subscription(Episode, f"{ns}/episodes", self.real.append, qos)
         self.pub = self.node.create_publisher(Episode, f"{ns}/episodes", qos)
         self.policy_pub = self.node.create_publisher(PolicyParams, f"{ns}/policy", POLICY_QOS)
-        self.sent = {"intruder_episodes": 0, "spoofed_episodes": 0, "forged_policies": 0}
+        self.policies: list = []
+        self.results: list = []
+        self.subs = [self.node.create_subscription(PolicyParams, f"{ns}/policy",
+                                                   self.policies.append, qos),
+                     self.node.create_subscription(TestResult, f"{ns}/test_results",
+                                                   self.results.append, qos)]
+        self.result_pub = self.node.create_publisher(TestResult, f"{ns}/test_results",
+                                                     REPORT_QOS)
+        self.sent = {"intruder_episodes": 0, "spoofed_episodes": 0, "forged_policies": 0,
+                     "recorded_policies": 0, "recorded_test_results": 0,
+                     "recorded_episodes": 0}
         self.sequence = 100_000
 
     def strike(self) -> None:
@@ -147,9 +158,26 @@ class Strangers:
         self.sent["intruder_episodes"] += 20
         self.sent["spoofed_episodes"] += 100
         self.sent["forged_policies"] += 1
+        # The run's own messages, recorded and sent again.
+        recorded = [p for p in self.policies[:1]]
+        recorded += [p for p in self.policies if p.test_epoch >= 0][-1:]
+        for msg in recorded:
+            self.policy_pub.publish(msg)
+        distinct = {(r.source, r.incarnation, r.epoch, r.policy_sequence): r
+                    for r in list(self.results)}  # our own copies come back too
+        for msg in distinct.values():
+            self.result_pub.publish(msg)
+        for msg in self.real[:20]:
+            self.pub.publish(msg)
+        self.sent["recorded_policies"] += len(recorded)
+        self.sent["recorded_test_results"] += len(distinct)
+        self.sent["recorded_episodes"] += len(self.real[:20])
 
     def close(self) -> None:
         self.node.destroy_subscription(self.sub)
+        for sub in self.subs:
+            self.node.destroy_subscription(sub)
+        self.node.destroy_publisher(self.result_pub)
         self.node.destroy_publisher(self.pub)
         self.node.destroy_publisher(self.policy_pub)
 
@@ -218,6 +246,12 @@ def one_run(label: str, run_dir: str, args, recorder: DiagnosticsRecorder,
         "episodes_held_at_end": episodes_held(run_dir),
         "refused_not_this_run": {node: recorder.total(f"{ns}/{node}", "refused_not_this_run")
                                  for node in ("replay_node", "learner_node", "env_node")},
+        "refused_of_this_run": {"learner_node": recorder.total(f"{ns}/learner_node",
+                                                               "refused_of_this_run"),
+                                "replay_node": recorder.total(f"{ns}/replay_node",
+                                                              "rejected_episodes"),
+                                "env_node_policies_stale": recorder.total(f"{ns}/env_node",
+                                                                          "policies_stale")},
         **({"strangers_sent": intruder.sent} if intruder is not None else {}),
     }
     if intruder is not None:

@@ -239,9 +239,14 @@ def test_a_flood_of_every_kind_loses_no_episode_and_logs_a_few_lines_once(proces
     assert list(held) == ["env_node_0"]  # nothing of the flood
     rows = read_csv(run_dir / "progress.csv")
     assert all(abs(n - CYCLES * 2) <= 2 for n in episodes_per_epoch(rows)), rows
+    # Bounded volume: the first refusal of each kind, then a summary line per 10 s for
+    # each of a node's two refusal counters (not the run's; the run's own but not taken).
+    wall = float(rows[-1]["wall_time_s"]) + 60  # and the start
     for name, text in logs.items():
-        measured(f"{name}: {text.count(chr(10))} log lines, {len(text.encode())} bytes")
-        assert sum(1 for line in text.splitlines() if "refused" in line) <= 60, name
+        lines = sum(1 for line in text.splitlines() if "refused" in line)
+        measured(f"{name}: {text.count(chr(10))} log lines ({lines} about refusals), "
+                 f"{len(text.encode())} bytes, over {wall:.0f} s")
+        assert lines <= 12 + 2 * wall / 10, (name, lines)
     ros_logs = run_dir / "logs" / "ros"
     assert not ros_logs.exists() or not any(p.is_file() for p in ros_logs.rglob("*")), \
         sorted(ros_logs.rglob("*"))

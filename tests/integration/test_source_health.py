@@ -87,12 +87,13 @@ def test_one_faulty_signed_node_among_several_is_held_apart_and_learning_goes_on
     robot = FaultyRobot(ros_client.node, ns, auth, episodes[0], specs[0])
     assert proc.wait(timeout=800) == 0, out.read_text()[-3000:]
     rows = read_csv(run_dir / "progress.csv")
-    per_cycle = 2 * n_envs + 1
-    measured(f"{share}: faulty episodes sent {robot.sent} of {rows[-1]['episodes']} trained-on "
-             f"or held apart; test success {[r['test_success_rate'] for r in rows]}")
+    measured(f"{share}: {robot.sent} faulty episodes sent beside {rows[-1]['episodes']} "
+             f"trained on; test success {[r['test_success_rate'] for r in rows]}")
     assert robot.sent >= CYCLES * 4 - 1
-    # The pacing held: each epoch took its cycles' episodes, the faulty ones counted.
-    assert all(abs(n - CYCLES * per_cycle) <= 2 * n_envs for n in episodes_per_epoch(rows)), rows
+    # The pacing held: each cycle waited for its faulty episode too (counted, not trained
+    # on), so each epoch trained on its cycles' genuine episodes, 2 x n_envs a cycle.
+    assert all(abs(n - CYCLES * 2 * n_envs) <= 2 * n_envs for n in episodes_per_epoch(rows)), \
+        rows
     logs = {name: (run_dir / "logs" / f"{name}.log").read_text()
             for name in ("replay_node", "learner_node")}
     for text in logs.values():

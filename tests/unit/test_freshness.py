@@ -132,7 +132,8 @@ def test_a_flood_of_refusals_logs_the_first_of_each_kind_then_one_summary_an_int
     assert "forged or altered (its tag" in log.lines[1]
     summary = log.lines[2]
     assert "messages in the last 10 s" in summary and "others" in summary, summary
-    assert dict(r.by_kind) == {"not authenticated": 25_000, "forged or altered": 25_000}
+    assert dict(r.by_kind) == {"episode: not authenticated": 25_000,
+                               "episode: forged or altered": 25_000}
     # Bounded memory: an interval counts at most MAX_SENDERS names.
     assert len(r._window_senders) <= r.MAX_SENDERS
 
@@ -145,7 +146,8 @@ def test_the_refusal_summary_counts_every_message_it_does_not_show():
     r.tick()
     assert log.lines[0] == "refused episode 0 from 'env_node_0': duplicate: episode 0 of 'env_node_0'"
     assert log.lines[1].startswith("refused 24 messages in the last 11 s (25 in all): "
-                                   "duplicate 24; claimed senders: 'env_node_0' 24"), log.lines
+                                   "episode: duplicate 24; claimed senders: 'env_node_0' 24"), \
+        log.lines
     clock.t = 30.0
     r.tick()  # nothing new: no line
     assert len(log.lines) == 2

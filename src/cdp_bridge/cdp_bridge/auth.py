@@ -83,7 +83,8 @@ def node_auth(node, run_key_file: str) -> MessageAuth:
 class Refusals:
     """Messages refused (not this run's, stale, duplicates, invalid): counted in bounded
     memory and logged in bounded volume, whatever a flood sends. The first refusal of each
-    kind (the reason up to its first ' (' or ':') is logged at once, in full; after that one
+    kind (the message's type and the reason up to its first ' (' or ':') is logged at once,
+    in full; after that one
     summary line per `interval_s` says how many were refused in it, of which kinds and from
     which claimed senders (the 5 commonest; at most MAX_SENDERS are counted an interval, the
     rest as others). `tick()` (the node's health timer) writes a due summary when the flood
@@ -106,6 +107,12 @@ class Refusals:
         self._window_other_senders = 0
 
     @staticmethod
+    def subject_of(what: str) -> str:
+        """'episode 12' -> 'episode', 'the TestResult of epoch 3' -> 'TestResult'."""
+        words = [w for w in what.split() if w not in ("the", "a", "an")]
+        return words[0] if words else "message"
+
+    @staticmethod
     def kind_of(reason: str) -> str:
         cut = min((i for i in (reason.find(" ("), reason.find(":")) if i >= 0),
                   default=len(reason))
@@ -116,7 +123,7 @@ class Refusals:
         """sender: the name the message claims; run_id: the run it claims (shown with the
         sender when it is not this run's); kind: the summary's heading for it (default: from
         the reason)."""
-        kind = kind or self.kind_of(reason)
+        kind = f"{self.subject_of(what)}: {kind or self.kind_of(reason)}"
         if kind not in self.by_kind and len(self.by_kind) >= self.MAX_KINDS:
             kind = "other"
         first = kind not in self.by_kind

@@ -239,9 +239,8 @@ class LearnerNode(Node):
                                    msg.success_rate)
             if not why:
                 self.arrived.notify_all()
-        if why:  # headed apart from episodes' duplicates: both are logged in full once
-            self.rejections.refuse(what, msg.source, why,
-                                   kind=f"test result {Refusals.kind_of(why)}")
+        if why:
+            self.rejections.refuse(what, msg.source, why)
 
     def on_current_policy(self, request, response):
         """The signed challenge of a follower that starts: which policy is current."""
