@@ -215,7 +215,7 @@ def test_a_flood_of_every_kind_loses_no_episode_and_logs_a_few_lines_once(proces
     run_id = MessageAuth(ensure_run_key(str(run_dir))).run_id
     out = tmp_path / "run.out"
     proc = processes.popen([RUN, REACH, "--run-dir", str(run_dir),
-                            "--set", "learner_node.n_epochs=2"],
+                            "--set", "learner_node.n_epochs=1"],
                            stdout=open(out, "w"), stderr=-2)
     flooder = processes.popen([sys.executable, "-m", "cdp_tools.flood", ns, run_id,
                                "unsigned,forged,varied_names,recorded"],

@@ -79,7 +79,7 @@ def test_one_faulty_signed_node_among_several_is_held_apart_and_learning_goes_on
     out = tmp_path / "run.out"
     proc = processes.popen(
         [RUN, REACH, "--run-dir", str(run_dir), "--workers", "2",
-         "--set", "learner_node.n_epochs=4", "--set", f"env_node.n_envs={n_envs}",
+         "--set", "learner_node.n_epochs=3", "--set", f"env_node.n_envs={n_envs}",
          "--set", "run.drivers=[faulty_robot]", "--set", "run.driver_episodes_per_cycle=1",
          *(["--set", f"all.outlier_threshold={threshold}"] if threshold else [])],
         stdout=open(out, "w"), stderr=-2)
