@@ -72,13 +72,14 @@ def answer_of(client, request, timeout: float = 90.0):
 
 def test_recorded_messages_sent_again_change_nothing_collected_tested_or_counted(
         processes, ros_client, tmp_path, measured):
-    from cdp_msgs.msg import Episode, PolicyParams, TestResult
+    from cdp_msgs.msg import Episode, PolicyParams, TaskSpec, TestResult
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
     from cdp_msgs.srv import SampleBatch
 
     from cdp_bridge.auth import MessageAuth
     from cdp_bridge.convert import EPISODE_QOS, POLICY_QOS, REPORT_QOS
+    from cdp_bridge.task import TASK_QOS, TASK_TOPIC
 
     run_dir = tmp_path / "replays"
     ns = run_namespace(run_dir)
@@ -87,7 +88,9 @@ def test_recorded_messages_sent_again_change_nothing_collected_tested_or_counted
     policies = ros_client.subscribe(PolicyParams, f"{ns}/policy", record)
     results = ros_client.subscribe(TestResult, f"{ns}/test_results", record)
     episodes = ros_client.subscribe(Episode, f"{ns}/episodes", record)
+    specs = ros_client.subscribe(TaskSpec, f"{ns}/{TASK_TOPIC}", TASK_QOS)
     node = ros_client.node
+    task_pub = node.create_publisher(TaskSpec, f"{ns}/{TASK_TOPIC}", TASK_QOS)
     policy_pub = node.create_publisher(PolicyParams, f"{ns}/policy", POLICY_QOS)
     result_pub = node.create_publisher(TestResult, f"{ns}/test_results", REPORT_QOS)
     episode_pub = node.create_publisher(Episode, f"{ns}/episodes", EPISODE_QOS)
@@ -103,7 +106,8 @@ def test_recorded_messages_sent_again_change_nothing_collected_tested_or_counted
     wait_until(lambda: epochs() >= 1 and len(results) >= 2, 300,
                what="epoch 0 done and its two test results recorded")
     # The recording: the untrained actor (publication 0), epoch 0's test request and its
-    # two results, and the run's first episodes; then each new result and test request at once.
+    # two results, the run's first episodes and the env nodes' TaskSpecs; then each new
+    # result at once.
     first_policy = next(p for p in policies if p.sequence == 0)
     test_request = next(p for p in policies if p.test_epoch == 0)
     recorded_episodes = list(episodes[:20])
@@ -111,7 +115,8 @@ def test_recorded_messages_sent_again_change_nothing_collected_tested_or_counted
     replay = Replayer(hz=50)
     replay.loop = ([(policy_pub, first_policy), (policy_pub, test_request)]
                    + [(result_pub, r) for r in results[:2]]
-                   + [(episode_pub, e) for e in recorded_episodes[:4]])
+                   + [(episode_pub, e) for e in recorded_episodes[:4]]
+                   + [(task_pub, spec) for spec in specs[:2]])  # harmless repeats
     replay.echo = [(result_pub, results)]
     n_before = len(episodes)
     replay.thread.start()

@@ -15,6 +15,7 @@ from conftest import assert_reach_learned, wait_until
 from test_stack import CYCLES, REACH, RUN, episodes_per_epoch, run_namespace
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]
+EPOCHS = 3
 
 
 class FaultyRobot:
@@ -79,7 +80,7 @@ def test_one_faulty_signed_node_among_several_is_held_apart_and_learning_goes_on
     out = tmp_path / "run.out"
     proc = processes.popen(
         [RUN, REACH, "--run-dir", str(run_dir), "--workers", "2",
-         "--set", "learner_node.n_epochs=3", "--set", f"env_node.n_envs={n_envs}",
+         "--set", f"learner_node.n_epochs={EPOCHS}", "--set", f"env_node.n_envs={n_envs}",
          "--set", "run.drivers=[faulty_robot]", "--set", "run.driver_episodes_per_cycle=1",
          *(["--set", f"all.outlier_threshold={threshold}"] if threshold else [])],
         stdout=open(out, "w"), stderr=-2)
@@ -89,7 +90,7 @@ def test_one_faulty_signed_node_among_several_is_held_apart_and_learning_goes_on
     rows = read_csv(run_dir / "progress.csv")
     measured(f"{share}: {robot.sent} faulty episodes sent beside {rows[-1]['episodes']} "
              f"trained on; test success {[r['test_success_rate'] for r in rows]}")
-    assert robot.sent >= CYCLES * 4 - 1
+    assert robot.sent >= CYCLES * EPOCHS - 1
     # The pacing held: each cycle waited for its faulty episode too (counted, not trained
     # on), so each epoch trained on its cycles' genuine episodes, 2 x n_envs a cycle.
     assert all(abs(n - CYCLES * 2 * n_envs) <= 2 * n_envs for n in episodes_per_epoch(rows)), \

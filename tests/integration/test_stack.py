@@ -412,8 +412,9 @@ def test_strangers_on_the_domain_change_nothing_that_is_learned(processes, ros_c
     assert replay_log.count("from 'env_node_0': forged or altered") == 1
     summaries = re.findall(r"refused (\d+) messages in the last \d+ s \(\d+ in all\): (.*)",
                            replay_log)
-    assert summaries and any("forged or altered" in kinds and "'env_node_0'" in kinds
-                             for _, kinds in summaries), summaries
+    assert summaries and any("episode: forged or altered" in kinds
+                             and "'env_node_0 of run" in kinds for _, kinds in summaries), \
+        summaries
     assert "from another run (run id" in replay_log
     assert "source 'intruder' is not one of this run's env nodes (env_node_0)" in replay_log
     assert "achieved_goals holds 1e+30, outside this task's bound" in replay_log

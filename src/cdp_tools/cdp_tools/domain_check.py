@@ -35,7 +35,7 @@ def heard_nodes(listen_s: float) -> dict[tuple[str, str], tuple[str, str]]:
     from cdp_bridge.health import DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, value_of
 
     context = rclpy.Context()
-    rclpy.init(context=context)
+    rclpy.init(context=context, args=["--ros-args", "--disable-external-lib-logs"])
     heard: dict[tuple[str, str], tuple[str, str]] = {}
     try:
         node = rclpy.create_node("cdp_domain_check", context=context,

@@ -130,7 +130,8 @@ class DiagnosticsWatch:
 
         self.detector, self.lock = detector, lock
         self.context = rclpy.Context()
-        rclpy.init(context=self.context, args=["--ros-args", "--disable-rosout-logs"])
+        rclpy.init(context=self.context, args=["--ros-args", "--disable-rosout-logs",
+                                               "--disable-external-lib-logs"])
         self.node = rclpy.create_node(f"run_supervisor_{os.getpid()}", context=self.context,
                                       enable_rosout=False)
 
