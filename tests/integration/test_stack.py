@@ -460,7 +460,7 @@ def test_a_handful_of_in_bound_extreme_episodes_of_the_run_itself_changes_nothin
         depth=50, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE))
     extra = os.environ.get("CDP_TEST_TRIM")  # to show the test fails without trimming
     # Source screening off: this tests the normalizers' own guarantee (screening would
-    # refuse the five first: tests/integration/test_source_health.py).
+    # refuse the five first: tests/integration/test_faulty_node.py).
     proc = processes.popen([RUN, REACH, "--run-dir", str(run_dir), "--set",
                             "learner_node.n_epochs=4", "--set", "all.outlier_threshold=0",
                             *(["--set", f"learner_node.norm_trim_episodes={extra}"]

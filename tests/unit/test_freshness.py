@@ -189,3 +189,8 @@ def test_a_restarted_server_refuses_every_request_its_predecessor_took():
     assert all(first.problem(n, t) == "" for n, t in recorded)
     restarted = RequestWindow(started_ns=20 * s, clock=lambda: 21 * s)  # remembers nothing
     assert all("before this node started" in restarted.problem(n, t) for n, t in recorded)
+
+
+def test_the_incarnation_file_may_live_in_a_folder_not_made_yet(tmp_path):
+    path = tmp_path / "runs" / "latest" / "learner.incarnation"
+    assert next_incarnation(str(path), now_ns=7) == 7 and path.read_text() == "7\n"

@@ -45,6 +45,7 @@ def next_incarnation(path: str, now_ns: int | None = None) -> int:
                          "process must know its predecessor's incarnation to be told newer "
                          "(remove the file only for a new run)") from None
     incarnation = max(now, last + 1)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = f"{path}.tmp"
     with open(tmp, "w") as f:
         f.write(f"{incarnation}\n")

@@ -3,7 +3,7 @@ import at module level): what the flood bench and the flood test send.
 
     python -m cdp_tools.flood NAMESPACE RUN_ID KINDS [--seconds S]
 
-It records a few of the run's episodes, then publishes Episode messages as fast as it can,
+It records one of the run's episodes (then a few more as it goes), then publishes Episode messages as fast as it can,
 the kinds in turn: `unsigned` (no run id), `forged` (this run's id, a tag made without the
 key), `varied_names` (unsigned, a new sender name each message) and `recorded` (the run's own
 episodes, authentic, sent again). On SIGINT or after S seconds it prints one JSON line:
@@ -34,10 +34,20 @@ def flood(ns: str, run_id: str, kinds: list[str], duration_s: float) -> None:
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.VOLATILE)
     recorded: list = []
-    node.create_subscription(Episode, f"{ns}/episodes", recorded.append, qos)
+    forged_sequence = 10**6
+
+    def record(msg):  # the run's own episodes, not this process's flood coming back
+        if msg.run_id == run_id and msg.sequence != forged_sequence:
+            recorded.append(msg)
+
+    node.create_subscription(Episode, f"{ns}/episodes", record, qos)
     pub = node.create_publisher(Episode, f"{ns}/episodes", qos)
-    while len(recorded) < 8:
-        rclpy.spin_once(node, timeout_sec=0.5)
+    try:
+        while not recorded:  # a template; more recordings are taken as the flood goes
+            rclpy.spin_once(node, timeout_sec=0.5)
+    except KeyboardInterrupt:
+        print(json.dumps({"sent": 0, "seconds": 0.0, "per_s": 0}), flush=True)
+        return
     forger = MessageAuth(new_run_key())
     fields = list(recorded[0].get_fields_and_field_types())
 
@@ -49,7 +59,7 @@ def flood(ns: str, run_id: str, kinds: list[str], duration_s: float) -> None:
 
     real = recorded[0]
     made = {"unsigned": copy(real, source="intruder", run_id="", auth=[]),
-            "forged": forger.sign(copy(real, sequence=10**6))}
+            "forged": forger.sign(copy(real, sequence=forged_sequence))}
     made["forged"].run_id = run_id
     sent, start, k = 0, time.monotonic(), 0
     deadline = start + duration_s
@@ -66,6 +76,8 @@ def flood(ns: str, run_id: str, kinds: list[str], duration_s: float) -> None:
                 msg = made[kind]
             pub.publish(msg)
             sent += 1
+            if sent % 1000 == 0 and len(recorded) < 64:
+                rclpy.spin_once(node, timeout_sec=0.0)  # record a few more
     except KeyboardInterrupt:
         pass
     elapsed = time.monotonic() - start

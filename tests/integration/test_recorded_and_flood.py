@@ -227,7 +227,9 @@ def test_a_flood_of_every_kind_loses_no_episode_and_logs_a_few_lines_once(proces
                               stdout=subprocess.PIPE, text=True)
     assert proc.wait(timeout=800) == 0, out.read_text()[-3000:]
     flooder.send_signal(signal.SIGINT)
-    report = json.loads(flooder.communicate(timeout=60)[0].strip().splitlines()[-1])
+    printed = flooder.communicate(timeout=60)[0].strip().splitlines()
+    assert printed, "the flooder reported nothing"
+    report = json.loads(printed[-1])
     measured(f"flood: {report['sent']} episodes in {report['seconds']} s "
              f"({report['per_s']}/s)")
     assert report["sent"] > 1000, report
