@@ -76,7 +76,7 @@ def test_a_single_source_in_a_new_regime_is_readmitted_once_it_is_the_reference(
     health = SourceHealth(SPEC, threshold=6.0)
     for _ in range(REFERENCE_EPISODES):
         assert health.judge("robot", episode(rng)) == ""
-    verdicts = [health.judge("robot", episode(rng, shift=20.0)) for _ in range(400)]
+    verdicts = [health.judge("robot", episode(rng, shift=60.0)) for _ in range(400)]
     assert verdicts[0].startswith("outlier:")
     first_trained = next(i for i, v in enumerate(verdicts) if v == "" and i > 0)
     assert REFERENCE_EPISODES // 2 <= first_trained <= REFERENCE_EPISODES // 2 + READMIT_AFTER + 5

@@ -56,7 +56,7 @@ class SharedConfig:
 
     outlier_threshold: float = 6.0
     """Source health (cdp_core.source_health): an episode whose observation or goal episode
-    means lie more than this many robust spreads (1.4826 MAD + 1% of the plausible bound)
+    means lie more than this many robust spreads (1.4826 MAD + 5% of the plausible bound)
     from the median of the last 200 episodes of all sources is an outlier, not trained on;
     a source with 3 outliers in its last 20 episodes is held apart until 20 in a row are
     inliers. The replay node and the learner screen alike. 0: no screening."""

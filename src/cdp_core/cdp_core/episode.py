@@ -51,7 +51,7 @@ def episode_from_flat(spec: EpisodeSpec, *, env_id: str, horizon: int, obs_dim: 
     if declared != expected:
         raise EpisodeRejected(
             f"dimensions (T, obs, goal, action) = {declared} differ from the buffer's {expected}",
-            "another task")
+            "other dimensions")
     T = spec.horizon
     shapes = {
         "observations": (T + 1, spec.obs_dim),
@@ -72,19 +72,19 @@ def episode_from_flat(spec: EpisodeSpec, *, env_id: str, horizon: int, obs_dim: 
         if values.size != shape[0] * shape[1]:
             raise EpisodeRejected(
                 f"{name} has {values.size} values, expected {shape[0]} x {shape[1]} = "
-                f"{shape[0] * shape[1]}", "wrong size")
+                f"{shape[0] * shape[1]}", f"{name} of the wrong size")
         values = values.reshape(shape)
         if not np.isfinite(values).all():
-            raise EpisodeRejected(f"{name} contains NaN or Inf", "not finite")
+            raise EpisodeRejected(f"{name} contains NaN or Inf", f"{name} not finite")
         largest = float(np.abs(values).max())
         if largest > bounds[name]:
             raise EpisodeRejected(f"{name} holds {exact(largest)}, outside this task's bound "
-                                  f"|x| <= {exact(bounds[name])}", "out of bounds")
+                                  f"|x| <= {exact(bounds[name])}", f"{name} out of bounds")
         arrays[name] = values
     success = np.asarray(is_success, dtype=bool).reshape(-1)
     if success.size != T:
         raise EpisodeRejected(f"is_success has {success.size} values, expected {T}",
-                              "wrong size")
+                              "is_success of the wrong size")
     return EpisodeArrays(is_success=success, **arrays)
 
 

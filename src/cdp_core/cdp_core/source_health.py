@@ -12,8 +12,13 @@ is trained on:
   whatever their verdict;
 - its score is the largest, over those dimensions, of |feature - median| / (1.4826 MAD +
   SCALE_FLOOR x the dimension's plausible bound): a robust z-score whose floor keeps
-  near-constant dimensions (an object resting on a table) from calling a genuine episode
-  absurd; an episode scoring above `threshold` is an outlier and is not trained on;
+  near-constant or discrete dimensions (an object resting on a table, a maze's few goal
+  cells, where the MAD can be 0) from calling a genuine episode absurd; an episode scoring
+  above `threshold` is an outlier and is not trained on. With the default threshold of 6 a
+  mean must lie more than 30% of the bound from the median: bounds set as
+  `cdp_core.calibrate` sets them (10x the largest value seen) or as the paper's task
+  families have them keep every genuine mean within 10% of the bound of 0, so no two genuine
+  episodes differ by that much, whatever the shape of their distribution;
 - a source with HOLD_OUTLIERS outliers among its last HOLD_RECENT episodes is held apart:
   none of its episodes is trained on until READMIT_AFTER of its episodes in a row are
   inliers again (the readmission rule).
@@ -41,7 +46,7 @@ MIN_REFERENCE = 8
 HOLD_OUTLIERS = 3
 HOLD_RECENT = 20
 READMIT_AFTER = 20
-SCALE_FLOOR = 0.01
+SCALE_FLOOR = 0.05
 MAD_TO_SD = 1.4826  # the MAD of a normal distribution times this is its SD
 
 
@@ -112,7 +117,7 @@ class SourceHealth:
         if self.filled >= MIN_REFERENCE:
             score, d, median = self.score(f)
             if score > self.threshold:
-                why = (f"outlier: its {self.names[d]} episode mean {np.float32(f[d])} lies "
+                why = (f"outlier: its {self.names[d]} episode mean {str(np.float32(f[d]))} lies "
                        f"{score:.1f} spreads from the median {median:.4g} of the last "
                        f"{self.filled} episodes (threshold {self.threshold:g})")
         self.reference[self.next] = f
