@@ -283,10 +283,9 @@ def test_a_restarted_replay_node_still_refuses_what_it_had_accepted(processes, r
                what="a new episode stored by the restarted node")
     pub.publish(first)
     pub.publish(second)
-    # The first duplicate in full, the second in the next 10 s summary.
-    wait_until(lambda: "episode: duplicate 1;" in log.read_text(), 30,
-               what="the resend of episode 1 refused")
-    text = log.read_text()
-    assert "refused episode 0 from 'env_node_0': duplicate: episode 0 of 'env_node_0'" in text
-    assert "last: episode 1: duplicate: episode 1 of 'env_node_0'" in text
+    # Refusals are logged as the first of their kind in full (the resend of episode 0, or a
+    # repeat of the new one, published until it was stored), the rest in a summary each 10 s.
+    wait_until(lambda: "last: episode 1: duplicate: episode 1 of 'env_node_0'"
+               in log.read_text(), 30, what="the resend of episode 1 refused")
+    assert "from 'env_node_0': duplicate: episode" in log.read_text()
     assert stored_now() == 3
