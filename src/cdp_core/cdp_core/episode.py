@@ -158,12 +158,7 @@ class EpisodeAdmission:
         apart': counted as seen, so that a copy is a duplicate).
         any_source: the episode comes from the user's own input (a preloaded bag), not
         from the domain, so its source need not be one of the run's env nodes."""
-        if not any_source:
-            self.precheck(source, incarnation, sequence)
-        elif self.holds(source, incarnation, sequence):
-            raise EpisodeRejected(f"duplicate: episode {sequence} of {source!r} "
-                                  f"(incarnation {incarnation}) was already accepted",
-                                  "duplicate")
+        self.precheck(source, incarnation, sequence, any_source)
         episode = episode_from_flat(self.spec, **fields)
         key = (source, int(incarnation))
         seen = self.seen.get(key)
@@ -183,11 +178,13 @@ class EpisodeAdmission:
                 raise EpisodeRejected(why, self.health.kind)
         return episode, note
 
-    def precheck(self, source: str, incarnation: int, sequence: int) -> None:
+    def precheck(self, source: str, incarnation: int, sequence: int,
+                 any_source: bool = False) -> None:
         """EpisodeRejected for an episode refused by its key alone (a source not of the run,
         or one already admitted): a flood of recorded episodes or invented senders is
-        refused before its signature is checked or its arrays are read."""
-        if self.senders is not None and source not in self.senders:
+        refused before its signature is checked or its arrays are read. any_source: as in
+        admit."""
+        if not any_source and self.senders is not None and source not in self.senders:
             raise EpisodeRejected(f"source {source!r} is not one of this run's env nodes "
                                   f"({', '.join(sorted(self.senders))})",
                                   "not a sender of this run")
