@@ -28,7 +28,7 @@ import time
 import numpy as np
 import torch
 
-from cdp_core.ddpg import DDPGAgent, DDPGConfig
+from cdp_core.agent import Agent, AgentConfig
 from cdp_core.envs import make_env, spec_of
 from cdp_core.local import LocalStack
 from cdp_core.policy import NumpyActor
@@ -45,7 +45,7 @@ CONFIG = os.path.join(ROOT, "config", f"{ENV_ID}.yaml")
 
 def bench_rollout_in_process(n_envs: int, batches: int) -> float:
     worker = RolloutWorker(ENV_ID, n_envs, seed=0)
-    agent = DDPGAgent(worker.spec, DDPGConfig())
+    agent = Agent(worker.spec, AgentConfig())
     actor = NumpyActor(agent.snapshot(0))
     worker.collect(actor)
     start = time.perf_counter()
@@ -59,7 +59,7 @@ def bench_updates(batch_size: int, n: int) -> float:
     torch.set_num_threads(1)
     env = make_env(ENV_ID)
     s = spec_of(env, ENV_ID)
-    agent = DDPGAgent(s, DDPGConfig())
+    agent = Agent(s, AgentConfig())
     rng = np.random.default_rng(0)
     batch = (rng.normal(size=(batch_size, s.obs_dim)).astype(np.float32),
              rng.normal(size=(batch_size, s.goal_dim)).astype(np.float32),

@@ -122,20 +122,33 @@ class PointMass:
         return self.position.copy()
 
 
+ACTIVATIONS = {  # cdp_msgs/PolicyParams.msg: the hidden layers' activations
+    "relu": lambda x: np.maximum(x, 0), "tanh": np.tanh, "silu": lambda x: x / (1 + np.exp(-x)),
+    "elu": lambda x: np.where(x > 0, x, np.expm1(np.minimum(x, 0))),
+    "gelu": lambda x: 0.5 * x * (1 + np.tanh(0.7978845608 * (x + 0.044715 * x ** 3)))}
+
+
 class Policy:
     """The actor of a PolicyParams message (the packing in cdp_msgs/PolicyParams.msg)."""
 
     def __init__(self, msg):
         sizes = list(msg.layer_sizes)
         flat = np.asarray(msg.weights, np.float32)
-        self.layers, pos = [], 0
-        for n_in, n_out in zip(sizes[:-1], sizes[1:]):
+        self.layers, self.norms, pos = [], [], 0
+        for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
             w = flat[pos:pos + n_out * n_in].reshape(n_out, n_in)
             pos += n_out * n_in
             self.layers.append((w, flat[pos:pos + n_out]))
             pos += n_out
+            hidden = i < len(sizes) - 2
+            self.norms.append((flat[pos:pos + n_out], flat[pos + n_out:pos + 2 * n_out])
+                              if msg.layer_norm and hidden else None)
+            pos += 2 * n_out if msg.layer_norm and hidden else 0
         if pos != len(flat) or sizes[0] != 4 or sizes[-1] != 2:
             raise ValueError(f"not a policy of this task: layers {sizes}, {len(flat)} weights")
+        if msg.activation not in ACTIVATIONS:
+            raise ValueError(f"unknown activation {msg.activation!r}")
+        self.activation = ACTIVATIONS[msg.activation]
         self.stats = [np.asarray(v, np.float32) for v in
                       (msg.obs_mean, msg.obs_std, msg.goal_mean, msg.goal_std)]
         self.clip, self.max_action = msg.clip_obs, msg.max_action
@@ -147,9 +160,12 @@ class Policy:
         om, os_, gm, gs = self.stats
         x = np.concatenate([np.clip((o - om) / os_, -self.clip, self.clip),
                             np.clip((g - gm) / gs, -self.clip, self.clip)], axis=-1)
-        for i, (w, b) in enumerate(self.layers):
+        for i, ((w, b), norm) in enumerate(zip(self.layers, self.norms)):
             x = x @ w.T + b
-            x = np.maximum(x, 0) if i < len(self.layers) - 1 else np.tanh(x)
+            if norm is not None:
+                mean, var = x.mean(-1, keepdims=True), x.var(-1, keepdims=True)
+                x = (x - mean) / np.sqrt(var + 1e-5) * norm[0] + norm[1]
+            x = self.activation(x) if i < len(self.layers) - 1 else np.tanh(x)
         return self.max_action * x
 
 

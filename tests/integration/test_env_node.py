@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from cdp_msgs.msg import Episode, PolicyParams, TestResult
 
-from cdp_core.ddpg import DDPGAgent, DDPGConfig
+from cdp_core.agent import Agent, AgentConfig
 from cdp_core.envs import make_env, spec_of
 from cdp_bridge.convert import POLICY_QOS, fill_policy_msg
 from conftest import ROOT, wait_until
@@ -15,7 +15,7 @@ pytestmark = pytest.mark.integration
 
 def agent_for(task):
     env = make_env(task)
-    agent = DDPGAgent(spec_of(env, task), DDPGConfig(hidden_size=16))
+    agent = Agent(spec_of(env, task), AgentConfig(hidden_size=16))
     env.close()
     return agent
 

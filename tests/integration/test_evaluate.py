@@ -12,7 +12,7 @@ from rclpy.serialization import deserialize_message
 
 from cdp_bridge.task import task_from_msg
 from cdp_core.bag import read_messages
-from cdp_core.ddpg import DDPGAgent, DDPGConfig
+from cdp_core.agent import Agent, AgentConfig
 from cdp_core.envs import make_env, spec_of
 from cdp_core.policy import NumpyActor
 from cdp_core.rollout import RolloutWorker
@@ -24,7 +24,7 @@ pytestmark = pytest.mark.integration
 
 def test_evaluate_renders_a_video_from_a_checkpoint(processes, tmp_path):
     env = make_env("FetchReach-v4")
-    agent = DDPGAgent(spec_of(env, "FetchReach-v4"), DDPGConfig(hidden_size=32))
+    agent = Agent(spec_of(env, "FetchReach-v4"), AgentConfig(hidden_size=32))
     env.close()
     path = str(tmp_path / "latest.pt")
     save_checkpoint_file(checkpoint_state(agent.state_dict(), env_id="FetchReach-v4", epoch=3,
@@ -77,7 +77,7 @@ def test_evaluate_runs_the_task_as_the_run_made_it(processes, tmp_path):
                       max_abs_observation=29.0, max_abs_goal=14.0)
     worker = RolloutWorker("PointMaze_UMaze-v3", 1, seed=5, noise_eps=0.0, random_eps=0.0,
                            task_config=task)
-    agent = DDPGAgent(worker.spec, DDPGConfig(hidden_size=32))
+    agent = Agent(worker.spec, AgentConfig(hidden_size=32))
     run_dir = tmp_path / "run"
     (run_dir / "checkpoints").mkdir(parents=True)
     (run_dir / "params").mkdir()

@@ -66,7 +66,7 @@ def test_one_faulty_signed_node_among_several_is_held_apart_and_learning_goes_on
 
     from cdp_bridge.auth import MessageAuth
     from cdp_bridge.task import TASK_TOPIC
-    from cdp_core.ddpg import DDPGAgent
+    from cdp_core.agent import Agent
     from cdp_core.normalizer import RunningNormalizer
 
     run_dir = tmp_path / "faulty"
@@ -107,6 +107,6 @@ def test_one_faulty_signed_node_among_several_is_held_apart_and_learning_goes_on
     assert stored <= 3  # only among the first MIN_REFERENCE episodes, none after
     agent = torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=True)["agent"]
     norm = RunningNormalizer(episodes[0].obs_dim)
-    DDPGAgent._load_normalizer(norm, agent["obs_normalizer"])
+    Agent._load_normalizer(norm, agent["obs_normalizer"])
     assert norm.std.max() < 1.0, norm.std
     assert_reach_learned(rows)

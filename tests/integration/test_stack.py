@@ -449,7 +449,7 @@ def test_a_handful_of_in_bound_extreme_episodes_of_the_run_itself_changes_nothin
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
     from cdp_bridge.auth import MessageAuth
-    from cdp_core.ddpg import DDPGAgent
+    from cdp_core.agent import Agent
     from cdp_core.normalizer import RunningNormalizer
 
     run_dir = tmp_path / "handful"
@@ -486,7 +486,7 @@ def test_a_handful_of_in_bound_extreme_episodes_of_the_run_itself_changes_nothin
     assert int((o.max(axis=(1, 2)) == np.float32(99.0)).sum()) == 5  # all five held
     agent = torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=True)["agent"]
     norm = RunningNormalizer(real.obs_dim)
-    DDPGAgent._load_normalizer(norm, agent["obs_normalizer"])
+    Agent._load_normalizer(norm, agent["obs_normalizer"])
     assert norm.std.max() < 1.0 and np.abs(norm.mean).max() < 5.0, (norm.mean, norm.std)
     assert_reach_learned(read_csv(csv))
 

@@ -5,7 +5,7 @@ import pytest
 import cdp_msgs.msg as cdp_msgs
 from cdp_msgs.srv import SampleBatch
 
-from cdp_core.ddpg import DDPGAgent, DDPGConfig
+from cdp_core.agent import Agent, AgentConfig
 from cdp_core.episode import EpisodeArrays, EpisodeRejected
 from cdp_core.policy import NumpyActor, actor_for_task
 from cdp_core.replay import Batch
@@ -43,7 +43,7 @@ def test_episode_message_with_bad_content_is_rejected():
 
 
 def test_policy_round_trip_gives_the_same_actions():
-    agent = DDPGAgent(SPEC, DDPGConfig(hidden_size=32))
+    agent = Agent(SPEC, AgentConfig(hidden_size=32))
     rng = np.random.default_rng(2)
     agent.update_normalizers(rng.normal(3, 2, (500, 25)), rng.normal(-1, 0.5, (500, 3)))
     msg = fill_policy_msg(cdp_msgs.PolicyParams(), agent.snapshot(5), test_epoch=2)
@@ -54,7 +54,7 @@ def test_policy_round_trip_gives_the_same_actions():
 
 
 def test_policy_message_with_wrong_weight_count_is_rejected():
-    agent = DDPGAgent(SPEC, DDPGConfig(hidden_size=16))
+    agent = Agent(SPEC, AgentConfig(hidden_size=16))
     msg = fill_policy_msg(cdp_msgs.PolicyParams(), agent.snapshot(0))
     msg.weights = msg.weights[:-3]
     with pytest.raises(ValueError, match="weights"):
@@ -62,7 +62,7 @@ def test_policy_message_with_wrong_weight_count_is_rejected():
 
 
 def test_policy_for_another_task_or_size_is_refused():
-    agent = DDPGAgent(SPEC, DDPGConfig(hidden_size=16))
+    agent = Agent(SPEC, AgentConfig(hidden_size=16))
     snapshot = snapshot_from_msg(fill_policy_msg(cdp_msgs.PolicyParams(), agent.snapshot(3)))
     assert actor_for_task(snapshot, SPEC).version == 3
     with pytest.raises(ValueError, match="policy for 'FetchPush-v4', this node runs 'FetchSlide-v4'"):

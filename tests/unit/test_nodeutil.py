@@ -7,7 +7,7 @@ import rclpy
 
 from cdp_bridge.nodeutil import declare_config, discovery_hint
 from cdp_core.configdoc import field_docs
-from cdp_core.config import DDPGConfig, DensityConfig, EnvNodeConfig, ReplayConfig, TrainerConfig
+from cdp_core.config import AgentConfig, DensityConfig, EnvNodeConfig, ReplayConfig, TrainerConfig
 
 
 @dataclass
@@ -31,7 +31,7 @@ class Outer:
     """Nested settings."""
 
 
-@pytest.mark.parametrize("cls", [TrainerConfig, DDPGConfig, ReplayConfig, DensityConfig,
+@pytest.mark.parametrize("cls", [TrainerConfig, AgentConfig, ReplayConfig, DensityConfig,
                                  EnvNodeConfig])
 def test_every_config_field_is_described(cls):
     docs = field_docs(cls)

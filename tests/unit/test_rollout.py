@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from cdp_core.ddpg import DDPGAgent, DDPGConfig
+from cdp_core.agent import Agent, AgentConfig
 from cdp_core.policy import NumpyActor
 from cdp_core.rollout import PolicyLag, RolloutWorker
 
@@ -12,7 +12,7 @@ TASK = "FetchReach-v4"
 @pytest.fixture(scope="module")
 def actor():
     worker = RolloutWorker(TASK, 1, seed=0)
-    agent = DDPGAgent(worker.spec, DDPGConfig(hidden_size=16, seed=1))
+    agent = Agent(worker.spec, AgentConfig(hidden_size=16, seed=1))
     worker.close()
     return NumpyActor(agent.snapshot(4))
 

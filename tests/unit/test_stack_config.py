@@ -5,7 +5,7 @@ import os
 import pytest
 import yaml
 
-from cdp_core.config import DDPGConfig, EnvNodeConfig, ReplayConfig, TrainerConfig
+from cdp_core.config import AgentConfig, EnvNodeConfig, ReplayConfig, TrainerConfig
 from cdp_core.local import LocalStack
 from cdp_core.stack import ConfigError, StackConfig, env_seed, section_params, seed_of_tester
 from cdp_tools.run_params import main, read_node_params
@@ -133,7 +133,7 @@ def test_seeds_derive_in_one_place():
     assert seed_of_tester(1000) == 1000 + 1_000_003
     cfg = StackConfig.load(PUSH, ["all.seed=3"])
     assert [cfg.env_seed(i) for i in range(cfg.workers)] == [1003, 2003]
-    assert cfg.ddpg.seed == cfg.replay.seed == 3
+    assert cfg.agent.seed == cfg.replay.seed == 3
 
 
 def test_configs_layer_the_later_wins(tmp_path):
@@ -153,7 +153,7 @@ def test_configs_layer_the_later_wins(tmp_path):
 def test_shared_defaults_are_defined_once():
     from cdp_core.config import SharedConfig
 
-    for cls in (TrainerConfig, ReplayConfig, EnvNodeConfig, DDPGConfig):
+    for cls in (TrainerConfig, ReplayConfig, EnvNodeConfig, AgentConfig):
         for name in ("env_id", "seed", "replay_k", "replay_strategy"):
             if hasattr(cls, name):
                 assert getattr(cls(), name) == getattr(SharedConfig(), name), (cls, name)

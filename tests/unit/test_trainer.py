@@ -104,3 +104,82 @@ def test_a_failed_checkpoint_write_is_logged_and_training_goes_on(tmp_path, capl
     (tmp_path / "checkpoints").unlink()  # the disk recovers: the next save succeeds
     trainer.save_checkpoint(2, 0.5)
     assert (tmp_path / "checkpoints" / "latest.pt").exists()
+
+
+@pytest.mark.parametrize("algorithm", ["td3", "sac"])
+@pytest.mark.parametrize("method", ["uniform", "cdp", "per"])
+def test_each_replay_method_trains_each_learner_at_an_exact_ratio(tmp_path, method, algorithm):
+    # 0.3 updates per env step: 30 after each cycle's 100 steps, so 90 in epoch 0's three
+    # cycles; PER's weights and CDP's densities reach the modern learners' losses too.
+    trainer, stack = make(tmp_path, method, n_epochs=2, n_cycles=3, algorithm=algorithm,
+                          layer_norm=True, updates_per_step=0.3, batch_size=64,
+                          target_update_interval=1, polyak=0.995)
+    try:
+        trainer.run()
+    finally:
+        trainer.close()
+        stack.close()
+    rows = read_csv(tmp_path / "progress.csv")
+    assert [r["updates"] for r in rows] == [90, 180]
+    assert all(r["sample_gradients_per_step"] == pytest.approx(0.3 * 64) for r in rows)
+    assert all(r["learner_cpu_s_per_step"] > 0 and r["learner_gpu_s_per_step"] == 0
+               for r in rows)
+    assert all(math.isfinite(r["critic_loss"]) and math.isfinite(r["actor_loss"]) for r in rows)
+    if method == "per":
+        assert all(r["mean_importance_weight"] < 0.99 for r in rows)
+        assert stack.memory.sampler.per.max_priority != 1.0
+    if method == "cdp":
+        assert stack.memory.sampler.log_normalizer is not None  # refitted after epoch 0
+        probs = stack.memory.sampler.probabilities()
+        assert probs.max() > probs.min()
+    assert trainer.agent.snapshot(0).layer_norm  # what the env nodes act with
+
+
+@pytest.mark.parametrize("ratio, steps_per_cycle, expected", [
+    (0.3, 100, [30, 30, 30, 30]), (0.25, 100, [25, 25, 25, 25]),
+    (0.015, 100, [1, 2, 1, 2]),  # a ratio below one update per cycle: owed ones carry over
+])
+def test_updates_per_step_is_exact_over_cycles_and_resumes(tmp_path, ratio, steps_per_cycle,
+                                                           expected):
+    trainer, stack = make(tmp_path, n_epochs=1, n_cycles=2, updates_per_step=ratio)
+    done = []
+    try:
+        for _ in range(4):
+            trainer.totals["env_steps"] += steps_per_cycle
+            n = trainer.updates_this_cycle()
+            trainer.totals["updates"] += n
+            done.append(n)
+    finally:
+        trainer.close()
+        stack.close()
+    assert done == expected
+    assert sum(done) == math.floor(ratio * 4 * steps_per_cycle + 1e-9)
+
+
+@pytest.mark.parametrize("algorithm", ["td3", "sac"])
+def test_a_modern_learner_learns_fetch_reach_and_resumes_at_its_ratio(tmp_path, algorithm):
+    # The recipe of config/learners (LayerNorm, per-update targets) at 0.5 updates per env
+    # step, batches of 256: FetchReach to 90% within 3 epochs of 2000 steps, then a resume
+    # continues the ratio and the learner's state.
+    trainer, stack = make(tmp_path, algorithm=algorithm, layer_norm=True, updates_per_step=0.5,
+                          target_update_interval=1, polyak=0.995, stop_success=0.9)
+    try:
+        trainer.run()
+    finally:
+        trainer.close()
+        stack.close()
+    rows = read_csv(tmp_path / "progress.csv")
+    assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]
+    assert rows[-1]["updates"] == 0.5 * rows[-1]["env_steps"]
+    resumed, stack = make(tmp_path, algorithm=algorithm, layer_norm=True, updates_per_step=0.5,
+                          target_update_interval=1, polyak=0.995, resume=True,
+                          n_epochs=len(rows) + 1)
+    try:
+        assert resumed.agent.updates == rows[-1]["updates"]
+        resumed.run()
+    finally:
+        resumed.close()
+        stack.close()
+    after = read_csv(tmp_path / "progress.csv")
+    assert after[-1]["updates"] == 0.5 * after[-1]["env_steps"]
+    assert after[-1]["test_success_rate"] >= 0.7

@@ -105,6 +105,8 @@ def fill_policy_msg(msg, snapshot: PolicySnapshot, test_epoch: int = -1, incarna
     msg.test_epoch = int(test_epoch)
     msg.layer_sizes = u32(np.asarray(snapshot.layer_sizes))
     msg.weights = f32(snapshot.weights)
+    msg.activation = snapshot.activation
+    msg.layer_norm = bool(snapshot.layer_norm)
     msg.obs_mean, msg.obs_std = f32(snapshot.obs_mean), f32(snapshot.obs_std)
     msg.goal_mean, msg.goal_std = f32(snapshot.goal_mean), f32(snapshot.goal_std)
     msg.clip_obs = float(snapshot.clip_obs)
@@ -120,7 +122,8 @@ def snapshot_from_msg(msg) -> PolicySnapshot:
         weights=read_f32(msg.weights).copy(),
         obs_mean=read_f32(msg.obs_mean).copy(), obs_std=read_f32(msg.obs_std).copy(),
         goal_mean=read_f32(msg.goal_mean).copy(), goal_std=read_f32(msg.goal_std).copy(),
-        clip_obs=float(msg.clip_obs), max_action=float(msg.max_action))
+        clip_obs=float(msg.clip_obs), max_action=float(msg.max_action),
+        activation=msg.activation, layer_norm=bool(msg.layer_norm))
     snapshot.validate()
     return snapshot
 

@@ -377,10 +377,18 @@ class TrainerConfig:
     n_cycles: int = 50
     """Training cycles per epoch."""
     n_batches: int = 40
-    """DDPG updates per cycle."""
+    """Updates per cycle (when updates_per_step is 0)."""
+    updates_per_step: float = 0.0
+    """The update-to-data ratio: gradient updates per environment step taken in. > 0: after
+    each cycle's episodes the learner has made exactly floor(updates_per_step x env steps)
+    updates in all (n_batches is then not used), whatever the machine's speed and across
+    resumes. 0: n_batches per cycle, baselines' way."""
     batch_size: int = 256
     """Transitions per update; scale it with the number of workers (baselines: 256 per MPI
     worker)."""
+    target_update_interval: int = 0
+    """Updates between target-network updates (polyak averaging): 0 once per cycle, after
+    its updates (baselines'); 1 after every update (TD3's and SAC's way, with polyak near 1)."""
     episodes_per_cycle: int = 2
     """New episodes each cycle waits for: (env nodes) x (n_envs each)."""
     replay_k: int = SharedConfig.replay_k
@@ -402,7 +410,7 @@ class TrainerConfig:
 
     def __post_init__(self) -> None:
         require(self, n_epochs=1, n_cycles=1, n_batches=0, batch_size=1, episodes_per_cycle=1,
-                test_episodes=0, torch_threads=1)
+                test_episodes=0, torch_threads=1, updates_per_step=0.0, target_update_interval=0)
         if not (self.stop_success == -1.0 or 0.0 <= self.stop_success <= 1.0):
             raise ValueError(f"stop_success must be -1 (off) or in [0, 1], not {self.stop_success}")
 
@@ -411,7 +419,7 @@ class TrainerConfig:
 @dataclass
 class LearnerNodeConfig:
     """The learner node's own parameters (the training loop's are TrainerConfig's, the
-    networks' DDPGConfig's)."""
+    networks' AgentConfig's)."""
 
     test_timeout_s: float = 120.0
     """Longest wait for test results at an epoch end."""
@@ -434,14 +442,46 @@ class LearnerNodeConfig:
 
 
 
-@dataclass
-class DDPGConfig:
-    """DDPG hyperparameters; defaults are those of baselines' HER (and the CDP paper's code)."""
+LEARNER_ALGORITHMS = ("ddpg", "td3", "sac")
+"""The learners cdp_core.agent implements."""
 
+ACTIVATIONS = ("relu", "gelu", "elu", "silu", "tanh")
+"""Hidden-layer activations of actor and critic; gelu is its tanh approximation, which the
+numpy actor of the env nodes computes exactly as torch does."""
+
+
+@dataclass
+class AgentConfig:
+    """The learner's algorithm, networks and hyperparameters. Defaults: baselines' DDPG+HER,
+    the CDP paper's learner; config/learners/ holds the modern recipes."""
+
+    algorithm: str = "ddpg"
+    """ddpg (baselines' HER learner: one critic, actor and critic gradients taken at the same
+    parameters), td3 (twin critics, the smaller of their targets, target policy smoothing,
+    delayed actor updates) or sac (twin critics, a tanh-Gaussian actor, a learned entropy
+    temperature). Every replay method works with each; PER's |TD| is the first critic's."""
     hidden_size: int = 256
     """Units per hidden layer, actor and critic."""
     hidden_layers: int = 3
     """Number of hidden layers, actor and critic."""
+    layer_norm: bool = False
+    """LayerNorm (eps 1e-5, learned scale and shift) after each hidden Linear, before the
+    activation, in actor and critic: it keeps high update-to-data ratios stable."""
+    activation: str = "relu"
+    """Hidden activation of actor and critic: relu, gelu (tanh approximation), elu, silu, tanh."""
+    target_noise: float = 0.2
+    """td3: std of the Gaussian noise added to the target policy's action (target policy
+    smoothing), as a fraction of max_action."""
+    target_noise_clip: float = 0.5
+    """td3: that noise is clipped to +-this fraction of max_action."""
+    policy_delay: int = 2
+    """td3: the actor is updated once per this many critic updates."""
+    initial_temperature: float = 0.1
+    """sac: the entropy temperature alpha at the start (it is learned)."""
+    target_entropy_per_dim: float = -1.0
+    """sac: the entropy target, per action dimension (-1: SAC's usual -action_dim)."""
+    temperature_lr: float = 1e-3
+    """sac: Adam learning rate of log alpha."""
     actor_lr: float = 1e-3
     """Adam learning rate of the actor."""
     critic_lr: float = 1e-3
@@ -473,6 +513,16 @@ class DDPGConfig:
     to the device in one copy from pinned memory, the policy comes back to the host."""
 
     def __post_init__(self) -> None:
+        if self.algorithm not in LEARNER_ALGORITHMS:
+            raise ValueError(f"algorithm must be one of {', '.join(LEARNER_ALGORITHMS)}, not "
+                             f"{self.algorithm!r}")
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"activation must be one of {', '.join(ACTIVATIONS)}, not "
+                             f"{self.activation!r}")
+        if not (self.target_noise >= 0 and self.target_noise_clip >= 0 and self.policy_delay >= 1
+                and self.initial_temperature > 0 and self.temperature_lr > 0):
+            raise ValueError("need target_noise, target_noise_clip >= 0, policy_delay >= 1 and "
+                             "initial_temperature, temperature_lr > 0")
         if self.hidden_size < 1 or self.hidden_layers < 1:
             raise ValueError(f"hidden_size and hidden_layers must be >= 1, not "
                              f"{self.hidden_size}, {self.hidden_layers}")

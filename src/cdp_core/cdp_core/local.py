@@ -48,8 +48,8 @@ class LocalStack:
         """The Trainer of this stack's learner config, with this object in all three roles."""
         from .trainer import Trainer  # torch: only when training
 
-        ddpg = dataclasses.replace(self.stack.ddpg, max_action=self.spec.max_abs_action)
-        return Trainer(self.stack.trainer, ddpg, self.spec, self.reward_fn,
+        agent = dataclasses.replace(self.stack.agent, max_action=self.spec.max_abs_action)
+        return Trainer(self.stack.trainer, agent, self.spec, self.reward_fn,
                        episodes=self, batches=self, outlet=self, log=log)
 
     # EpisodeSource

@@ -11,10 +11,38 @@ from typing import Sequence
 import numpy as np
 
 
-def flat_weight_count(layer_sizes: Sequence[int]) -> int:
-    """Number of floats in the flat weight vector of an MLP with these layer sizes."""
+LAYER_NORM_EPS = 1e-5
+"""The LayerNorm epsilon of the actor (torch's default), part of the PolicyParams contract."""
+
+
+def _gelu_tanh(x: np.ndarray) -> np.ndarray:
+    return 0.5 * x * (1.0 + np.tanh(np.float32(0.7978845608028654) * (x + 0.044715 * x * x * x)))
+
+
+def _elu(x: np.ndarray) -> np.ndarray:
+    return np.where(x > 0, x, np.expm1(np.minimum(x, 0)))
+
+
+def _silu(x: np.ndarray) -> np.ndarray:
+    return x / (1.0 + np.exp(-x))
+
+
+ACTIVATION_FUNCTIONS = {
+    "relu": lambda x: np.maximum(x, 0),
+    "gelu": _gelu_tanh,  # torch's nn.GELU(approximate="tanh")
+    "elu": _elu,
+    "silu": _silu,
+    "tanh": np.tanh,
+}
+"""The hidden activations an actor may use, as numpy functions (cdp_core.config.ACTIVATIONS)."""
+
+
+def flat_weight_count(layer_sizes: Sequence[int], layer_norm: bool = False) -> int:
+    """Number of floats in the flat weight vector of an MLP with these layer sizes (with
+    LayerNorm: a scale and a shift per hidden unit besides)."""
     sizes = [int(s) for s in layer_sizes]
-    return sum(o * i + o for i, o in zip(sizes[:-1], sizes[1:]))
+    count = sum(o * i + o for i, o in zip(sizes[:-1], sizes[1:]))
+    return count + (2 * sum(sizes[1:-1]) if layer_norm else 0)
 
 
 @dataclass
@@ -22,9 +50,12 @@ class PolicySnapshot:
     """A versioned copy of the actor.
 
     weights: float32, layer by layer W_i (out, in) row-major then b_i (out,) -- the order of
-    torch's ``nn.Linear`` parameters, so packing is a plain concatenation.
+    torch's ``nn.Linear`` parameters, so packing is a plain concatenation -- and, with
+    layer_norm, after each hidden layer's b_i its LayerNorm scale (out,) and shift (out,).
     obs_mean/obs_std/goal_mean/goal_std: normalizer statistics the actor was trained with.
     clip_obs: normalized inputs are clipped to +-clip_obs. max_action: output scale.
+    activation: the hidden layers' (ACTIVATION_FUNCTIONS). layer_norm: each hidden layer is
+    activation(LayerNorm(W x + b)), the LayerNorm over the layer's units with eps 1e-5.
     """
 
     version: int
@@ -37,6 +68,8 @@ class PolicySnapshot:
     goal_std: np.ndarray
     clip_obs: float
     max_action: float
+    activation: str = "relu"
+    layer_norm: bool = False
 
     def validate(self) -> None:
         """Raises ValueError describing the first inconsistency found."""
@@ -55,10 +88,14 @@ class PolicySnapshot:
         for name, arr in arrays.items():
             if np.ndim(arr) != 1:
                 raise ValueError(f"{name} must be 1-D, got shape {np.shape(arr)}")
-        expected = flat_weight_count(sizes)
+        if self.activation not in ACTIVATION_FUNCTIONS:
+            raise ValueError(f"unknown activation {self.activation!r} (known: "
+                             f"{', '.join(ACTIVATION_FUNCTIONS)})")
+        expected = flat_weight_count(sizes, self.layer_norm)
         if len(self.weights) != expected:
             raise ValueError(
                 f"weights has {len(self.weights)} values; layer_sizes {sizes} need {expected}"
+                + (" with layer_norm" if self.layer_norm else "")
             )
         obs_dim, goal_dim = len(self.obs_mean), len(self.goal_mean)
         if len(self.obs_std) != obs_dim:
@@ -83,7 +120,8 @@ class PolicySnapshot:
 
 
 class NumpyActor:
-    """Evaluates a :class:`PolicySnapshot` with numpy: ReLU hidden layers, tanh output."""
+    """Evaluates a :class:`PolicySnapshot` with numpy: hidden layers activation(W x + b), or
+    activation(LayerNorm(W x + b)), then a tanh output scaled by max_action."""
 
     def __init__(self, snapshot: PolicySnapshot) -> None:
         snapshot.validate()
@@ -93,13 +131,20 @@ class NumpyActor:
         flat = np.ascontiguousarray(snapshot.weights, dtype=np.float32)
         # Views into one buffer: unpacking costs nothing and keeps the weights together.
         self._layers: list[tuple[np.ndarray, np.ndarray]] = []
+        self._norms: list[tuple[np.ndarray, np.ndarray] | None] = []
         pos = 0
-        for n_in, n_out in zip(sizes[:-1], sizes[1:]):
+        for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
             w = flat[pos : pos + n_out * n_in].reshape(n_out, n_in)
             pos += n_out * n_in
             b = flat[pos : pos + n_out]
             pos += n_out
             self._layers.append((w, b))
+            if snapshot.layer_norm and i < len(sizes) - 2:
+                self._norms.append((flat[pos : pos + n_out], flat[pos + n_out : pos + 2 * n_out]))
+                pos += 2 * n_out
+            else:
+                self._norms.append(None)
+        self._activation = ACTIVATION_FUNCTIONS[snapshot.activation]
         self._obs_mean = np.asarray(snapshot.obs_mean, np.float32)
         self._obs_std = np.asarray(snapshot.obs_std, np.float32)
         self._goal_mean = np.asarray(snapshot.goal_mean, np.float32)
@@ -127,10 +172,15 @@ class NumpyActor:
         gn = np.clip((g2 - self._goal_mean) / self._goal_std, -self._clip, self._clip)
         x = np.concatenate([on, gn], axis=1)
         last = len(self._layers) - 1
-        for i, (w, b) in enumerate(self._layers):
+        for i, ((w, b), norm) in enumerate(zip(self._layers, self._norms)):
             x = x @ w.T + b
-            if i < last:
-                np.maximum(x, 0.0, out=x)
+            if i == last:
+                break
+            if norm is not None:
+                mean = x.mean(axis=1, keepdims=True)
+                var = np.square(x - mean).mean(axis=1, keepdims=True)
+                x = (x - mean) / np.sqrt(var + np.float32(LAYER_NORM_EPS)) * norm[0] + norm[1]
+            x = self._activation(x)
         u = np.tanh(x) * self._max_action
         return u[0] if single else u
 

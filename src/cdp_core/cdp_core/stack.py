@@ -10,7 +10,7 @@ overrides (scripts/run.sh --set):
     /**           the values every node shares (cdp_core.config.SharedConfig); `all` in --set
     env_node      EnvNodeConfig
     replay_node   ReplayNodeConfig and ReplayConfig (density.* for its DensityConfig)
-    learner_node  TrainerConfig, DDPGConfig and LearnerNodeConfig
+    learner_node  TrainerConfig, AgentConfig and LearnerNodeConfig
 
 Every key must name a field of its section (a typo fails with the closest valid name), a
 shared value can be set only in /** (so no node can hold another value than the rest), each
@@ -21,7 +21,8 @@ derived here and nowhere else (node_params writes them into each node's paramete
     test_rollouts = ceil(test_episodes / workers) (with no env node, the drivers run the tests)
     env node i's seed  = seed + 1000 (i + 1), + 7919 x restarts when it is restarted
     its test worker's  = its seed + 1_000_003  checkpoint_path = RUN_DIR/checkpoints/replay.npz
-    per_beta_steps (unless set) = n_epochs x n_cycles x n_batches (PER's beta reaches 1 at the end)
+    per_beta_steps (unless set) = the run's updates, n_epochs x n_cycles x n_batches or
+        floor(updates_per_step x its env steps) (PER's beta reaches 1 at the end)
     the replay node's max_epoch = n_epochs - 1 (a RefitDensity for a later epoch is refused)
     every node's run_key_file = RUN_DIR/run.key, episode_senders = env_node_0..K-1
 """
@@ -36,15 +37,16 @@ from dataclasses import dataclass, field, fields
 
 import yaml
 
+from .training import updates_due
 from .auth import KEY_FILE
-from .config import (BUILTIN_REPLAY_METHODS, TEST_SEED_OFFSET, DDPGConfig, EnvNodeConfig,
+from .config import (BUILTIN_REPLAY_METHODS, TEST_SEED_OFFSET, AgentConfig, EnvNodeConfig,
                      LearnerNodeConfig, ReplayConfig, ReplayNodeConfig, RunIdentityConfig,
                      SharedConfig, TrainerConfig, YAML_FORM)
 
 SECTIONS: dict[str, tuple[type, ...]] = {
     "env_node": (EnvNodeConfig, RunIdentityConfig),
     "replay_node": (ReplayNodeConfig, ReplayConfig, RunIdentityConfig),
-    "learner_node": (TrainerConfig, DDPGConfig, LearnerNodeConfig, RunIdentityConfig),
+    "learner_node": (TrainerConfig, AgentConfig, LearnerNodeConfig, RunIdentityConfig),
 }
 NODE_SECTIONS = tuple(SECTIONS)
 SHARED = tuple(f.name for f in fields(SharedConfig))
@@ -240,7 +242,7 @@ class StackConfig:
     replay_node: ReplayNodeConfig = field(default_factory=ReplayNodeConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
-    ddpg: DDPGConfig = field(default_factory=DDPGConfig)
+    agent: AgentConfig = field(default_factory=AgentConfig)
     learner_node: LearnerNodeConfig = field(default_factory=LearnerNodeConfig)
     identity: RunIdentityConfig = field(default_factory=RunIdentityConfig)
     given: dict = field(default_factory=dict)
@@ -391,8 +393,16 @@ class StackConfig:
         replay_values.setdefault("checkpoint_path",
                                  os.path.join(run_dir, "checkpoints", "replay.npz"))
         replay_values["max_epoch"] = trainer.n_epochs - 1
-        replay_values.setdefault("per_beta_steps",
-                                 trainer.n_epochs * trainer.n_cycles * trainer.n_batches)
+        if "per_beta_steps" not in replay_values:
+            if trainer.updates_per_step > 0:
+                from .envs import horizon_of  # gymnasium: only for a ratio-paced learner
+
+                steps = (trainer.n_epochs * trainer.n_cycles * trainer.episodes_per_cycle
+                         * horizon_of(shared.env_id))
+                updates = updates_due(steps, trainer.updates_per_step)
+            else:
+                updates = trainer.n_epochs * trainer.n_cycles * trainer.n_batches
+            replay_values["per_beta_steps"] = max(1, updates)
         identity = RunIdentityConfig(
             run_key_file=os.path.join(run_dir, KEY_FILE),
             episode_senders=",".join([f"env_node_{i}" for i in range(workers_value)] + drivers))
@@ -400,7 +410,7 @@ class StackConfig:
                    identity=identity,
                    replay_node=_build(ReplayNodeConfig, replay_values, "replay_node"),
                    replay=_build(ReplayConfig, replay_values, "replay_node"),
-                   trainer=trainer, ddpg=_build(DDPGConfig, learner_values, "learner_node"),
+                   trainer=trainer, agent=_build(AgentConfig, learner_values, "learner_node"),
                    learner_node=_build(LearnerNodeConfig, learner_values, "learner_node"),
                    given={k: v for k, v in given.items()})
 
@@ -426,9 +436,9 @@ class StackConfig:
         """{node name: its parameters}: every parameter each node declares, derived values
         included, in the order the run starts them (replay node, learner, env nodes)."""
         replay = {**_flatten(self.replay_node), **_flatten(self.replay)}
-        ddpg = _flatten(self.ddpg)
-        ddpg.pop("max_action")
-        learner = {**_flatten(self.trainer), **ddpg, **_flatten(self.learner_node)}
+        agent = _flatten(self.agent)
+        agent.pop("max_action")
+        learner = {**_flatten(self.trainer), **agent, **_flatten(self.learner_node)}
         identity = _flatten(self.identity)
         out = {"replay_node": {**replay, **identity}, "learner_node": {**learner, **identity}}
         for i, name in enumerate(self.env_node_names()):

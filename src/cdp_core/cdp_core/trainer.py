@@ -1,10 +1,12 @@
-"""The training algorithm, end to end and without ROS: DDPG + HER (+ CDP or PER) by cycles.
+"""The training algorithm, end to end and without ROS: an actor-critic learner (DDPG, TD3 or
+SAC: cdp_core.agent) + HER (+ CDP or PER) by cycles.
 
 One cycle: wait until the cycle's new episodes have arrived (a fixed update-to-data
 ratio), update the normalizers from HER-relabelled transitions of those episodes (as
-baselines does), run n_batches DDPG updates on batches from the replay (PER: send each
-batch's |TD| back; CDP: pair each trajectory's complementary density with its |TD|),
-update the targets, publish the policy. One epoch: n_cycles cycles, then test the policy,
+baselines does), run the cycle's updates on batches from the replay (n_batches, or what
+updates_per_step owes for the steps taken in; PER: send each batch's |TD| back; CDP: pair
+each trajectory's complementary density with its |TD|), update the targets (after the
+cycle, or every target_update_interval updates), publish the policy. One epoch: n_cycles cycles, then test the policy,
 refit the replay's density model, report (CSV, TensorBoard, the outlet), checkpoint.
 
 The Trainer talks to the outside through three small interfaces, so the same loop runs in
@@ -24,15 +26,15 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from .config import DDPGConfig, TrainerConfig
-from .ddpg import DDPGAgent
+from .config import AgentConfig, TrainerConfig
+from .agent import Agent
 from .episode import EpisodeArrays
 from .her import RewardFn, normalizer_blocks, relabel_probability
 from .policy import PolicySnapshot
 from .replay import Batch
 from .spec import EpisodeSpec
-from .training import (CsvLog, CycleGate, DensityTdCorrelation, EpochRecord,
-                       checkpoint_state, save_checkpoint_file)
+from .training import (ComputeMeter, CsvLog, CycleGate, DensityTdCorrelation, EpochRecord,
+                       checkpoint_state, save_checkpoint_file, updates_due)
 
 
 class EpisodeSource(Protocol):
@@ -73,7 +75,7 @@ class Trainer:
     batches (and takes priorities and refits), `outlet` publishes policies, gathers test
     results and reports epochs; `log` is a logging.Logger-like object."""
 
-    def __init__(self, config: TrainerConfig, ddpg: DDPGConfig, spec: EpisodeSpec,
+    def __init__(self, config: TrainerConfig, agent: AgentConfig, spec: EpisodeSpec,
                  reward_fn: RewardFn, *, episodes: EpisodeSource, batches: BatchSource,
                  outlet: Outlet, log):
         self.future_p = relabel_probability(config.replay_strategy, config.replay_k)
@@ -82,9 +84,12 @@ class Trainer:
         self.spec = spec
         self.reward_fn = reward_fn
         self.episodes, self.batches, self.outlet, self.log = episodes, batches, outlet, log
-        self.rng = np.random.default_rng(ddpg.seed)
-        self.agent = DDPGAgent(spec, ddpg, log=log.info)
-        log.info(f"learner networks on {self.agent.device}")
+        self.rng = np.random.default_rng(agent.seed)
+        self.agent = Agent(spec, agent, log=log.info)
+        self.compute = ComputeMeter(self.agent.device)
+        log.info(f"learner: {agent.algorithm}, {agent.hidden_layers}x{agent.hidden_size}"
+                 f"{' LayerNorm' if agent.layer_norm else ''} {agent.activation}, on "
+                 f"{self.agent.device}")
         self.gate = CycleGate(config.episodes_per_cycle)
         self.version = 0
         self.start_epoch = 0
@@ -105,8 +110,10 @@ class Trainer:
 
     def describe(self) -> str:
         c = self.config
-        return (f"{c.env_id}: {c.n_epochs} epochs x {c.n_cycles} cycles x {c.n_batches} "
-                f"batches of {c.batch_size}, {c.episodes_per_cycle} episodes per cycle, "
+        updates = (f"{c.updates_per_step:g} updates per env step" if c.updates_per_step > 0
+                   else f"{c.n_batches} batches")
+        return (f"{c.env_id}: {c.n_epochs} epochs x {c.n_cycles} cycles x {updates} "
+                f"of {c.batch_size}, {c.episodes_per_cycle} episodes per cycle, "
                 f"gamma {self.agent.gamma:.4f}; results in {self.run_dir}")
 
     def publish_policy(self, test_epoch: int = -1) -> None:
@@ -133,13 +140,28 @@ class Trainer:
         self.agent.update_normalizers(*normalizer_blocks(o, ag, g, u, self.future_p,
                                                          self.reward_fn, self.rng))
 
+    def updates_this_cycle(self) -> int:
+        """n_batches, or with updates_per_step what the ratio owes for the env steps taken in
+        so far (totals survive resumes, so the ratio holds over a whole resumed run)."""
+        c = self.config
+        if c.updates_per_step <= 0:
+            return c.n_batches
+        return max(0, updates_due(self.totals["env_steps"], c.updates_per_step)
+                   - self.totals["updates"])
+
     def train_cycle(self, sums: dict, times: dict, correlation: DensityTdCorrelation) -> None:
-        for _ in range(self.config.n_batches):
+        interval = self.config.target_update_interval
+        n_updates = self.updates_this_cycle()
+        for i in range(n_updates):
             start = time.monotonic()
             batch = self.batches.next_batch(self.config.batch_size)
             times["wait_batches_s"] += time.monotonic() - start
             start = time.monotonic()
-            info = self.agent.update(batch.o, batch.g, batch.u, batch.o2, batch.r, batch.weights)
+            with self.compute.measure():
+                info = self.agent.update(batch.o, batch.g, batch.u, batch.o2, batch.r,
+                                         batch.weights)
+                if interval and (self.totals["updates"] + i + 1) % interval == 0:
+                    self.agent.update_target()
             sums["critic"] += info.critic_loss
             sums["actor"] += info.actor_loss
             sums["q"] += info.mean_q
@@ -150,8 +172,10 @@ class Trainer:
                 self.batches.update_priorities(batch, info.td_errors)
             if batch.complementary is not None:
                 correlation.add(batch.slots, info.td_errors, batch.complementary)
-        self.agent.update_target()
-        self.totals["updates"] += self.config.n_batches
+        if not interval:
+            self.agent.update_target()
+        self.totals["updates"] += n_updates
+        sums["samples"] += n_updates * self.config.batch_size
 
     # ---- the run -------------------------------------------------------------------------
 
@@ -163,7 +187,9 @@ class Trainer:
         for epoch in range(self.start_epoch, c.n_epochs):
             self.epoch = epoch
             epoch_start = time.monotonic()
-            sums = {"critic": 0.0, "actor": 0.0, "q": 0.0, "weight": 0.0, "n": 0}
+            sums = {"critic": 0.0, "actor": 0.0, "q": 0.0, "weight": 0.0, "n": 0, "samples": 0}
+            steps_before = self.totals["env_steps"]
+            self.compute.reset()
             times = {"wait_episodes_s": 0.0, "wait_batches_s": 0.0, "train_s": 0.0}
             correlation = DensityTdCorrelation()
             for cycle in range(c.n_cycles):
@@ -184,6 +210,8 @@ class Trainer:
             times["test_s"] = time.monotonic() - test_start
             n = max(sums["n"], 1)
             self.totals["wall_time_s"] = time.monotonic() - run_start
+            epoch_steps = max(self.totals["env_steps"] - steps_before, 1)
+            cpu_s, gpu_s = self.compute.seconds()
             record = EpochRecord(
                 epoch=epoch, test_success_rate=success, test_episodes=test_episodes,
                 critic_loss=sums["critic"] / n, actor_loss=sums["actor"] / n,
@@ -194,7 +222,10 @@ class Trainer:
                 buffer_episodes=self.batches.episodes_stored, policy_version=self.version,
                 **times, density_td_correlation=correlation.pearson(),
                 refit_time_s=self.batches.last_refit_time_s(),
-                mean_importance_weight=sums["weight"] / n if sums["n"] else 1.0)
+                mean_importance_weight=sums["weight"] / n if sums["n"] else 1.0,
+                sample_gradients_per_step=sums["samples"] / epoch_steps,
+                learner_cpu_s_per_step=cpu_s / epoch_steps,
+                learner_gpu_s_per_step=gpu_s / epoch_steps)
             self.report(record)
             self.save_checkpoint(epoch, success)
             if c.stop_success >= 0 and not math.isnan(success) and success >= c.stop_success:

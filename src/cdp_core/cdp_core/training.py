@@ -2,10 +2,12 @@
 update-to-data rate limiter, epoch records, CSV, checkpoints."""
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import math
 import os
+import time
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
@@ -29,6 +31,13 @@ class CycleGate:
 
     def ready(self, cycles_done: int, episodes_received: int) -> bool:
         return episodes_received >= self.episodes_due(cycles_done)
+
+
+def updates_due(env_steps: int, updates_per_step: float) -> int:
+    """Updates a learner paced at `updates_per_step` owes after `env_steps` environment steps:
+    floor(ratio x steps), the small tolerance absorbing float rounding of exact products
+    (0.3 x 1000 is 300, not 299)."""
+    return int(math.floor(updates_per_step * env_steps + 1e-9))
 
 
 class LostEpisodeStall:
@@ -86,6 +95,10 @@ class EpochRecord:
     density_td_correlation: float = float("nan")  # CDP: Pearson r of complementary density
     refit_time_s: float = 0.0                     # and mean |TD| per trajectory; last refit
     mean_importance_weight: float = 1.0  # PER: mean weight in the critic loss (1 otherwise)
+    sample_gradients_per_step: float = float("nan")  # updates x batch size / env steps
+    learner_cpu_s_per_step: float = float("nan")  # CPU-seconds of the learner process in
+    learner_gpu_s_per_step: float = float("nan")  # its updates, and GPU-seconds (0 on a CPU),
+    #                                                per env step taken in this epoch
 
     @classmethod
     def columns(cls) -> list[str]:
@@ -99,7 +112,48 @@ class EpochRecord:
                 f"{self.epoch_time_s:.1f} s/epoch (train {self.train_s:.1f}, wait episodes "
                 f"{self.wait_episodes_s:.1f}, wait batches {self.wait_batches_s:.1f}, test "
                 f"{self.test_s:.1f}), "
-                f"{self.wall_time_s:.0f} s total")
+                f"{self.wall_time_s:.0f} s total | {self.sample_gradients_per_step:.0f} "
+                f"sample-gradients and {1000 * self.learner_cpu_s_per_step:.2f} CPU-ms per "
+                f"env step" + (f", {1000 * self.learner_gpu_s_per_step:.2f} GPU-ms"
+                               if self.learner_gpu_s_per_step > 0 else ""))
+
+
+class ComputeMeter:
+    """What the learner's updates cost: CPU-seconds of the whole process (time.process_time:
+    every thread, torch's included) and, on a CUDA device, GPU-seconds between events
+    recorded around each update, read once at the epoch's end so no update waits for them."""
+
+    def __init__(self, device) -> None:
+        self.cuda = getattr(device, "type", "cpu") == "cuda"
+        self.reset()
+
+    def reset(self) -> None:
+        self.cpu_s = 0.0
+        self.events: list = []
+
+    @contextlib.contextmanager
+    def measure(self):
+        cpu = time.process_time()
+        if self.cuda:
+            import torch
+
+            start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+            start.record()
+        try:
+            yield
+        finally:
+            if self.cuda:
+                end.record()
+                self.events.append((start, end))
+            self.cpu_s += time.process_time() - cpu
+
+    def seconds(self) -> tuple[float, float]:
+        """(CPU-seconds, GPU-seconds) measured since reset."""
+        gpu_s = 0.0
+        if self.events:
+            self.events[-1][1].synchronize()
+            gpu_s = sum(a.elapsed_time(b) for a, b in self.events) / 1000.0
+        return self.cpu_s, gpu_s
 
 
 class CsvLog:

@@ -96,7 +96,7 @@ def main(argv=None) -> int:
     import numpy as np
     import torch
 
-    from cdp_core.ddpg import DDPGAgent, DDPGConfig
+    from cdp_core.agent import Agent, AgentConfig
     from cdp_core.policy import NumpyActor
     from cdp_core.rollout import RolloutWorker
 
@@ -120,10 +120,10 @@ def main(argv=None) -> int:
     if render and not set_render_size(env, *args.size):
         print(f"evaluate: {env_id} has no MuJoCo renderer to size; frames keep its default size",
               file=sys.stderr)
-    config = DDPGConfig(**{k: v for k, v in state["agent"]["config"].items()
-                           if k in DDPGConfig.__dataclass_fields__})
+    config = AgentConfig(**{k: v for k, v in state["agent"]["config"].items()
+                           if k in AgentConfig.__dataclass_fields__})
     config.device = "cpu"  # the policy runs in numpy; a GPU-trained checkpoint loads here too
-    agent = DDPGAgent(worker.spec, config)
+    agent = Agent(worker.spec, config)
     agent.load_state_dict(state["agent"])
     actor = NumpyActor(agent.snapshot(int(state["version"])))
 

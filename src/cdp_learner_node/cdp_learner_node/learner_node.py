@@ -29,7 +29,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from cdp_core.config import (DDPGConfig, LearnerNodeConfig, RunIdentityConfig, TrainerConfig,
+from cdp_core.config import (AgentConfig, LearnerNodeConfig, RunIdentityConfig, TrainerConfig,
                              bag_paths)
 from cdp_core.episode import EpisodeAdmission, EpisodeArrays, EpisodeRejected
 from cdp_core.freshness import TestLedger, TestRequest, next_incarnation
@@ -71,7 +71,7 @@ class LearnerNode(Node):
         check_params_files(self)
         config = declare_config(self, TrainerConfig)
         # max_action is the task's (its TaskSpec's max_abs_action), not a knob.
-        ddpg = declare_config(self, DDPGConfig, skip=("max_action",))
+        agent_config = declare_config(self, AgentConfig, skip=("max_action",))
         self.node_config = declare_config(self, LearnerNodeConfig)
         identity = declare_config(self, RunIdentityConfig)
         self.auth = node_auth(self, identity.run_key_file)
@@ -85,7 +85,7 @@ class LearnerNode(Node):
         self.task = self.tasks.wait(self.health.beat)
         self.spec = self.task.episode
         reward_fn = self.task.success
-        ddpg = dataclasses.replace(ddpg, max_action=self.spec.max_abs_action)
+        agent_config = dataclasses.replace(agent_config, max_action=self.spec.max_abs_action)
 
         self.lock = threading.Lock()
         self.arrived = threading.Condition(self.lock)
@@ -104,7 +104,7 @@ class LearnerNode(Node):
         self.written_off = 0  # episodes lost in transit that the pacing no longer waits for
         self.stall = LostEpisodeStall(self.node_config.lost_episode_wait_s)
 
-        self.trainer = Trainer(config, ddpg, self.spec, reward_fn, episodes=self, batches=self,
+        self.trainer = Trainer(config, agent_config, self.spec, reward_fn, episodes=self, batches=self,
                                outlet=self, log=self.get_logger())
         # Above every earlier incarnation of this run's learner (kept in the run folder), so
         # that its policies are newer than any of theirs: cdp_core.freshness.

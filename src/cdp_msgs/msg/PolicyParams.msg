@@ -1,6 +1,9 @@
 # The actor network and everything an env node needs to act with it, without torch.
 # The actor is an MLP: input = concat(clip((o - obs_mean)/obs_std), clip((g - goal_mean)/goal_std)),
-# ReLU hidden layers, tanh output scaled by max_action.
+# hidden layers h = activation(W h + b), or activation(LayerNorm(W h + b)) with layer_norm,
+# then a tanh output scaled by max_action (docs/contract.md, "Acting with a policy"). Whatever
+# the learner (ddpg, td3, sac), this is its deterministic action: a stochastic actor sends
+# its mean.
 
 # Monotonic policy version: the number of training cycles the learner has completed (0 = initial weights).
 int64 version
@@ -22,8 +25,15 @@ string env_id
 int64 test_epoch
 # Layer widths from input to output, e.g. [obs_dim + goal_dim, 256, 256, 256, action_dim].
 uint32[] layer_sizes
-# All weights and biases, layer by layer: W_i (out x in, row-major) then b_i (out).
+# All weights and biases, layer by layer: W_i (out x in, row-major) then b_i (out); with
+# layer_norm, each hidden layer's b_i is followed by its LayerNorm scale (out) and shift (out).
 float32[] weights
+# Hidden-layer activation: relu, gelu (tanh approximation:
+# 0.5 x (1 + tanh(0.7978845608 (x + 0.044715 x^3)))), elu, silu (x sigmoid(x)) or tanh.
+string activation
+# True: every hidden layer normalizes W h + b over its units, (z - mean) / sqrt(var + 1e-5)
+# (var the biased variance), times the scale plus the shift, before the activation.
+bool layer_norm
 # Observation normalizer: mean and standard deviation, obs_dim each.
 float32[] obs_mean
 float32[] obs_std

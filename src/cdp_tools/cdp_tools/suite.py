@@ -41,8 +41,23 @@ from cdp_core.stack import StackConfig
 # The repository the suite runs in: scripts/env.sh exports CDP_ROOT; bench/suite.py passes it.
 ROOT = os.environ.get("CDP_ROOT") or os.getcwd()
 
-METHOD_LABELS = {"her": "DDPG+HER", "cdp": "DDPG+HER+CDP", "per": "DDPG+HER+PER",
-                 "ddpg": "DDPG"}
+REPLAY_LABELS = {"her": "+HER", "cdp": "+HER+CDP", "per": "+HER+PER", "ddpg": ""}
+LEARNER_LABELS = {"": "DDPG", "td3": "TD3", "sac": "SAC"}
+
+
+def split_method(method: str) -> tuple[str, str]:
+    """'td3-cdp' -> ('td3', 'cdp'): the learner (config/learners/<learner>.yaml; '' the
+    task config's own, DDPG) and the replay method (config/methods/<method>.yaml; 'her' the
+    task config's own, uniform)."""
+    learner, _, replay = method.rpartition("-")
+    return learner, replay
+
+
+def method_label(method: str) -> str:
+    """'td3-cdp' -> 'TD3+HER+CDP', 'her' -> 'DDPG+HER'."""
+    learner, replay = split_method(method)
+    name = LEARNER_LABELS.get(learner, learner.upper())
+    return name + REPLAY_LABELS[replay] if replay != "ddpg" or learner else "DDPG"
 
 
 # Sizes of a smoke run: 3 cycles of 4 episodes and 4 small updates an epoch, 4 test episodes.
@@ -65,12 +80,26 @@ class Suite:
     """Extra scripts/run.sh arguments for every run (e.g. a smoke suite's small sizes)."""
     note: str = ""
     """A paragraph the results page shows first (what the suite is, what replaces it)."""
+    borrowed: tuple[tuple[str, str], ...] = ()
+    """(method, suite): that method's runs are another suite's archived ones
+    (docs/results/<suite>/runs), compared here at the same seeds and never run again."""
+    comparisons: tuple[tuple[str, str], ...] = (("her", "cdp"),)
+    """(method A, method B) pairs the report tests against each other (A's steps over B's)."""
 
     def config(self, task: str, method: str) -> tuple[str, ...]:
-        """The run's layered config files: the task's base (DDPG+HER) and the method's."""
-        base = (os.path.join(ROOT, self.config_dir, f"{task}.yaml"),)
-        return base if method == "her" else base + (
-            os.path.join(ROOT, "config", "methods", f"{method}.yaml"),)
+        """The run's layered config files: the task's base (DDPG+HER), the learner's
+        (config/learners) and the replay method's (config/methods)."""
+        learner, replay = split_method(method)
+        files = [os.path.join(ROOT, self.config_dir, f"{task}.yaml")]
+        if learner:
+            files.append(os.path.join(ROOT, "config", "learners", f"{learner}.yaml"))
+        if replay != "her":
+            files.append(os.path.join(ROOT, "config", "methods", f"{replay}.yaml"))
+        return tuple(files)
+
+    def lender(self, method: str) -> str | None:
+        """The suite whose archived runs serve as this method's, if any."""
+        return dict(self.borrowed).get(method)
 
 
 SUITES = {
@@ -95,6 +124,18 @@ SUITES = {
     # whether CDP gets further than HER in the same steps. The budget run is HER seed 0.
     "pointmaze": Suite("pointmaze", ("PointMaze_UMaze-v3",), ("her", "cdp"), (0, 1, 2),
                        900_000),
+    # The learners on FetchPush at equal env steps: today's DDPG+HER (push-5seeds' archived
+    # runs, seeds 0-2), TD3 on LayerNorm networks at 0.25 updates of 512 per env step
+    # (config/learners/td3.yaml), and TD3 with CDP. 0.4M steps, 10 epochs: the target is 90%
+    # within 0.25M. About 65 minutes a run on this machine.
+    "push-learners": Suite("push-learners", ("FetchPush-v4",), ("her", "td3-her", "td3-cdp"),
+                           (0, 1, 2), 400_000, borrowed=(("her", "push-5seeds"),),
+                           comparisons=(("her", "td3-her"), ("td3-her", "td3-cdp"))),
+    # The update-to-data trade-off of that recipe, seed 0, beside push-learners' 0.25.
+    "push-ratio-0.125": Suite("push-ratio-0.125", ("FetchPush-v4",), ("td3-her",), (0,), 400_000,
+                              run_args=("--set", "learner_node.updates_per_step=0.125")),
+    "push-ratio-0.5": Suite("push-ratio-0.5", ("FetchPush-v4",), ("td3-her",), (0,), 400_000,
+                            run_args=("--set", "learner_node.updates_per_step=0.5")),
     # The paper's scale (19 workers, 200 epochs, six tasks): for bigger machines / several hosts.
     "paper": Suite("paper", ("FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4",
                              "HandManipulateEgg-v1", "HandManipulateBlock-v1",
@@ -127,6 +168,10 @@ ARCHIVE: str | None = None
 
 
 def run_dir(suite: Suite, task: str, method: str, seed: int) -> str:
+    lender = suite.lender(method)
+    if lender is not None:
+        return os.path.join(ROOT, "docs", "results", lender, "runs", task,
+                            split_method(method)[1], f"seed{seed}")
     if ARCHIVE is not None:
         return os.path.join(ARCHIVE, task, method, f"seed{seed}")
     return os.path.join(RUNS_ROOT, f"suite-{suite.name}", task, method, f"seed{seed}")
@@ -178,6 +223,10 @@ def run_suite(suite: Suite, only: list[str], max_runs: int | None) -> int:
     for task, method, seed in planned_runs(suite, only):
         rows, epochs = run_progress(suite, task, method, seed)
         folder = run_dir(suite, task, method, seed)
+        if suite.lender(method) is not None:
+            print(f"[suite] {task} {method} seed {seed}: archived in suite "
+                  f"{suite.lender(method)} ({len(rows)} epochs)")
+            continue
         if len(rows) >= epochs:
             print(f"[suite] {task} {method} seed {seed}: done ({epochs} epochs)")
             continue
@@ -216,7 +265,7 @@ def run_status(suite: Suite) -> list[str]:
     """What of the suite has run: finished, stopped part-way (epochs so far) or not started."""
     finished, partial, missing = [], [], []
     for task, method, seed in planned_runs(suite):
-        name = f"{task} {METHOD_LABELS[method]} seed {seed}"
+        name = f"{task} {method_label(method)} seed {seed}"
         rows, epochs = run_progress(suite, task, method, seed)
         if len(rows) >= epochs:
             finished.append(name)
@@ -387,9 +436,9 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
         # so far: a mean curve is cut to its shortest run, so a stopped run would cut it).
         common = sorted(set.intersection(*(set(finished[m]) for m in methods)))
         compared = {m: common or finished[m] or list(runs[(task, m)]) for m in methods}
-        outside = [f"{METHOD_LABELS[m]} seed {k}" for m in methods for k in finished[m]
+        outside = [f"{method_label(m)} seed {k}" for m in methods for k in finished[m]
                    if k not in compared[m]]
-        groups = OrderedDict((METHOD_LABELS[m], [runs[(task, m)][k] for k in compared[m]])
+        groups = OrderedDict((method_label(m), [runs[(task, m)][k] for k in compared[m]])
                              for m in methods)
         for path in plot_groups(groups, os.path.join(out, f"{task}_curves"), title=task):
             lines.append(f"![{task}]({os.path.basename(path)})")
@@ -413,7 +462,7 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
             for seed, run, folder in zip(seeds, rs, folders):
                 score = evaluated[seed]
                 per_run.append(
-                    f"| {task} | {METHOD_LABELS[method]} | {seed} | {len(run)} | "
+                    f"| {task} | {method_label(method)} | {seed} | {len(run)} | "
                     + " | ".join(fmt_steps(first_reach([run], level)) for level in LEVELS)
                     + f" | {np.nanmax([r['test_success_rate'] for r in run]):.2f} | "
                     f"{run[-1]['test_success_rate']:.2f} | "
@@ -423,18 +472,18 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
                     f"{run[-1]['wall_time_s'] / 3600:.2f} | "
                     + ", ".join(code_versions(folder)) + " |")
             if video and os.path.exists(video):
-                clips.append(f"[{task} {METHOD_LABELS[method]}, seed {video_seed}]"
+                clips.append(f"[{task} {method_label(method)}, seed {video_seed}]"
                              f"({os.path.basename(video)})")
             kept = [runs[(task, method)][k] for k in compared[method]]
             table1.append(
-                f"| {task} | {METHOD_LABELS[method]} | {', '.join(map(str, compared[method]))} | "
+                f"| {task} | {method_label(method)} | {', '.join(map(str, compared[method]))} | "
                 f"{min(len(r) for r in kept)} | "
                 f"{fmt_mean_sd([np.nanmax([r['test_success_rate'] for r in run]) for run in kept])} | "
                 f"{fmt_mean_sd([run[-1]['test_success_rate'] for run in kept])} | "
                 f"{fmt_mean_sd([evaluated[k] for k in compared[method]])} | "
                 f"{fmt_mean_sd([run[-1]['wall_time_s'] for run in kept], 2, 3600)} |")
             reach[method] = [first_reach(kept, level) for level in LEVELS]
-            row_start = f"| {task} | {METHOD_LABELS[method]} | {', '.join(map(str, compared[method]))} | "
+            row_start = f"| {task} | {method_label(method)} | {', '.join(map(str, compared[method]))} | "
             eff.append(row_start + " | ".join(fmt_steps(x) for x in reach[method]) + " |")
             eff_seeds.append(row_start + " | ".join(
                 fmt_seed_steps([first_reach([r], level) for r in kept]) for level in LEVELS) + " |")
