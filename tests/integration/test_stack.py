@@ -110,6 +110,30 @@ def test_fetch_reach_trains_to_90_percent_and_resumes(processes, tmp_path):
     assert rows[-1]["test_episodes"] >= 10
 
 
+def test_td3_with_cdp_trains_through_the_nodes_at_its_ratio_and_resumes(processes, tmp_path):
+    # The env node acts with a LayerNorm actor from PolicyParams (activation, layer_norm),
+    # the learner paces TD3's updates at 0.25 per env step and reports what they cost.
+    run_dir = tmp_path / "td3"
+    td3 = (REACH, os.path.join(ROOT, "config", "learners", "td3.yaml"),
+           os.path.join(ROOT, "config", "methods", "cdp.yaml"))
+    first = run_script(processes, run_dir, "--set", "learner_node.n_epochs=3",
+                       "--set", "learner_node.batch_size=256",
+                       "--set", "learner_node.stop_success=0.9", configs=td3)
+    assert first.returncode == 0, first.stdout + first.stderr
+    rows = read_csv(run_dir / "progress.csv")
+    assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]
+    assert all(r["updates"] == 0.25 * r["env_steps"] for r in rows), rows
+    assert all(r["sample_gradients_per_step"] == 64 and r["learner_cpu_s_per_step"] > 0
+               for r in rows)
+    assert "learner: td3, 3x256 LayerNorm relu" in (run_dir / "logs" / "learner_node.log").read_text()
+    second = run_script(processes, run_dir, "--resume", "--set", f"learner_node.n_epochs={len(rows) + 1}",
+                        "--set", "learner_node.batch_size=256", configs=td3)
+    assert second.returncode == 0, second.stdout + second.stderr
+    after = read_csv(run_dir / "progress.csv")
+    assert len(after) == len(rows) + 1 and after[-1]["updates"] == 0.25 * after[-1]["env_steps"]
+    assert after[-1]["test_success_rate"] >= 0.7
+
+
 def test_cdp_with_two_env_nodes_refits_reports_and_resumes(processes, ros_client, tmp_path):
     run_dir = tmp_path / "cdp"
     ns = run_namespace(run_dir)

@@ -42,15 +42,31 @@ def test_episode_message_with_bad_content_is_rejected():
         episode_from_msg(msg, SPEC)
 
 
-def test_policy_round_trip_gives_the_same_actions():
-    agent = Agent(SPEC, AgentConfig(hidden_size=32))
+@pytest.mark.parametrize("shape", [{}, {"algorithm": "sac", "layer_norm": True, "activation": "gelu"},
+                                   {"algorithm": "td3", "layer_norm": True, "activation": "elu"}])
+def test_policy_round_trip_gives_the_same_actions(shape):
+    agent = Agent(SPEC, AgentConfig(hidden_size=32, **shape))
     rng = np.random.default_rng(2)
     agent.update_normalizers(rng.normal(3, 2, (500, 25)), rng.normal(-1, 0.5, (500, 3)))
     msg = fill_policy_msg(cdp_msgs.PolicyParams(), agent.snapshot(5), test_epoch=2)
     assert msg.version == 5 and msg.test_epoch == 2
+    assert (msg.activation, msg.layer_norm) == (shape.get("activation", "relu"),
+                                                shape.get("layer_norm", False))
     actor = NumpyActor(snapshot_from_msg(msg))
     o, g = rng.normal(3, 2, (64, 25)).astype(np.float32), rng.normal(-1, .5, (64, 3)).astype(np.float32)
     np.testing.assert_allclose(actor.act(o, g), agent.act(o, g), atol=1e-5)
+
+
+def test_policy_message_with_an_unknown_activation_or_a_wrong_layer_norm_is_rejected():
+    agent = Agent(SPEC, AgentConfig(hidden_size=16, layer_norm=True))
+    msg = fill_policy_msg(cdp_msgs.PolicyParams(), agent.snapshot(0))
+    msg.activation = "softsign"
+    with pytest.raises(ValueError, match="unknown activation 'softsign'"):
+        snapshot_from_msg(msg)
+    msg = fill_policy_msg(cdp_msgs.PolicyParams(), agent.snapshot(0))
+    msg.layer_norm = False  # the weights then hold 2 x 3 x 16 values too many
+    with pytest.raises(ValueError, match="weights"):
+        snapshot_from_msg(msg)
 
 
 def test_policy_message_with_wrong_weight_count_is_rejected():

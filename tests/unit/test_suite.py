@@ -306,3 +306,31 @@ def test_bench_suite_command_line_starts_from_anywhere(tmp_path):
     assert result.returncode == 0, result.stderr
     assert "FetchReach-v4 her seed 0: " in result.stdout
     assert os.path.join(ROOT, "runs", "suite-smoke") in result.stdout
+
+
+def test_learner_suite_layers_learner_and_method_and_borrows_archived_runs(suite_module,
+                                                                           monkeypatch, capsys):
+    suite = suite_module.SUITES["push-learners"]
+    config = suite.config("FetchPush-v4", "td3-cdp")
+    assert [os.path.relpath(p, ROOT) for p in config] == [
+        "config/FetchPush-v4.yaml", "config/learners/td3.yaml", "config/methods/cdp.yaml"]
+    merged = suite_module.StackConfig.load(list(config))
+    assert (merged.agent.algorithm, merged.agent.layer_norm, merged.replay.replay_method,
+            merged.trainer.updates_per_step) == ("td3", True, "cdp", 0.25)
+    assert suite_module.StackConfig.load(list(suite.config("FetchPush-v4", "her"))
+                                         ).agent.algorithm == "ddpg"
+    assert suite_module.planned_epochs(suite, config) == 10  # 0.4M steps of 40k
+    assert [suite_module.method_label(m) for m in suite.methods] == [
+        "DDPG+HER", "TD3+HER", "TD3+HER+CDP"]
+    assert suite_module.pair_labels("her", "cdp") == ("HER", "CDP")
+    assert suite_module.pair_labels("her", "td3-her") == ("DDPG+HER", "TD3+HER")
+    # DDPG+HER is push-5seeds' archive, at the same seeds; it is never run again.
+    borrowed = suite_module.run_dir(suite, "FetchPush-v4", "her", 1)
+    assert borrowed == os.path.join(ROOT, "docs/results/push-5seeds/runs/FetchPush-v4/her/seed1")
+    assert os.path.exists(os.path.join(borrowed, "progress.csv"))
+    started = []
+    monkeypatch.setattr(suite_module.subprocess, "call", lambda cmd: started.append(cmd) or 0)
+    assert suite_module.run_suite(suite, ["her"], None) == 0
+    assert started == [] and "archived in suite push-5seeds" in capsys.readouterr().out
+    assert suite_module.run_suite(suite, ["td3-her"], 1) == 0
+    assert len(started) == 1 and os.path.join(ROOT, "config/learners/td3.yaml") in started[0]

@@ -201,18 +201,21 @@ def fmt_seed_steps(steps: list[float]) -> str:
     return f"{np.mean(reached) / 1e6:.2f}M{spread}, {len(reached)} of {len(steps)} reached it"
 
 
-def fmt_ratio(her: float, cdp: float) -> str:
+def fmt_ratio(her: float, cdp: float, labels: tuple[str, str] = ("HER", "CDP")) -> str:
     if math.isnan(cdp):
-        return "CDP did not reach it" + (" (nor HER)" if math.isnan(her) else "")
+        return f"{labels[1]} did not reach it" + (f" (nor {labels[0]})" if math.isnan(her) else "")
     if math.isnan(her):
-        return "HER did not reach it"
+        return f"{labels[0]} did not reach it"
     return f"{her / cdp:.2f}"
 
 
-def comparison(her: list[list[dict]], cdp: list[list[dict]]) -> dict:
+def comparison(her: list[list[dict]], cdp: list[list[dict]],
+               labels: tuple[str, str] = ("HER", "CDP")) -> dict:
     """The HER/CDP figures of one task and the verdict of the rule the reports set before
     their runs: CDP's advantage is established when its area under the success curve is the
-    larger with exact permutation p < 0.05 and a steps-ratio 95% interval lies wholly above 1."""
+    larger with exact permutation p < 0.05 and a steps-ratio 95% interval lies wholly above 1.
+    Any two methods compare alike: `labels` names them in the verdict (first the baseline)."""
+    base, new = labels
     epochs = min(len(r) for r in her + cdp)
     auc_h = [success_auc(r, epochs) for r in her]
     auc_c = [success_auc(r, epochs) for r in cdp]
@@ -235,47 +238,50 @@ def comparison(her: list[list[dict]], cdp: list[list[dict]]) -> dict:
                  if math.isfinite(e.get("low", math.nan)) and e["low"] > 1.0]
     out["established"] = bool(significant and ahead and above_one)
     if out["established"]:
-        out["verdict"] = ("CDP's advantage is established at this scale: the area under its "
+        out["verdict"] = (f"{new}'s advantage is established at this scale: the area under its "
                           f"curve is larger (permutation p = {out['p_perm']:.3f}) and the "
                           f"steps-ratio interval to {above_one[0]:.0%} lies wholly above 1.")
     elif significant and not ahead:
-        out["verdict"] = ("CDP's advantage is not established at this scale: HER's area under "
+        out["verdict"] = (f"{new}'s advantage is not established at this scale: {base}'s area under "
                           f"the curve is the larger (permutation p = {out['p_perm']:.3f}).")
     elif significant:
-        out["verdict"] = ("CDP's advantage is not established at this scale by the rule set "
+        out["verdict"] = (f"{new}'s advantage is not established at this scale by the rule set "
                           "before the runs: the area difference is significant (permutation "
                           f"p = {out['p_perm']:.3f}) but no steps-ratio interval lies wholly "
                           "above 1.")
     else:
-        out["verdict"] = ("CDP's advantage is not established at this scale: the area "
+        out["verdict"] = (f"{new}'s advantage is not established at this scale: the area "
                           f"difference has permutation p = {out['p_perm']:.3f}"
                           + (" and no steps-ratio interval lies wholly above 1." if not above_one
                              else ", though a steps-ratio interval lies wholly above 1."))
     return out
 
 
-def comparison_lines(task: str, her: list[list[dict]], cdp: list[list[dict]]) -> list[str]:
-    """The HER/CDP statistics of one task, in words and figures (markdown list)."""
-    c = comparison(her, cdp)
+def comparison_lines(task: str, her: list[list[dict]], cdp: list[list[dict]],
+                     labels: tuple[str, str] = ("HER", "CDP")) -> list[str]:
+    """The HER/CDP statistics of one task (or of any two methods, named by `labels`), in
+    words and figures (markdown list)."""
+    c = comparison(her, cdp, labels)
+    base, new = labels
     # Equal groups: every split has a mirror split with the same |difference|.
     smallest_p = (2 if len(her) == len(cdp) else 1) / math.comb(len(her) + len(cdp), len(her))
-    lines = [f"**{task}** ({len(her)} HER and {len(cdp)} CDP seeds, first {c['epochs']} epochs):",
+    lines = [f"**{task}** ({len(her)} {base} and {len(cdp)} {new} seeds, first {c['epochs']} epochs):",
              "",
-             f"- Area under test success vs steps (normalised): HER {fmt_mean_sd(c['auc_her'])}, "
-             f"CDP {fmt_mean_sd(c['auc_cdp'])}; difference CDP - HER "
+             f"- Area under test success vs steps (normalised): {base} {fmt_mean_sd(c['auc_her'])}, "
+             f"{new} {fmt_mean_sd(c['auc_cdp'])}; difference {new} - {base} "
              f"{np.mean(c['auc_cdp']) - np.mean(c['auc_her']):+.3f}, exact permutation "
              f"p = {c['p_perm']:.3f} (smallest possible with these seeds: "
              f"{min(1.0, smallest_p):.3f}), Welch p = "
              + (f"{c['p_welch']:.3f}" if math.isfinite(c["p_welch"]) else "n/a") + "."]
     for level, e in c["ratios"].items():
         if "point" not in e:
-            lines.append(f"- Steps to {level:.0%}: {fmt_ratio(e['her'], e['cdp'])}.")
+            lines.append(f"- Steps to {level:.0%}: {fmt_ratio(e['her'], e['cdp'], labels)}.")
         elif "low" not in e:
-            lines.append(f"- HER's steps over CDP's to {level:.0%}: {e['point']:.2f} (one seed "
+            lines.append(f"- {base}'s steps over {new}'s to {level:.0%}: {e['point']:.2f} (one seed "
                          "a side: no interval).")
         else:
             lines.append(
-                f"- HER's steps over CDP's to {level:.0%}: {e['point']:.2f}, 95% bootstrap "
+                f"- {base}'s steps over {new}'s to {level:.0%}: {e['point']:.2f}, 95% bootstrap "
                 f"interval over seeds {e['low']:.2f}-{e['high']:.2f} (exact; P(ratio <= 1) = "
                 f"{e['p_at_most_1']:.3f})"
                 + (f"; {e['missed']:.1%} of resamples never reached {level:.0%}, left out"

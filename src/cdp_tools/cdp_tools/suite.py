@@ -53,6 +53,15 @@ def split_method(method: str) -> tuple[str, str]:
     return learner, replay
 
 
+def pair_labels(a: str, b: str) -> tuple[str, str]:
+    """Names of two compared methods: HER and CDP for the paper's pair on DDPG (as the
+    reports always named them), the full labels otherwise."""
+    if not split_method(a)[0] and not split_method(b)[0]:
+        short = {"her": "HER", "cdp": "CDP", "per": "PER", "ddpg": "DDPG"}
+        return short[a], short[b]
+    return method_label(a), method_label(b)
+
+
 def method_label(method: str) -> str:
     """'td3-cdp' -> 'TD3+HER+CDP', 'her' -> 'DDPG+HER'."""
     learner, replay = split_method(method)
@@ -284,6 +293,21 @@ def run_status(suite: Suite) -> list[str]:
     return lines
 
 
+def compute_cells(kept: list[list[dict]]) -> str:
+    """What the runs' learners spent per env step, averaged over runs: updates, sample-
+    gradients and CPU-ms (n/a for runs from before those columns), and wall-ms in updates."""
+    def mean_of(column: str, scale: float = 1.0) -> str:
+        values = [np.mean([r[column] for r in run]) for run in kept
+                  if all(math.isfinite(r.get(column, math.nan)) for r in run)]
+        return f"{scale * np.mean(values):.3g}" if len(values) == len(kept) else "n/a"
+
+    updates = np.mean([run[-1]["updates"] / run[-1]["env_steps"] for run in kept])
+    train = np.mean([1000 * sum(r["train_s"] for r in run) / run[-1]["env_steps"]
+                     for run in kept])
+    return (f"{updates:.3g} | {mean_of('sample_gradients_per_step')} | "
+            f"{mean_of('learner_cpu_s_per_step', 1000)} | {train:.3g}")
+
+
 def code_versions(folder: str) -> list[str]:
     """The commits a run's starts and resumes used (scripts/run.sh writes code_version)."""
     path = os.path.join(folder, "code_version")
@@ -413,8 +437,9 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
               f"| final policy, {eval_episodes} episodes | training wall time (h) |",
               "|---|---|---|---|---|---|---|---|"]
     clips = []
-    eff = ["| task | method | seeds | steps to 50% | steps to 90% | steps to 99% |",
-           "|---|---|---|---|---|---|"]
+    eff = ["| task | method | seeds | steps to 50% | steps to 90% | steps to 99% | updates per "
+           "env step | sample-gradients per env step | learner CPU-ms per env step | training "
+           "wall-ms per env step |", "|---|---|---|---|---|---|---|---|---|---|"]
     eff_seeds = ["| task | method | seeds | steps to 50% | steps to 90% | steps to 99% |",
                  "|---|---|---|---|---|---|"]
     per_run = ["| task | method | seed | epochs | steps to 50% | steps to 90% | steps to 99% "
@@ -484,17 +509,21 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
                 f"{fmt_mean_sd([run[-1]['wall_time_s'] for run in kept], 2, 3600)} |")
             reach[method] = [first_reach(kept, level) for level in LEVELS]
             row_start = f"| {task} | {method_label(method)} | {', '.join(map(str, compared[method]))} | "
-            eff.append(row_start + " | ".join(fmt_steps(x) for x in reach[method]) + " |")
+            eff.append(row_start + " | ".join(fmt_steps(x) for x in reach[method]) + " | "
+                       + compute_cells(kept) + " |")
             eff_seeds.append(row_start + " | ".join(
                 fmt_seed_steps([first_reach([r], level) for r in kept]) for level in LEVELS) + " |")
-        if "her" in reach and "cdp" in reach:
-            ratios.append((task, list(zip(reach["her"], reach["cdp"]))))
-            stats_lines += comparison_lines(task, [runs[(task, "her")][k] for k in compared["her"]],
-                                            [runs[(task, "cdp")][k] for k in compared["cdp"]])
-        if (task, "cdp") in runs:
+        for a, b in suite.comparisons:
+            if a in reach and b in reach:
+                labels = pair_labels(a, b)
+                ratios.append((task, labels, list(zip(reach[a], reach[b]))))
+                stats_lines += comparison_lines(task, [runs[(task, a)][k] for k in compared[a]],
+                                                [runs[(task, b)][k] for k in compared[b]], labels)
+        cdp = next((m for m in methods if split_method(m)[1] == "cdp"), None)
+        if cdp is not None:
             fig, ax = plt.subplots(figsize=(6.4, 3.6))
-            for k in compared["cdp"]:
-                run = runs[(task, "cdp")][k]
+            for k in compared[cdp]:
+                run = runs[(task, cdp)][k]
                 ax.plot([r["epoch"] for r in run], [r.get("density_td_correlation", math.nan)
                                                     for r in run], marker=".", label=f"seed {k}")
             ax.axhline(0, color="grey", lw=0.5)
@@ -507,7 +536,7 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
             fig.savefig(path, dpi=120)
             plt.close(fig)
             corr = [r.get("density_td_correlation", math.nan)
-                    for k in compared["cdp"] for r in runs[(task, "cdp")][k]]
+                    for k in compared[cdp] for r in runs[(task, cdp)][k]]
             lines.append(f"![{task} correlation]({os.path.basename(path)})")
             finite = [c for c in corr if math.isfinite(c)]
             mean = f"{np.mean(finite):.3f}" if finite else "n/a (no finite values)"
@@ -528,13 +557,14 @@ def report(suite: Suite, out: str, eval_episodes: int = 100, videos: bool = True
               "", *eff, "",
               "Each seed's own steps to the level: mean ± sample standard deviation over the "
               "seeds that reached it within the budget, and how many did.", "", *eff_seeds, ""]
-    if ratios:
-        lines += ["HER's environment steps over CDP's (above 1: CDP is more sample-efficient):", ""]
-        for task, r in ratios:
-            lines.append(f"- {task}: " + ", ".join(
-                f"{level:.0%} {fmt_ratio(*x)}" for level, x in zip(LEVELS, r)))
+    for task, labels, r in ratios:
+        lines += [f"{labels[0]}'s environment steps over {labels[1]}'s (above 1: "
+                  f"{labels[1]} is more sample-efficient):", "",
+                  f"- {task}: " + ", ".join(f"{level:.0%} {fmt_ratio(*x, labels)}"
+                                            for level, x in zip(LEVELS, r)), ""]
     if stats_lines:
-        lines += ["", "## HER against CDP: how sure", "",
+        pairs = "; ".join("{} against {}".format(*pair_labels(a, b)) for a, b in suite.comparisons)
+        lines += ["", f"## {pairs}: how sure", "",
                   "Per-seed areas under the success curve compared with an exact permutation "
                   "test and Welch's t; steps-to-level ratios with a percentile bootstrap over "
                   "seeds, computed exactly (every resample of the seeds enumerated with its "
