@@ -30,7 +30,10 @@ def decoded(bag_path):
 
     store = get_typestore(Stores.EMPTY)
     with Reader(bag_path) as reader:
-        (connection,) = [c for c in reader.connections if c.msgtype == "cdp_msgs/msg/Episode"]
+        connections = [c for c in reader.connections if c.msgtype == "cdp_msgs/msg/Episode"]
+        if not connections:  # a recording killed before it wrote an episode out
+            return []
+        (connection,) = connections
         store.register(get_types_from_msg(connection.msgdef.data, connection.msgtype))
         return [store.deserialize_cdr(raw, connection.msgtype)
                 for _, _, raw in reader.messages(connections=[connection])]

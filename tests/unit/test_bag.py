@@ -74,13 +74,24 @@ def test_a_killed_recording_is_reindexed_into_a_bag_that_opens(tmp_path):
     for k in range(40, 45):  # in the chunk in progress when the kill -9 comes
         writer.write(TOPIC, serialize_message(episode(k, rng)))
     path = os.path.join(str(tmp_path / "bag"), writer.info.files[-1].path)
-    with pytest.raises(bag.BagError, match="reindex"):
+    with pytest.raises(bag.BagError, match=r"4\d messages before it are intact. "
+                                           r"`ros2 bag reindex .*bag` rewrites"):
         list(bag.read_messages(str(tmp_path / "bag")))
+    # Read as it is, the cut bag yields its intact prefix and says where it stops.
+    damage = []
+    prefix = [deserialize_message(data, Episode).sequence
+              for *_, data, _ in bag.read_messages(str(tmp_path / "bag"), damage=damage)]
+    # Everything up to the flush, and what later chunks were complete: a prefix, in order.
+    assert 40 <= len(prefix) < 45 and prefix == list(range(len(prefix)))
+    assert damage[0].read_in_bag == len(prefix)
+    counts, cut = bag.readable_counts(str(tmp_path / "bag"))
+    assert counts[TOPIC] == len(prefix) and cut is not None and cut.file == "bag_0.mcap"
+    assert bag.read_metadata(str(tmp_path / "bag")).message_count == 40  # the last flush's
     info = bag.reindex(str(tmp_path / "bag"))
+    assert bag.readable_counts(str(tmp_path / "bag")) == ({TOPIC: info.message_count}, None)
     kept = [deserialize_message(data, Episode).sequence
             for *_, data, _ in bag.read_messages(str(tmp_path / "bag"))]
-    # Everything up to the flush, and what later chunks were complete: a prefix, in order.
-    assert 40 <= len(kept) == info.message_count < 45 and kept == list(range(len(kept)))
+    assert kept == prefix and info.message_count == len(prefix)
     assert os.path.getsize(path) > 0
 
 
@@ -97,7 +108,7 @@ def test_a_foreign_or_truncated_file_gets_a_clear_error(tmp_path):
     assert free_bag_path(str(tmp_path / "bag")) == str(tmp_path / "bag") + "_1"
     mcap_file = tmp_path / "bag" / "bag_0.mcap"
     mcap_file.write_bytes(b"not an mcap file at all")
-    with pytest.raises(bag.BagError, match="not a complete MCAP file"):
+    with pytest.raises(bag.BagError, match="bag is cut: bag_0.mcap ends in the middle"):
         list(bag.read_messages(str(tmp_path / "bag")))
 
 
@@ -140,7 +151,7 @@ def test_a_recording_starts_with_its_task_spec_and_exports_to_arrays_and_back(tm
     assert TaskSpec.from_dict(json.loads(str(arrays["task_spec"]))) == task
 
     # Back into a bag: the same episodes, keys and task.
-    assert import_arrays(str(tmp_path / "out.npz"), str(tmp_path / "again")) == 7
+    assert import_arrays(str(tmp_path / "out.npz"), str(tmp_path / "again")) == (7, "")
     again = [deserialize_message(data, Episode) for _, type_name, data, _ in
              bag.read_messages(str(tmp_path / "again")) if type_name == EPISODE_TYPE]
     for ours, theirs in zip(sent, again):
@@ -155,14 +166,27 @@ def test_a_recording_starts_with_its_task_spec_and_exports_to_arrays_and_back(tm
                                          "actions", "is_success")})
     with pytest.raises(ConvertError, match="names no env_id"):
         import_arrays(str(tmp_path / "plain.npz"), str(tmp_path / "b1"))
-    assert import_arrays(str(tmp_path / "plain.npz"), str(tmp_path / "b2"), "FetchReach-v4") == 7
+    assert import_arrays(str(tmp_path / "plain.npz"), str(tmp_path / "b2"),
+                         "FetchReach-v4") == (7, "")
+    b2 = list(bag.read_messages(str(tmp_path / "b2")))
+    assert b2[0][1] == TASK_TYPE  # the registered task's TaskSpec, which admitted them
     keys = [(m.source, m.sequence) for m in (deserialize_message(d, Episode) for *_, d, _ in
-                                             bag.read_messages(str(tmp_path / "b2")))]
+                                             b2[1:])]
     assert keys == [("import", k) for k in range(7)]
     bad = dict(arrays, actions=arrays["actions"][:, :-1])
     np.savez(tmp_path / "bad.npz", **bad)
     with pytest.raises(ConvertError, match="must start"):
         import_arrays(str(tmp_path / "bad.npz"), str(tmp_path / "b3"))
+    # The door a preload would close is closed here too: absurd values, repeated keys.
+    absurd = dict(arrays, sequence=np.array([0, 1, 2, 3, 4, 5, 5], np.uint64))
+    absurd["observations"] = arrays["observations"].copy()
+    absurd["observations"][2, 3, 0] = 1e30
+    np.savez(tmp_path / "absurd.npz", **absurd)
+    written, refused = import_arrays(str(tmp_path / "absurd.npz"), str(tmp_path / "b5"))
+    assert written == 5
+    assert refused.startswith("refused 2 of 7 episodes (") and "duplicate" in refused
+    assert "episode 2: observations" in refused and "1e+30" in refused
+    assert main(["import", str(tmp_path / "absurd.npz"), str(tmp_path / "b6")]) == 1
     (tmp_path / "junk.npz").write_bytes(b"junk")
     assert main(["import", str(tmp_path / "junk.npz"), str(tmp_path / "b4")]) == 1
     assert main(["export", str(tmp_path), str(tmp_path / "x.npz")]) == 1  # not a bag

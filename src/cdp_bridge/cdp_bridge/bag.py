@@ -79,6 +79,35 @@ def free_bag_path(path: str) -> str:
     return candidate
 
 
+def run_bags(path: str) -> list[str]:
+    """The bags a recording to `path` has made, in order: path, then each `<path>_<k>` a
+    restarted replay node recorded on into (free_bag_path's sequence)."""
+    out, k = [], 1
+    candidate = path
+    while os.path.isdir(candidate):
+        out.append(candidate)
+        candidate, k = f"{path}_{k}", k + 1
+    return out
+
+
+def recorded_keys(paths: list[str]) -> tuple[set[tuple[str, int, int]], list[str]]:
+    """The (source, incarnation, sequence) of every Episode the bags hold that can be read
+    (a killed recording's intact prefix), and a note for each bag that is cut."""
+    keys: set[tuple[str, int, int]] = set()
+    notes = []
+    for path in paths:
+        damage: list = []
+        try:
+            for _topic, type_name, data, _time in read_messages(path, damage=damage):
+                if type_name == EPISODE_TYPE:
+                    msg = deserialize_message(data, Episode)
+                    keys.add((msg.source, int(msg.incarnation), int(msg.sequence)))
+        except BagError as err:  # no metadata yet: a recording killed as it started
+            notes.append(str(err))
+        notes += [d.describe(path) for d in damage]
+    return keys, notes
+
+
 class EpisodeRecorder:
     """A bag of one task's episodes, the TaskSpec first (so that a bag describes its own
     task: `python -m cdp_tools.bag export` keeps it): the replay node's recording, an
@@ -115,37 +144,42 @@ class PreloadReport:
 
     taken: int = 0
     already_held: int = 0  # a restarted node that recovered them
-    refused: collections.Counter = field(default_factory=collections.Counter)  # reason: n
+    refused: collections.Counter = field(default_factory=collections.Counter)  # kind: n
+    first_refusal: dict = field(default_factory=dict)  # kind: the first one's full reason
+    cut: list[str] = field(default_factory=list)  # where a bag stopped, what was kept
     unreadable: list[str] = field(default_factory=list)
 
+    def refuse(self, kind: str, reason: str) -> None:
+        self.refused[kind] += 1
+        self.first_refusal.setdefault(kind, reason)
+
     def summary(self, paths: list[str]) -> str:
+        """One line: what was taken, and every kind of refusal with its count and the
+        first of its kind in full (its numbers included)."""
         text = (f"preload: took {self.taken} episodes from {', '.join(paths)}, refused "
                 f"{sum(self.refused.values())}")
         if self.refused:
-            text += " (" + "; ".join(f"{n} x {reason}" for reason, n
-                                     in self.refused.most_common(5)) + ")"
+            text += " (" + "; ".join(f"{n} x {kind}, first: {self.first_refusal[kind]}"
+                                     for kind, n in self.refused.most_common()) + ")"
         if self.already_held:
             text += f", {self.already_held} already held (recovered after a restart)"
         return text
-
-
-def _reason(err: Exception) -> str:
-    """A refusal reason without its per-episode numbers, so that equal reasons group."""
-    return re.sub(r"(?<![\w.])-?\d+(\.\d+)?(e[-+]?\d+)?", "N", str(err))
 
 
 def preload_episodes(paths: list[str], admission: EpisodeAdmission, take,
                      tick=None) -> PreloadReport:
     """Every Episode of the bags, in recorded order, through `admission` (the rules of live
     episodes, any source allowed) and to take(episode, key); a repeat of an episode already
-    held is skipped. A bag that cannot be read to its end keeps what came before. tick():
+    held is skipped. A bag cut short (a killed recording) gives its intact prefix, every
+    episode before the damage, and the report says where it stopped (`cut`). tick():
     called every 100 messages (a health beat: a long preload is not a hang)."""
     report = PreloadReport()
     seen = 0
     taken: set[tuple[str, int, int]] = set()  # a repeat within the bags is refused
     for path in paths:
+        damage: list = []
         try:
-            for _topic, type_name, data, _time in read_messages(path):
+            for _topic, type_name, data, _time in read_messages(path, damage=damage):
                 seen += 1
                 if tick is not None and seen % 100 == 0:
                     tick()
@@ -154,7 +188,7 @@ def preload_episodes(paths: list[str], admission: EpisodeAdmission, take,
                 try:
                     msg = deserialize_message(data, Episode)
                 except Exception as err:  # rclpy raises a bare error type for bad CDR
-                    report.refused[f"not a decodable Episode ({type(err).__name__})"] += 1
+                    report.refuse("not a decodable Episode", f"{type(err).__name__}: {err}")
                     continue
                 key = (PRELOAD_SOURCE_PREFIX + msg.source, int(msg.incarnation),
                        int(msg.sequence))
@@ -164,11 +198,13 @@ def preload_episodes(paths: list[str], admission: EpisodeAdmission, take,
                 try:
                     episode, _ = admission.admit(*key, any_source=True, **episode_fields(msg))
                 except EpisodeRejected as err:
-                    report.refused[_reason(err)] += 1
+                    report.refuse(err.kind, str(err))
                     continue
                 take(episode, key)
                 taken.add(key)
                 report.taken += 1
         except BagError as err:
             report.unreadable.append(str(err))
+        if damage:
+            report.cut.append(damage[0].describe(path) + "; the episodes before it are taken")
     return report

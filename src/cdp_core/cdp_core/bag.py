@@ -7,8 +7,10 @@ CDR bytes rclpy serialized, so any MCAP or rosbag2 reader decodes it without thi
 
 Chunks are zstd-compressed (1 MB by default) and written out at least every flush_s seconds
 and at each flush(). A writer killed mid-file leaves a file without its summary (and loses
-what came after its last flush) and metadata.yaml with the counts of the last flush; `reindex`
-rebuilds both from what the files hold (`ros2 bag reindex BAG`).
+what came after its last flush) and metadata.yaml with the counts of the last flush; every
+message of its complete chunks can still be read (read_messages with `damage`, or
+readable_counts), and `reindex` rewrites the files and metadata from what they hold
+(`ros2 bag reindex BAG`).
 """
 from __future__ import annotations
 
@@ -203,23 +205,98 @@ class BagWriter:
         self._writer = self._file = None
 
 
-def read_messages(path: str, topics=None):
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+@dataclass
+class Damage:
+    """Where reading a bag stopped: the file, the messages read from it before the damage,
+    the messages read from the bag in all, and why."""
+
+    file: str
+    read_in_file: int = 0
+    read_in_bag: int = 0
+    reason: str = ""
+
+    def describe(self, bag: str) -> str:
+        return (f"{bag} is cut: {self.file} ends in the middle ({self.reason}); "
+                f"{self.read_in_bag} messages before it are intact. `ros2 bag reindex {bag}` "
+                "rewrites the bag with what it holds")
+
+
+def is_complete(file_path: str) -> bool:
+    """Whether an MCAP file ends as a finished writer leaves it (its closing magic); a
+    killed writer's file does not."""
+    try:
+        with open(file_path, "rb") as f:
+            f.seek(0, os.SEEK_END)
+            if f.tell() < 2 * len(MCAP_MAGIC):
+                return False
+            f.seek(-len(MCAP_MAGIC), os.SEEK_END)
+            return f.read() == MCAP_MAGIC
+    except OSError:
+        return False
+
+
+def _stream(file_path: str, topics):
+    """(topic, type name, data, log time) of a file's messages in file order, read record
+    by record, so that a file cut short yields every message of its complete chunks before
+    the reader meets the damage (which it raises)."""
+    schemas, channels = {}, {}
+    with open(file_path, "rb") as f:
+        for record in StreamReader(f, skip_magic=False, validate_crcs=True).records:
+            kind = type(record).__name__
+            if kind == "Schema":
+                schemas[record.id] = record.name
+            elif kind == "Channel":
+                channels[record.id] = (record.topic, record.schema_id)
+            elif kind == "Message":
+                topic, schema_id = channels[record.channel_id]
+                if topics is None or topic in topics:
+                    yield topic, schemas.get(schema_id, ""), record.data, record.log_time
+
+
+def read_messages(path: str, topics=None, damage: list | None = None):
     """(topic, type name, CDR bytes, log time ns) of every message, file by file in order.
-    BagError if the bag or one of its files cannot be read (reindex mends a killed one)."""
+
+    A file that cannot be read to its end (a killed recording's last file, a damaged one):
+    with `damage` (a list), every message before the damage is yielded, a Damage appended
+    to the list, and reading stops there: the bag's intact prefix. Without it, BagError
+    saying where the bag is cut and how to mend it."""
     info = read_metadata(path)
+    wanted = set(topics) if topics else None
+    read = 0
     for entry in info.files:
         file_path = os.path.join(path, entry.path)
+        in_file = 0
         try:
-            with open(file_path, "rb") as f:
-                reader = make_reader(f, validate_crcs=True)  # a damaged chunk is an error
-                for schema, channel, message in reader.iter_messages(
-                        topics=list(topics) if topics else None, log_time_order=False):
-                    yield channel.topic, schema.name, message.data, message.log_time
+            for message in _stream(file_path, wanted):
+                in_file += 1
+                read += 1
+                yield message
         except OSError as err:
-            raise BagError(f"cannot read {file_path}: {err.strerror}") from None
+            problem = Damage(entry.path, in_file, read, f"cannot read it: {err.strerror}")
         except DAMAGED as err:
-            raise BagError(f"{file_path} is not a complete MCAP file ({err!r}): a recording "
-                           "that was killed? `python -m cdp_tools.bag reindex` mends it") from None
+            problem = Damage(entry.path, in_file, read, f"{type(err).__name__}: {err}")
+        else:
+            continue
+        if damage is None:
+            raise BagError(problem.describe(path))
+        damage.append(problem)
+        return
+
+
+def readable_counts(path: str) -> tuple[dict[str, int], Damage | None]:
+    """Messages per topic that can be read from the bag, and where it is cut (None when
+    whole): metadata.yaml's counts for files that end whole, a read of the others."""
+    info = read_metadata(path)
+    if all(is_complete(os.path.join(path, f.path)) for f in info.files):
+        return {t.name: t.count for t in info.topics.values()}, None
+    counts = {t: 0 for t in info.topics}
+    damage: list[Damage] = []
+    for topic, *_ in read_messages(path, damage=damage):
+        counts[topic] = counts.get(topic, 0) + 1
+    return counts, damage[0] if damage else None
 
 
 def reindex(path: str) -> BagInfo:

@@ -139,16 +139,24 @@ class ReplayMemory:
         """Log every episode stored from now on (see cdp_core.episode_log)."""
         self.log = log
 
-    def add_episode(self, episode: EpisodeArrays, key: tuple[str, int, int] | None = None) -> int:
+    def add_episode(self, episode: EpisodeArrays, key: tuple[str, int, int] | None = None,
+                    on_stored: Callable[[], None] | None = None) -> int:
         """Store an episode; key, its (source, incarnation, sequence), goes to the log. A
         log write that fails (a full disk) raises OSError after the episode is stored: it
-        is served, but a restart before the next snapshot would not recover it."""
+        is served, but a restart before the next snapshot would not recover it.
+        on_stored(): called under the memory's lock once the episode is stored and logged
+        (the replay node records it there, so that no snapshot holds an episode that its
+        recording does not)."""
         with self.lock:
             index = self.buffer.stored_total
             slot = self.buffer.store(episode)
             self.sampler.stored(slot)
-            if self.log is not None:
-                self.log.append(index, episode, key)
+            try:
+                if self.log is not None:
+                    self.log.append(index, episode, key)
+            finally:
+                if on_stored is not None:
+                    on_stored()
             return slot
 
     def recover(self, snapshot_path: str) -> tuple[dict | None, int]:
@@ -246,13 +254,17 @@ class ReplayMemory:
                 "capacity_episodes": self.buffer.capacity, "replay_method": self.method}
 
     def save(self, path: str, epoch: int,
-             extra_state: Callable[[], object] | None = None) -> int:
+             extra_state: Callable[[], object] | None = None,
+             before_drop: Callable[[], None] | None = None) -> int:
         """Write the stored episodes and the sampler state to `path` (.npz), atomically
         (a crash mid-write leaves the previous file). The copy is taken under the lock
         (a memcpy, tenths of a second for a full 1e6-transition buffer); the write is not.
         CDP keeps no fitted model here: `load` is followed by a refit on the restored
         buffer. extra_state() is called under the same lock and kept as the metadata's
-        "extra" (the replay node's duplicate filter). Returns the number of episodes saved."""
+        "extra" (the replay node's duplicate filter). before_drop(): called once the file is
+        in place, before the episode-log segments it covers are deleted (the replay node
+        writes its recording out there: an episode leaves the log only once it is in a bag
+        on disk; if it raises, the segments stay). Returns the number of episodes saved."""
         with self.lock:
             b, n = self.buffer, self.buffer.size
             arrays = b.filled_copy()
@@ -279,6 +291,8 @@ class ReplayMemory:
             except OSError:
                 pass
             raise
+        if before_drop is not None:
+            before_drop()
         if covered is not None:
             self.log.drop_through(covered)
         return n

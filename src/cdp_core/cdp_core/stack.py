@@ -88,23 +88,32 @@ def check_task_of(env_id: str, env_config: EnvNodeConfig, where: str) -> None:
         raise ConfigError(f"{where}: {err}") from None
 
 
-def check_preload(preload: str, where: str) -> str:
-    """The preload bags as absolute paths (the nodes may run elsewhere in the tree);
-    ConfigError unless each is a bag that holds Episodes."""
-    from .bag import BagError, read_metadata
+def check_preload(preload: str, where: str) -> tuple[str, list[str]]:
+    """The preload bags as absolute paths (the nodes may run elsewhere in the tree), and a
+    note for each bag that is cut short (what the run will take from it); ConfigError
+    unless each is a bag that holds Episodes, and one that a cut leaves none of."""
+    from .bag import BagError, read_metadata, readable_counts
     from .config import bag_paths
 
-    paths = []
+    paths, notes = [], []
     for path in bag_paths(preload):
         try:
             info = read_metadata(path)
+            counts, cut = readable_counts(path)
         except BagError as err:
             raise ConfigError(f"{where}: {err}") from None
-        if not any(t.type == "cdp_msgs/msg/Episode" for t in info.topics.values()):
+        episode_topics = [t.name for t in info.topics.values() if t.type == "cdp_msgs/msg/Episode"]
+        if not episode_topics:
             raise ConfigError(f"{where}: {path} holds no cdp_msgs/msg/Episode topic "
                               f"(its topics: {', '.join(info.topics) or 'none'})")
+        if cut is not None:
+            episodes = sum(counts.get(t, 0) for t in episode_topics)
+            if not episodes:
+                raise ConfigError(f"{where}: {cut.describe(path)}; no episode of it can be read")
+            notes.append(f"preload: {cut.describe(path)}; the run takes its {episodes} intact "
+                         "episodes")
         paths.append(os.path.abspath(path))
-    return ",".join(paths)
+    return ",".join(paths), notes
 
 
 def env_seed(seed: int, index: int, restarts: int = 0) -> int:
@@ -247,6 +256,9 @@ class StackConfig:
     identity: RunIdentityConfig = field(default_factory=RunIdentityConfig)
     given: dict = field(default_factory=dict)
     """The sections as the config files and overrides gave them (the run's config.yaml)."""
+    notes: list[str] = field(default_factory=list)
+    """What the person starting the run must know that is no error (a cut preload bag and
+    what is taken from it); the run script prints them."""
 
     # -- building --
 
@@ -363,9 +375,10 @@ class StackConfig:
             shared = SharedConfig(**shared_values)
         except ValueError as err:
             raise ConfigError(f"/**: {err}") from None
+        notes: list[str] = []
         if shared.preload:
-            shared = dataclasses.replace(
-                shared, preload=check_preload(shared.preload, where("/**", "preload")))
+            preload, notes = check_preload(shared.preload, where("/**", "preload"))
+            shared = dataclasses.replace(shared, preload=preload)
 
         method = given["replay_node"].get("replay_method", ReplayConfig.replay_method)
         if method not in BUILTIN_REPLAY_METHODS:
@@ -412,7 +425,7 @@ class StackConfig:
                    replay=_build(ReplayConfig, replay_values, "replay_node"),
                    trainer=trainer, agent=_build(AgentConfig, learner_values, "learner_node"),
                    learner_node=_build(LearnerNodeConfig, learner_values, "learner_node"),
-                   given={k: v for k, v in given.items()})
+                   given={k: v for k, v in given.items()}, notes=notes)
 
     # -- what follows from it --
 

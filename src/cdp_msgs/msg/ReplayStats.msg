@@ -5,10 +5,14 @@ uint64 stored_episodes
 uint64 stored_transitions
 # Capacity in transitions.
 uint64 capacity_transitions
-# Episodes accepted and rejected since the node started.
+# Live episodes accepted and episodes rejected over the run, across this node's restarts
+# (a restarted node takes the counts of its snapshot and its episode log): accepted +
+# preloaded is every episode the node ever stored, stored_episodes of them still held.
 uint64 accepted_episodes
 uint64 rejected_episodes
-# Requests answered with success=false since the node started.
+# Episodes taken from preloaded bags (the preload parameter) over the run.
+uint64 preloaded_episodes
+# Requests answered with success=false over the run.
 uint64 rejected_requests
 # Episodes and requests refused as not this run's (another run's, forged, altered or
 # unsigned: cdp_core.auth), since the node started; not counted in the two above.

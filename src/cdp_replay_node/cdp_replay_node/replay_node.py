@@ -30,13 +30,14 @@ from cdp_core.replay import (CheckpointMismatch, NothingStoredYet, ReplayMemory,
 from cdp_msgs.msg import DensityStats, Episode, ReplayStats
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
 from cdp_bridge.convert import (EPISODE_SUBSCRIPTION_QOS, REPORT_QOS, admit_episode_msg,
-                               fill_sample_response, read_f32)
+                               fill_episode_msg, fill_sample_response, read_f32)
 from cdp_bridge.nodeutil import (check_params_files, declare_config, ignore_further_interrupts,
                                  limit_blas_threads, shutdown_quietly)
 from cdp_bridge.auth import Refusals, episode_refusal_kind, node_auth, tag_of
 from cdp_bridge.health import Health
 from cdp_bridge.task import TASK_TOPIC, TaskListener
-from cdp_bridge.bag import EpisodeRecorder, preload_episodes
+from cdp_bridge.bag import (PRELOAD_SOURCE_PREFIX, EpisodeRecorder, preload_episodes,
+                            recorded_keys, run_bags)
 
 
 class ReplayNode(Node):
@@ -77,14 +78,19 @@ class ReplayNode(Node):
                                             self.resolve_topic_name(node_config.episodes_topic),
                                             self.task, self.resolve_topic_name(TASK_TOPIC))
             self.get_logger().info(f"recording accepted episodes to {self.recorder.path}")
-        if node_config.resume:
-            self.restore()
-        if bag_paths(node_config.preload):
-            self.preload(bag_paths(node_config.preload))
+        # Counted over the whole run, across restarts (the snapshot keeps them, the episode
+        # log what came after it): accepted + preloaded = every episode ever stored.
         self.accepted = 0
+        self.preloaded = 0
         self.rejected = 0
         self.rejected_requests = 0
         self.last_rejection = ""
+        if node_config.resume:
+            self.restore()
+            if self.recorder is not None and self.memory.log is not None:
+                self.record_restored(node_config.record_path)
+        if bag_paths(node_config.preload):
+            self.preload(bag_paths(node_config.preload))
 
         # Sampling and the epoch refit in separate groups: a long refit never blocks sampling.
         self.create_subscription(Episode, node_config.episodes_topic, self.on_episode,
@@ -115,6 +121,21 @@ class ReplayNode(Node):
             return
         # A mismatch (CheckpointMismatch) stops the node.
         meta, logged = recover_with_filter(self.memory, self.admission, path)
+        counters = (meta or {}).get("extra", {}).get("counters", {})
+        self.accepted = int(counters.get("accepted", 0))
+        self.preloaded = int(counters.get("preloaded", 0))
+        self.rejected = int(counters.get("rejected", 0))
+        self.rejected_requests = int(counters.get("rejected_requests", 0))
+        after = int(meta["stored_total"]) if meta is not None else 0
+        # Stored by the node before this one, after its snapshot; each once (a recovery
+        # logs again what it replays, and the older segment stays until the next snapshot).
+        since_snapshot = {index: source for index, source, _, _ in self.memory.log.keys()
+                          if index >= after}
+        for source in since_snapshot.values():
+            if source.startswith(PRELOAD_SOURCE_PREFIX):
+                self.preloaded += 1
+            else:
+                self.accepted += 1
         if meta is not None:
             self.get_logger().info(f"resume: {meta['size']} episodes from {path} "
                                    f"(saved at epoch {meta['epoch']})")
@@ -125,6 +146,34 @@ class ReplayNode(Node):
             epoch = int(meta["epoch"]) if meta is not None else 0
             threading.Thread(target=self.refit_restored, args=(epoch,), daemon=True).start()
 
+    def record_restored(self, record_path: str) -> None:
+        """Record what this node holds and its earlier recordings lack: the episodes it
+        accepted in the seconds before a crash, in its episode log but after the killed
+        bag's last write. An episode leaves the log only once a bag holding it is written
+        out (save_checkpoint), so the log covers every held episode no bag has; each is
+        recorded once, keyed as it arrived (its policy_version, which the log does not keep,
+        is -1)."""
+        earlier = [p for p in run_bags(record_path) if p != self.recorder.path]
+        in_bags, notes = recorded_keys(earlier)
+        for note in notes:
+            self.get_logger().warn(f"recording: {note}")
+        keys = {index: (source, incarnation, sequence)
+                for index, source, incarnation, sequence in self.memory.log.keys()}
+        missing = 0
+        for index, episode in self.memory.log.records():
+            key = keys.get(index)
+            if key is None or key[0].startswith(PRELOAD_SOURCE_PREFIX) or key in in_bags:
+                continue
+            msg = fill_episode_msg(Episode(), self.spec, episode, key[0], key[2], -1, key[1])
+            self.recorder.write(self.auth.sign(msg))
+            in_bags.add(key)
+            missing += 1
+        self.recorder.bag.flush()
+        self.get_logger().info(
+            f"recording: {len(in_bags) - missing} episodes in the earlier bags "
+            f"({', '.join(earlier) or 'none'}); {missing} held episodes they lacked recorded "
+            f"into {self.recorder.path}")
+
     def preload(self, paths: list[str]) -> None:
         """The bags' episodes into the buffer (and its episode log, so a restart recovers
         them and does not take them twice)."""
@@ -132,8 +181,11 @@ class ReplayNode(Node):
         report = preload_episodes(paths, self.admission,
                                   lambda episode, key: self.memory.add_episode(episode, key),
                                   self.health.beat)
+        self.preloaded += report.taken
         for problem in report.unreadable:
             self.get_logger().error(f"preload: {problem}")
+        for problem in report.cut:
+            self.get_logger().warn(f"preload: {problem}")
         self.get_logger().info(f"{report.summary(paths)}; {self.memory.buffer.size} in the "
                                f"buffer ({time.monotonic() - started:.1f} s)")
         if report.taken and self.memory.sampler.fits_model:  # CDP from the first batch on
@@ -147,20 +199,36 @@ class ReplayNode(Node):
         except (RequestRefused, ValueError) as err:
             self.get_logger().warn(f"{why}: refit of the buffer failed: {err}")
 
-    def save_checkpoint(self, epoch: int) -> None:
+    def counters(self) -> dict:
+        """The run's counts so far, kept in each snapshot."""
+        return {"accepted": self.accepted, "preloaded": self.preloaded,
+                "rejected": self.rejected, "rejected_requests": self.rejected_requests}
+
+    def flush_recording(self) -> None:
+        """Write the recording's chunk in progress and its metadata out; OSError when the
+        disk refuses (the episode log then keeps what the bag lacks)."""
         if self.recorder is not None:
-            try:
-                self.recorder.bag.flush()  # a kill loses none of this epoch's episodes
-            except OSError as err:
-                self.get_logger().error(f"could not update the bag's metadata: {err}")
+            self.recorder.bag.flush()
+
+    def save_checkpoint(self, epoch: int) -> None:
         if not self.checkpoint_path:
+            try:
+                self.flush_recording()  # a kill loses none of this epoch's episodes
+            except OSError as err:
+                self.get_logger().error(f"could not write the recording out: {err}")
             return
         try:
+            # The recording is written out after the snapshot and before the episode-log
+            # segments the snapshot covers are deleted: every held episode is in a bag on
+            # disk or in the log (record_restored after a crash).
             n = self.memory.save(self.checkpoint_path, epoch,
-                                 lambda: {"admission": self.admission.state()})
+                                 lambda: {"admission": self.admission.state(),
+                                          "counters": self.counters()},
+                                 before_drop=self.flush_recording)
             self.get_logger().info(f"epoch {epoch}: saved {n} episodes to {self.checkpoint_path}")
         except OSError as err:  # a full disk must not stop training
-            self.get_logger().error(f"could not save the replay checkpoint: {err}")
+            self.get_logger().error(f"could not save the replay checkpoint or write the "
+                                    f"recording out: {err}")
 
     def reject(self, what: str, sender: str, reason: str, kind: str = "") -> None:
         self.last_rejection = f"{what} from {sender!r}: {reason}"
@@ -213,12 +281,17 @@ class ReplayNode(Node):
         if note:
             self.get_logger().warn(note)
         try:
-            self.memory.add_episode(episode, (msg.source, msg.incarnation, msg.sequence))
+            self.memory.add_episode(episode, (msg.source, msg.incarnation, msg.sequence),
+                                    on_stored=lambda: self.record(msg))
         except OSError as err:  # stored and served; only its log record is missing
             self.get_logger().error(f"episode {msg.sequence} from {msg.source!r} stored, but "
                                     f"its episode-log record could not be written: {err}",
                                     throttle_duration_sec=30.0)
         self.accepted += 1
+
+    def record(self, msg: Episode) -> None:
+        """Into the recording, under the memory's lock (ReplayMemory.add_episode): no
+        snapshot holds an episode the recording has not been given."""
         if self.recorder is not None:
             try:
                 self.recorder.write(msg)
@@ -272,6 +345,7 @@ class ReplayNode(Node):
                  f"serving {b.size} episodes" if b.size else "waiting for episodes")
         return ("ok", doing, {"stored_episodes": b.size, "stored_transitions": b.transitions,
                               "accepted_episodes": self.accepted,
+                              "preloaded_episodes": self.preloaded,
                               "rejected_episodes": self.rejected,
                               "rejected_requests": self.rejected_requests,
                               "refused_not_this_run": self.refusals.count,
@@ -341,7 +415,8 @@ class ReplayNode(Node):
         self.stats_pub.publish(ReplayStats(
             stored_episodes=b.size, stored_transitions=b.transitions,
             capacity_transitions=b.capacity * self.spec.horizon,
-            accepted_episodes=self.accepted, rejected_episodes=self.rejected,
+            accepted_episodes=self.accepted, preloaded_episodes=self.preloaded,
+            rejected_episodes=self.rejected,
             rejected_requests=self.rejected_requests,
             refused_not_this_run=self.refusals.count,
             batches_served=self.memory.batches_served,

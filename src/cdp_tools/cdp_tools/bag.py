@@ -10,7 +10,10 @@ The npz holds, for N episodes of horizon T (float32 unless said):
   env_id () str, and task_spec () str: the bag's TaskSpec as JSON (cdp_core.spec.TaskSpec
   .as_dict) when the bag holds one (a recording does), else absent.
 import needs the five arrays and env_id (or --env-id); the rest is optional (source
-'import', incarnation 0 and sequence 0..N-1, policy_version -1 by default).
+'import', incarnation 0 and sequence 0..N-1, policy_version -1 by default). Each episode is
+admitted by the rules a preload applies (the task's dimensions and bounds, from the npz's
+task_spec or the registered task; finite values; no key twice): the refused ones are left
+out of the bag, listed by kind, and import exits with 1.
 """
 from __future__ import annotations
 
@@ -21,6 +24,7 @@ import sys
 import numpy as np
 
 from cdp_core.bag import BagError, read_messages
+from cdp_core.spec import TaskSpec as TaskSpecType
 
 EPISODE_TOPIC = "/episodes"
 TASK_TOPIC = "/task_spec"
@@ -92,13 +96,34 @@ def _load(path: str) -> dict:
         raise ConvertError(f"cannot read {path} as npz: {err}") from None
 
 
-def import_arrays(path: str, bag: str, env_id: str = "", source: str = "import") -> int:
+def task_for_import(env_id: str, task_spec: TaskSpecType | None):
+    """The task whose rules an import's episodes must meet: the npz's own TaskSpec, else the
+    registered gymnasium task's (its bounds, as an env node announces them)."""
+    if task_spec is not None:
+        return task_spec
+    from cdp_core.envs import make_env, task_of
+
+    try:
+        env = make_env(env_id)
+    except Exception as err:  # gymnasium's errors for an unknown id vary
+        raise ConvertError(f"{env_id!r} is no registered task and the npz holds no task_spec "
+                           f"to check its episodes against ({err})") from None
+    try:
+        return task_of(env, env_id)
+    finally:
+        env.close()
+
+
+def import_arrays(path: str, bag: str, env_id: str = "", source: str = "import"
+                  ) -> tuple[int, str]:
     """Write the npz's episodes to a new bag (Episode messages, unsigned: a bag is the
-    user's own input to preload); returns how many."""
-    from cdp_bridge.bag import EpisodeRecorder
+    user's own input to preload), each admitted first by the rules a preload applies (the
+    task's dimensions and bounds, finite values, no repeated key); returns how many were
+    written and a summary of what was refused ('' when none)."""
+    from cdp_bridge.bag import PRELOAD_SOURCE_PREFIX, EpisodeRecorder, PreloadReport
     from cdp_bridge.convert import fill_episode_msg
-    from cdp_core.episode import EpisodeArrays
-    from cdp_core.spec import EpisodeSpec, TaskSpec
+    from cdp_core.episode import EpisodeAdmission, EpisodeRejected
+    from cdp_core.spec import TaskSpec
     from cdp_msgs.msg import Episode
 
     data = _load(path)
@@ -135,22 +160,43 @@ def import_arrays(path: str, bag: str, env_id: str = "", source: str = "import")
             task = TaskSpec.from_dict(json.loads(str(data["task_spec"])))
         except (ValueError, TypeError, KeyError) as err:
             raise ConvertError(f"task_spec is not a TaskSpec: {err!r}") from None
-    spec = EpisodeSpec(env_id, T, o.shape[2], g.shape[2], u.shape[2])
+    task = task_for_import(env_id, task)
+    if task.episode.env_id != env_id:
+        raise ConvertError(f"task_spec is {task.episode.env_id!r}, env_id {env_id!r}")
+    spec = task.episode
+    admission = EpisodeAdmission(spec)
+    refused = PreloadReport()
+    written = 0
     bag_out = EpisodeRecorder(bag, 256 << 20, EPISODE_TOPIC, task, TASK_TOPIC, new_only=True)
     try:
         for i in range(n):
-            episode = EpisodeArrays(o[i], ag[i], g[i], u[i], success[i])
+            key = (str(extra["source"][i]) if extra["source"] is not None else source,
+                   int(extra["incarnation"][i]) if extra["incarnation"] is not None else 0,
+                   int(extra["sequence"][i]) if extra["sequence"] is not None else i)
+            try:  # keyed as a preload keys it: its repeats are refused alike
+                episode, _ = admission.admit(
+                    PRELOAD_SOURCE_PREFIX + key[0], key[1], key[2], any_source=True,
+                    env_id=env_id, horizon=T, obs_dim=o.shape[2], goal_dim=g.shape[2],
+                    action_dim=u.shape[2], observations=np.ravel(o[i]),
+                    achieved_goals=np.ravel(ag[i]), desired_goals=np.ravel(g[i]),
+                    actions=np.ravel(u[i]), is_success=list(np.ravel(success[i])))
+            except EpisodeRejected as err:
+                refused.refuse(err.kind, f"episode {i}: {err}")
+                continue
             bag_out.write(fill_episode_msg(
-                Episode(), spec, episode,
-                source=str(extra["source"][i]) if extra["source"] is not None else source,
-                sequence=int(extra["sequence"][i]) if extra["sequence"] is not None else i,
+                Episode(), spec, episode, source=key[0], sequence=key[2],
                 policy_version=(int(extra["policy_version"][i])
                                 if extra["policy_version"] is not None else -1),
-                incarnation=(int(extra["incarnation"][i])
-                             if extra["incarnation"] is not None else 0)))
+                incarnation=key[1]))
+            written += 1
     finally:
         bag_out.close()
-    return n
+    summary = ""
+    if refused.refused:
+        summary = f"refused {sum(refused.refused.values())} of {n} episodes (" + "; ".join(
+            f"{k} x {kind}, first: {refused.first_refusal[kind]}"
+            for kind, k in refused.refused.most_common()) + ")"
+    return written, summary
 
 
 def main(argv=None) -> int:
@@ -172,8 +218,11 @@ def main(argv=None) -> int:
             n = export_bag(args.bag, args.out)
             print(f"exported {n} episodes from {args.bag} to {args.out}")
         else:
-            n = import_arrays(args.npz, args.bag, args.env_id, args.source)
+            n, refused = import_arrays(args.npz, args.bag, args.env_id, args.source)
             print(f"imported {n} episodes from {args.npz} into {args.bag}")
+            if refused:
+                print(f"{refused}: a preload would refuse them too", file=sys.stderr)
+                return 1
     except (BagError, ConvertError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 1

@@ -73,6 +73,8 @@ def main(argv=None) -> int:
         return 2
     for name in names:
         print(name)
+    for note in stack.notes:
+        print(f"[run] WARNING {note}", file=sys.stderr)
     if stack.drivers:
         key_file = os.path.join(os.path.abspath(run_dir), KEY_FILE)
         print(f"[run] the run's robot drivers ({', '.join(stack.drivers)}) deliver "
