@@ -6,7 +6,9 @@ It uses rclpy, numpy and cdp_msgs only (nothing of cdp_core or cdp_bridge), and 
 docs/contract.md: it announces its TaskSpec, publishes signed Episodes, keeps to the pacing
 rule, acts with the newest PolicyParams through its own forward pass, and answers test
 requests with TestResults; it takes only fresh policies (a recorded one sent again is
-refused: docs/contract.md, "Every message fresh"). Start a run for it with
+refused: docs/contract.md, "Every message fresh"). It stops by itself when the run ends
+(the replay node and the learner have both left `episodes`: "When to publish" in reverse),
+and on SIGTERM or Ctrl-C, with exit status 0. Start a run for it with
 config/examples/point_mass.yaml:
 
     scripts/run.sh config/examples/point_mass.yaml --run-dir runs/point_mass
@@ -25,7 +27,7 @@ import time
 
 import numpy as np
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -177,6 +179,12 @@ class Driver(Node):
         self.n_envs = self.declare_parameter("n_envs", 2).value
         self.max_lag = self.declare_parameter("max_policy_lag", 1).value
         self.test_rollouts = self.declare_parameter("test_rollouts", 10).value
+        # The run has ended once neither the replay node nor the learner has subscribed to
+        # `episodes` for this long (0: run until stopped). The supervisor restarts a crashed
+        # node while the other runs on, so a restart does not end it; a driver on another
+        # host should wait longer than a link cut it must ride out.
+        self.end_after_s = self.declare_parameter("end_after_s", 5.0).value
+        self.alone_since: float | None = None
         self.noise, self.random_eps = 0.2, 0.3
         self.rng = np.random.default_rng(self.declare_parameter("seed", 0).value)
         self.signer = Signer(self.declare_parameter("run_key_file", "").value)
@@ -269,6 +277,14 @@ class Driver(Node):
         return (self.policy is not None
                 and self.policy.version - self.first_version >= self.batches - self.max_lag)
 
+    def run_ended(self) -> bool:
+        if self.episode_pub.get_subscription_count() > 0 or self.end_after_s <= 0:
+            self.alone_since = None
+            return False
+        if self.alone_since is None:
+            self.alone_since = time.monotonic()
+        return time.monotonic() - self.alone_since >= self.end_after_s
+
     def rollout(self, robot: PointMass, policy: Policy | None, explore: bool):
         o = np.empty((robot.n, HORIZON + 1, 2), np.float32)
         g = np.empty((robot.n, HORIZON, 2), np.float32)
@@ -314,11 +330,18 @@ class Driver(Node):
         while rclpy.ok() and self.episode_pub.get_subscription_count() < 2:
             time.sleep(0.05)
         while rclpy.ok():
+            if self.run_ended():
+                self.get_logger().info(f"the run has ended (nothing has subscribed to "
+                                       f"episodes for {self.end_after_s:g} s): stopping")
+                return
             self.ask_current_policy()
             with self.lock:
-                while rclpy.ok() and not self.tests and not self.may_collect():
+                while (rclpy.ok() and not self.tests and not self.may_collect()
+                       and not self.run_ended()):
                     self.lock.wait(timeout=0.5)
                     self.ask_current_policy()
+                if not self.tests and not self.may_collect():
+                    continue  # stopped, or the run ended
                 tests, self.tests = self.tests, []
                 policy = self.policy
             for test in tests:
@@ -331,16 +354,33 @@ class Driver(Node):
                 self.batches += 1
 
 
+def spin(executor) -> None:
+    try:
+        executor.spin()
+    except ExternalShutdownException:
+        pass  # SIGTERM or Ctrl-C: rclpy's signal handler shut the context down
+    except Exception:
+        if executor.context.ok():  # a real failure, not one of shutting down
+            raise
+
+
 def main():
-    rclpy.init()
+    rclpy.init()  # its handlers of SIGINT and SIGTERM shut rclpy down: rclpy.ok() is False
     node = Driver()
-    spin = threading.Thread(target=rclpy.spin, args=(node,), daemon=True)
-    spin.start()
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    spinner = threading.Thread(target=spin, args=(executor,), daemon=True)
+    spinner.start()
     try:
         node.run()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok():  # a real failure; a publish that raced a signal's shutdown is not
+            raise
     finally:
+        executor.shutdown(timeout_sec=1.0)
+        spinner.join(timeout=2.0)
         node.destroy_node()
         rclpy.try_shutdown()
 

@@ -14,7 +14,7 @@ from cdp_msgs.srv import RefitDensity
 from cdp_core.bag import read_metadata
 from cdp_core.replay import read_held
 from cdp_core.training import read_csv
-from conftest import announce_task, wait_until
+from conftest import wait_until
 from test_replay_validation import start_replay_node
 from test_stack import REACH, RUN, pids_of
 
@@ -59,18 +59,19 @@ def test_a_recorded_run_bag_is_the_buffer_and_survives_a_kill(processes, ros_cli
     assert f"Count: {b.size}" in info.stdout and "cdp_msgs/msg/Episode" in info.stdout
     assert "Storage id:        mcap" in info.stdout
 
-    # Played into a fresh replay node in recorded order, the bag rebuilds the buffer: the
-    # same episode keys, the same arrays, bit for bit.
-    (topic,) = [t.name for t in read_metadata(str(run_dir / "bag")).topics.values()
-                if t.type == "cdp_msgs/msg/Episode"]  # /cdp_<run id>/episodes
-    announce_task(ros_client.node)
+    # Played as it is into a fresh replay node (started by hand, with no key) in recorded
+    # order, the bag announces its task (its TaskSpec is latched again, as recorded) and
+    # rebuilds the buffer: the same episode keys, the same arrays, bit for bit.
+    topics = read_metadata(str(run_dir / "bag")).topics.values()
+    (topic,) = [t.name for t in topics if t.type == "cdp_msgs/msg/Episode"]  # /cdp_<id>/episodes
+    (task_topic,) = [t.name for t in topics if t.type == "cdp_msgs/msg/TaskSpec"]
     replayed = tmp_path / "replayed.npz"
     start_replay_node(processes, tmp_path, f"checkpoint_path:={replayed}", name="replayed")
     play = processes.run([*ROS2, "bag", "play", str(run_dir / "bag"), "--no-loss",
-                          "--wait-for-subscriptions", "1", "--topics", topic,
-                          "--remap", f"{topic}:=/episodes"],
+                          "--wait-for-subscriptions", "1",
+                          "--remap", f"{topic}:=/episodes", f"{task_topic}:=/task_spec"],
                          timeout=120)
-    assert play.returncode == 0 and f"[play] {b.size} messages" in play.stderr, play.stderr
+    assert play.returncode == 0 and f"[play] {b.size + 1} messages" in play.stderr, play.stderr
     refit = ros_client.node.create_client(RefitDensity, "refit_density")
     wait_until(lambda: ros_client.call(refit, RefitDensity.Request(epoch=0)).stored_episodes
                == b.size, 60, interval=0.5, what="every played episode stored")
@@ -109,6 +110,15 @@ def test_a_recorded_run_bag_is_the_buffer_and_survives_a_kill(processes, ros_cli
     assert proc.wait(timeout=600) == 0, (tmp_path / "resume.out").read_text()[-3000:]
 
     cut, after = run_dir / "bag_1", run_dir / "bag_2"
+    # Cut, it says so, and what can be read; as a preload, the run script says what it takes.
+    info = processes.run([*ROS2, "bag", "info", str(cut)], timeout=60)
+    assert info.returncode == 0 and "Damaged:" in info.stdout, info.stdout + info.stderr
+    assert f"`ros2 bag reindex {cut}`" in info.stdout
+    start = processes.run(["python", "-m", "cdp_tools.run_params", REACH,
+                           str(tmp_path / "from_cut"), "--set", f"all.preload={cut}"], timeout=120)
+    assert start.returncode == 0, start.stderr
+    assert f"[run] WARNING preload: {cut} is cut" in start.stderr
+    assert "the run takes its" in start.stderr and "intact episodes" in start.stderr
     mended = processes.run([*ROS2, "bag", "reindex", str(cut)], timeout=60)
     assert mended.returncode == 0, mended.stderr
     held, _ = read_held(str(run_dir / "checkpoints" / "replay.npz"), "FetchReach-v4")
@@ -116,5 +126,8 @@ def test_a_recorded_run_bag_is_the_buffer_and_survives_a_kill(processes, ros_cli
     recorded = [(m.source, m.incarnation, m.sequence) for m in first + cut_part + rest]
     assert len(recorded) == len(set(recorded))  # nothing recorded twice
     # The cut bag keeps its complete chunks (all but at most the last 128 KB); the restarted
-    # node recorded every episode it accepted after its restart.
-    assert cut_part and rest and len(recorded) <= held.buffer.size
+    # node recorded what the cut bag lacked and every episode it accepted after: the bags
+    # hold the buffer, in its order.
+    assert cut_part and rest and len(recorded) == held.buffer.size
+    np.testing.assert_array_equal(np.stack([m.actions.reshape(50, 4) for m in
+                                            first + cut_part + rest]), held.buffer.u[:len(recorded)])

@@ -220,3 +220,83 @@ def test_the_default_learner_learns_exactly_as_before(tmp_path, method):
         stack.close()
     got = [(r.test_success_rate, r.critic_loss, r.actor_loss, r.mean_q) for r in stack.records]
     np.testing.assert_allclose(np.array(got), np.array(DEFAULT_BEFORE[method]), rtol=1e-9)
+
+
+def fill(folder) -> None:
+    """Fill the file system of `folder` to the last block (a file named filler)."""
+    import errno
+
+    fd = os.open(os.path.join(folder, "filler"), os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+    try:
+        for chunk in (1 << 20, 1 << 16, 1 << 12):
+            try:
+                while True:
+                    os.write(fd, bytes(chunk))
+            except OSError as err:
+                assert err.errno == errno.ENOSPC, err
+    finally:
+        os.close(fd)
+
+
+def test_a_full_disk_is_named_and_the_epoch_a_resume_would_start_from(tmp_path, caplog):
+    """checkpoints/ on a 16 MB tmpfs (room for latest.pt, its .tmp and best.pt), filled up
+    around the checkpoint writes of epochs 0 and 2 only (the CSV lives elsewhere)."""
+    import subprocess
+
+    import torch
+
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    disk = tmp_path / "checkpoints"
+    disk.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=16m", "tmpfs", str(disk)],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs: {done.stderr.strip()}")
+    try:
+        trainer, stack = make(tmp_path, n_epochs=4, n_cycles=2, n_batches=5)
+        reports = {}  # epoch -> checkpoint_report() after its write
+        save = trainer.save_checkpoint
+
+        def save_on_a_full_disk(epoch, success):
+            if epoch in (0, 2):
+                fill(disk)
+            try:
+                save(epoch, success)
+            finally:
+                if (disk / "filler").exists():
+                    (disk / "filler").unlink()  # space again
+            reports[epoch] = trainer.checkpoint_report()
+
+        trainer.save_checkpoint = save_on_a_full_disk
+        try:
+            with caplog.at_level(logging.INFO, logger="test_trainer"):
+                trainer.run()
+        finally:
+            trainer.close()
+            stack.close()
+        errors = [r.getMessage() for r in caplog.records if r.levelno == logging.ERROR]
+        assert len(errors) == 2, errors
+        for message in errors:
+            assert "disk full: [Errno 28] No space left on device" in message, message
+            assert "could not write the checkpoint" in message, message
+            assert "next epoch tries again" in message, message
+        assert errors[0].startswith("epoch 0:"), errors[0]
+        assert "no checkpoint: a resume would start from scratch" in errors[0], errors[0]
+        assert errors[1].startswith("epoch 2:"), errors[1]
+        assert "a resume would start from epoch 2 (latest.pt holds epoch 1)" in errors[1], errors[1]
+        assert reports[0].startswith(
+            "behind: no checkpoint, training is at epoch 0 (disk full: "), reports
+        assert reports[1] == "current: latest.pt holds epoch 1", reports
+        assert reports[2].startswith(
+            "behind: latest.pt holds epoch 1, training is at epoch 2 (disk full: [Errno 28] "
+            "No space left on device"), reports
+        assert reports[3] == "current: latest.pt holds epoch 3", reports
+        infos = [r.getMessage() for r in caplog.records if "current again" in r.getMessage()]
+        assert [m.split(":")[0] for m in infos] == ["epoch 1", "epoch 3"], infos
+        assert trainer.checkpoint_behind is None
+        assert torch.load(disk / "latest.pt", weights_only=True)["epoch"] == 3
+        assert not [p.name for p in disk.iterdir() if p.name.endswith(".tmp")]
+        assert [r["epoch"] for r in read_csv(tmp_path / "progress.csv")] == [0, 1, 2, 3]
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], capture_output=True)

@@ -115,3 +115,64 @@ def test_lost_episode_stall_needs_silence_and_every_recent_env_node_waiting():
     stall.env_report("/env_node_0", 15.0, True, 3)
     assert stall.stalled(15.7, 3, waiting_since=0.0)
     assert not LostEpisodeStall(after_s=0).stalled(1e9, 0, 0.0)  # 0: off
+
+
+# ---- checkpoints on a full disk ------------------------------------------------------------
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 2 MB tmpfs (mounting one needs root: skipped otherwise)."""
+    import os
+    import subprocess
+
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mount)],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs: {done.stderr.strip()}")
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], capture_output=True)
+
+
+def test_a_checkpoint_write_on_a_full_disk_raises_enospc_and_keeps_the_last_one(small_disk):
+    import errno
+
+    import torch
+
+    from cdp_core.training import checkpoint_epoch, save_checkpoint_file, write_failure
+
+    path = str(small_disk / "checkpoints" / "latest.pt")
+    assert checkpoint_epoch(path) is None
+    filler = small_disk / "filler"
+    filler.write_bytes(bytes(1_000_000))
+    save_checkpoint_file({"epoch": 0, "w": torch.zeros(100_000)}, path)  # 0.4 MB: fits
+    with pytest.raises(OSError) as failed:  # 1.2 MB beside 1.4 MB on 2 MiB does not fit
+        save_checkpoint_file({"epoch": 1, "w": torch.ones(300_000)}, path)
+    err = failed.value
+    assert err.errno == errno.ENOSPC and "No space left on device" in str(err), str(err)
+    assert "the checkpoint needs 1.2 MB" in str(err), str(err)
+    assert write_failure(err).startswith("disk full: [Errno 28] No space left on device")
+    assert sorted(p.name for p in (small_disk / "checkpoints").iterdir()) == ["latest.pt"]
+    assert checkpoint_epoch(path) == 0  # the last one written whole, intact
+    state = torch.load(path, weights_only=True)
+    assert state["epoch"] == 0 and torch.equal(state["w"], torch.zeros(100_000))
+    filler.unlink()  # room again: the next write succeeds
+    save_checkpoint_file({"epoch": 2, "w": torch.ones(300_000)}, path)
+    assert checkpoint_epoch(path) == 2
+    assert sorted(p.name for p in (small_disk / "checkpoints").iterdir()) == ["latest.pt"]
+
+
+def test_write_failure_names_the_cause():
+    import errno
+
+    from cdp_core.training import write_failure
+
+    assert write_failure(OSError(errno.EROFS, "Read-only file system", "/x")) == (
+        "read-only file system: [Errno 30] Read-only file system: '/x'")
+    assert write_failure(OSError(errno.ENOTDIR, "Not a directory")) == (
+        "[Errno 20] Not a directory")

@@ -10,14 +10,14 @@ from dataclasses import dataclass, field
 from ament_index_python.packages import get_package_share_directory
 from rclpy.serialization import deserialize_message, serialize_message
 
-from cdp_core.bag import BagError, BagWriter, read_messages
+from cdp_core.bag import BagError, BagWriter, qos_yaml, read_messages
 from cdp_core.episode import EpisodeAdmission, EpisodeRejected
 from cdp_core.spec import TaskSpec
 from cdp_msgs.msg import Episode
 from cdp_msgs.msg import TaskSpec as TaskSpecMsg
 
-from .convert import episode_fields
-from .task import fill_task_msg
+from .convert import EPISODE_QOS, episode_fields
+from .task import TASK_QOS, fill_task_msg
 
 EPISODE_TYPE = "cdp_msgs/msg/Episode"
 TASK_TYPE = "cdp_msgs/msg/TaskSpec"
@@ -71,6 +71,17 @@ def message_definition(type_name: str) -> str:
     return "\n".join(p.rstrip("\n") for p in parts) + "\n"
 
 
+def qos_of(profile) -> str:
+    """An rclpy QoSProfile in rosbag2's offered_qos_profiles form."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, ReliabilityPolicy
+
+    return qos_yaml(
+        "reliable" if profile.reliability == ReliabilityPolicy.RELIABLE else "best_effort",
+        "transient_local" if profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        else "volatile", profile.depth,
+        "keep_all" if profile.history == HistoryPolicy.KEEP_ALL else "keep_last")
+
+
 def free_bag_path(path: str) -> str:
     """path if it is new (or empty), else the first `<path>_<k>` that is."""
     candidate, k = path, 1
@@ -120,11 +131,13 @@ class EpisodeRecorder:
         self.topic = topic
         # A kill -9 loses at most what came after the last flush (10 s, one chunk, an epoch).
         self.bag = BagWriter(self.path, split_bytes=split_bytes, chunk_bytes=CHUNK_BYTES)
-        if task is not None:
-            self.bag.add_topic(task_topic, TASK_TYPE, message_definition(TASK_TYPE))
+        if task is not None:  # latched, as env nodes announce it: a player latches it too
+            self.bag.add_topic(task_topic, TASK_TYPE, message_definition(TASK_TYPE),
+                               qos_of(TASK_QOS))
             self.bag.write(task_topic, serialize_message(
                 fill_task_msg(TaskSpecMsg(), task, "replay_node")))
-        self.bag.add_topic(topic, EPISODE_TYPE, message_definition(EPISODE_TYPE))
+        self.bag.add_topic(topic, EPISODE_TYPE, message_definition(EPISODE_TYPE),
+                           qos_of(EPISODE_QOS))
 
     def write(self, msg) -> None:
         self.bag.write(self.topic, serialize_message(msg))

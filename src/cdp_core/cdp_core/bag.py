@@ -44,6 +44,53 @@ class TopicCount:
     name: str
     type: str
     count: int = 0
+    qos: str = ""
+    """offered_qos_profiles: the QoS its publishers offered, as rosbag2 keeps it (a YAML
+    list in a string; qos_yaml), so that a player offers the same ('' when unknown)."""
+
+
+_QOS_NAMES = {  # rmw's numbering, as rosbag2 writes it, and the names
+    "history": {1: "keep_last", 2: "keep_all"},
+    "reliability": {1: "reliable", 2: "best_effort"},
+    "durability": {1: "transient_local", 2: "volatile"},
+}
+
+
+def qos_yaml(reliability: str, durability: str, depth: int, history: str = "keep_last") -> str:
+    """One offered QoS profile in rosbag2's offered_qos_profiles form (a YAML list, as a
+    string; policy values as rmw numbers)."""
+    number = {kind: {name: n for n, name in names.items()} for kind, names in _QOS_NAMES.items()}
+    unset = {"sec": 0, "nsec": 0}  # rmw's "not set": no deadline, lifespan or lease
+    return yaml.safe_dump([{"history": number["history"][history], "depth": int(depth),
+                            "reliability": number["reliability"][reliability],
+                            "durability": number["durability"][durability],
+                            "deadline": unset, "lifespan": unset,
+                            "liveliness": 1,  # automatic
+                            "liveliness_lease_duration": unset,
+                            "avoid_ros_namespace_conventions": False}],
+                          sort_keys=False)
+
+
+def parse_qos(text: str) -> dict | None:
+    """The first profile of an offered_qos_profiles string as {'history', 'depth',
+    'reliability', 'durability'} with names ('keep_last', 'reliable', ...); None when there
+    is none or it cannot be read. Numbers and names are both understood."""
+    try:
+        profiles = yaml.safe_load(text) if text else None
+    except yaml.YAMLError:
+        return None
+    if not isinstance(profiles, list) or not profiles or not isinstance(profiles[0], dict):
+        return None
+    first, out = profiles[0], {}
+    for kind, names in _QOS_NAMES.items():
+        value = first.get(kind)
+        value = names.get(value, value) if isinstance(value, int) else str(value or "").lower()
+        out[kind] = value if value in names.values() else None
+    try:
+        out["depth"] = int(first.get("depth", 0))
+    except (TypeError, ValueError):
+        out["depth"] = 0
+    return out
 
 
 @dataclass
@@ -85,7 +132,7 @@ class BagInfo:
             "topics_with_message_count": [
                 {"topic_metadata": {"name": t.name, "type": t.type,
                                     "serialization_format": "cdr",
-                                    "offered_qos_profiles": "", "type_description_hash": ""},
+                                    "offered_qos_profiles": t.qos, "type_description_hash": ""},
                  "message_count": t.count} for t in self.topics.values()],
             "compression_format": "",
             "compression_mode": "",
@@ -116,7 +163,8 @@ def read_metadata(path: str) -> BagInfo:
         info = BagInfo()
         for entry in body["topics_with_message_count"]:
             t = entry["topic_metadata"]
-            info.topics[t["name"]] = TopicCount(t["name"], t["type"], int(entry["message_count"]))
+            info.topics[t["name"]] = TopicCount(t["name"], t["type"], int(entry["message_count"]),
+                                                str(t.get("offered_qos_profiles") or ""))
         for f in body.get("files") or [{"path": p} for p in body["relative_file_paths"]]:
             start = int(f.get("starting_time", {}).get("nanoseconds_since_epoch", 0))
             info.files.append(FileInfo(f["path"], start,
@@ -146,10 +194,11 @@ class BagWriter:
         self._channels: dict[str, int] = {}
         self._open_file()
 
-    def add_topic(self, topic: str, type_name: str, definition: str) -> None:
-        """A topic and its type (e.g. cdp_msgs/msg/Episode) with its .msg text."""
-        self.schemas[topic] = (type_name, definition.encode())
-        self.info.topics.setdefault(topic, TopicCount(topic, type_name))
+    def add_topic(self, topic: str, type_name: str, definition: str, qos: str = "") -> None:
+        """A topic and its type (e.g. cdp_msgs/msg/Episode) with its .msg text, and the QoS
+        its publishers offered (qos_yaml), which a player offers again."""
+        self.schemas[topic] = (type_name, definition.encode(), qos)
+        self.info.topics.setdefault(topic, TopicCount(topic, type_name, qos=qos))
 
     def write(self, topic: str, data: bytes, time_ns: int | None = None) -> None:
         time_ns = time.time_ns() if time_ns is None else int(time_ns)
@@ -158,9 +207,10 @@ class BagWriter:
             self._open_file()
         channel = self._channels.get(topic)
         if channel is None:
-            type_name, definition = self.schemas[topic]
+            type_name, definition, qos = self.schemas[topic]
             schema = self._writer.register_schema(type_name, "ros2msg", definition)
-            channel = self._channels[topic] = self._writer.register_channel(topic, "cdr", schema)
+            channel = self._channels[topic] = self._writer.register_channel(
+                topic, "cdr", schema, metadata={"offered_qos_profiles": qos})  # MCAP's ros2 profile
         current = self.info.files[-1]
         self._writer.add_message(channel, log_time=time_ns, data=bytes(data),
                                  publish_time=time_ns, sequence=current.count)
@@ -337,8 +387,10 @@ def reindex(path: str) -> BagInfo:
                     schema = schemas[channel.schema_id]
                     sid = writer.register_schema(schema.name, schema.encoding, schema.data)
                     ids[message.channel_id] = writer.register_channel(
-                        channel.topic, channel.message_encoding, sid)
-                    info.topics.setdefault(channel.topic, TopicCount(channel.topic, schema.name))
+                        channel.topic, channel.message_encoding, sid, metadata=channel.metadata)
+                    info.topics.setdefault(channel.topic, TopicCount(
+                        channel.topic, schema.name,
+                        qos=(channel.metadata or {}).get("offered_qos_profiles", "")))
                 writer.add_message(ids[message.channel_id], log_time=message.log_time,
                                    data=message.data, publish_time=message.publish_time,
                                    sequence=message.sequence)

@@ -34,7 +34,8 @@ from .policy import PolicySnapshot
 from .replay import Batch
 from .spec import EpisodeSpec
 from .training import (ComputeMeter, CsvLog, CycleGate, DensityTdCorrelation, EpochRecord,
-                       checkpoint_state, save_checkpoint_file, updates_due)
+                       checkpoint_epoch, checkpoint_state, save_checkpoint_file, updates_due,
+                       write_failure)
 
 
 class EpisodeSource(Protocol):
@@ -98,6 +99,11 @@ class Trainer:
         self.best_success = -1.0
         self.run_dir = os.path.abspath(config.run_dir)
         self.checkpoint_dir = os.path.join(self.run_dir, "checkpoints")
+        # The epoch latest.pt holds (None: none written), and why it is behind the training
+        # (None while it is current): checkpoint_report(), the learner's /diagnostics.
+        self.checkpoint_epoch: int | None = None
+        self.checkpoint_behind: str | None = None
+        self.failed_checkpoints = 0  # failed writes of latest.pt since the last one written
         if config.resume:
             self.load_checkpoint(os.path.join(self.checkpoint_dir, "latest.pt"))
         self.csv = CsvLog(os.path.join(self.run_dir, "progress.csv"),
@@ -264,22 +270,69 @@ class Trainer:
 
     def save_checkpoint(self, epoch: int, success: float) -> None:
         """latest.pt every epoch, best.pt when test success improved. A failed write (full
-        disk, unwritable folder) is logged and training goes on: the next epoch tries
-        again, and the previous file, written atomically, stays intact."""
+        disk, unwritable folder) is logged at error with its cause and the epoch a resume
+        would start from, and training goes on: the next epoch tries again, and the previous
+        file, written atomically, stays intact. Until a write succeeds the checkpoint is
+        behind (checkpoint_report)."""
         improved = not math.isnan(success) and success > self.best_success
         if improved:
             self.best_success = success
         state = checkpoint_state(self.agent.state_dict(), env_id=self.config.env_id,
                                  epoch=epoch, version=self.version,
                                  best_success=self.best_success, totals=self.totals)
-        names = ["latest.pt"] + (["best.pt"] if improved else [])
+        latest = os.path.join(self.checkpoint_dir, "latest.pt")
         try:
-            for name in names:
-                save_checkpoint_file(state, os.path.join(self.checkpoint_dir, name))
+            save_checkpoint_file(state, latest)
         except OSError as err:
-            self.log.error(f"epoch {epoch}: could not write the checkpoint to "
-                           f"{self.checkpoint_dir}: {err}; training goes on, next epoch "
-                           "tries again")
+            self.failed_checkpoints += 1
+            cause = write_failure(err)
+            held = self.checkpoint_on_disk(latest)
+            self.checkpoint_behind = f"behind: {held}, training is at epoch {epoch} ({cause})"
+            if self.checkpoint_epoch is not None:
+                resume = f"a resume would start from epoch {self.checkpoint_epoch + 1} ({held})"
+            elif held == "no checkpoint":
+                resume = "no checkpoint: a resume would start from scratch"
+            else:
+                resume = f"{held}: a resume would fail"
+            self.log.error(f"epoch {epoch}: could not write the checkpoint to {latest}: "
+                           f"{cause}; {resume}; {self.failed_checkpoints} failed write"
+                           f"{'s' if self.failed_checkpoints > 1 else ''} in a row; training "
+                           "goes on, next epoch tries again")
+            return
+        if self.failed_checkpoints:
+            self.log.info(f"epoch {epoch}: checkpoint written to {latest} after "
+                          f"{self.failed_checkpoints} failed write"
+                          f"{'s' if self.failed_checkpoints > 1 else ''}; it is current again")
+        self.checkpoint_epoch, self.checkpoint_behind, self.failed_checkpoints = epoch, None, 0
+        if improved:
+            best = os.path.join(self.checkpoint_dir, "best.pt")
+            try:
+                save_checkpoint_file(state, best)
+            except OSError as err:  # latest.pt is current: a resume loses nothing
+                self.log.error(f"epoch {epoch}: could not write the checkpoint to {best} "
+                               f"(test success {success:.3f}): {write_failure(err)}; it holds "
+                               "an earlier best (latest.pt is current); training goes on")
+
+    def checkpoint_on_disk(self, path: str) -> str:
+        """What latest.pt holds, read from disk (after a failed write: the rename never
+        happened, so it is the last one written whole); sets checkpoint_epoch."""
+        try:
+            self.checkpoint_epoch = checkpoint_epoch(path)
+        except Exception as err:  # noqa: BLE001 - reported, never raised from a report
+            self.checkpoint_epoch = None
+            return f"latest.pt unreadable ({err!r})"
+        if self.checkpoint_epoch is None:
+            return "no checkpoint"
+        return f"latest.pt holds epoch {self.checkpoint_epoch}"
+
+    def checkpoint_report(self) -> str:
+        """The checkpoint's state in a line: "current: latest.pt holds epoch 9", "behind:
+        latest.pt holds epoch 0, training is at epoch 9 (disk full: ...)", or "none yet"."""
+        if self.checkpoint_behind is not None:
+            return self.checkpoint_behind
+        if self.checkpoint_epoch is None:
+            return "none yet"
+        return f"current: latest.pt holds epoch {self.checkpoint_epoch}"
 
     def load_checkpoint(self, path: str) -> None:
         if not os.path.exists(path):
@@ -294,6 +347,7 @@ class Trainer:
         except ValueError as err:
             raise ValueError(f"checkpoint {path} does not fit this learner: {err}") from None
         self.start_epoch = int(state["epoch"]) + 1
+        self.checkpoint_epoch = int(state["epoch"])
         self.epoch = self.start_epoch
         self.version = int(state["version"])
         self.best_success = float(state["best_success"])

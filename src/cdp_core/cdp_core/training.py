@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import errno
 import io
 import math
 import os
@@ -261,22 +262,70 @@ def checkpoint_state(agent_state: dict, *, env_id: str, epoch: int, version: int
 
 
 def save_checkpoint_file(state: dict, path: str) -> None:
-    """Write atomically: a crash mid-save never leaves a torn checkpoint, and a failed write
-    (full disk, read-only folder) leaves no partial file; it raises OSError either way
-    (torch reports a failed write as RuntimeError)."""
+    """Write atomically: torch.save into memory, then the bytes to path.tmp with plain file
+    I/O, fsynced, and renamed over path only when whole, so a crash mid-save never leaves a
+    torn checkpoint. A failed write (full disk, read-only folder) removes path.tmp and raises
+    the OSError of the write itself, errno and all (ENOSPC: "No space left on device", with
+    how much the checkpoint needs and how much is free); torch writing to the file itself
+    reported a full disk as "[enforce fail at inline_container.cc] unexpected pos"."""
     import torch
 
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    data = buffer.getbuffer()
+    folder = os.path.dirname(os.path.abspath(path))
     tmp = path + ".tmp"
     try:
-        torch.save(state, tmp)
+        os.makedirs(folder, exist_ok=True)
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, path)
-    except (OSError, RuntimeError) as err:
-        try:
+    except BaseException as err:  # an interrupt mid-write leaves no partial file either
+        with contextlib.suppress(OSError):
             os.remove(tmp)
-        except OSError:
-            pass
-        raise err if isinstance(err, OSError) else OSError(f"writing {path} failed: {err}")
+        if isinstance(err, OSError) and err.errno in (errno.ENOSPC, errno.EDQUOT):
+            raise OSError(err.errno, f"{err.strerror} (the checkpoint needs "
+                          f"{megabytes(len(data))}, {free_space(folder)} free)",
+                          err.filename) from err
+        raise
+    with contextlib.suppress(OSError):  # the rename itself survives a power cut
+        directory = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(directory)
+        finally:
+            os.close(directory)
+
+
+def megabytes(n: int) -> str:
+    return f"{n / 1e6:.1f} MB"
+
+
+def free_space(folder: str) -> str:
+    try:
+        st = os.statvfs(folder)
+    except OSError:
+        return "unknown"
+    return megabytes(st.f_bavail * st.f_frsize)
+
+
+def write_failure(err: OSError) -> str:
+    """A failed write's cause in words: "disk full: [Errno 28] No space left on device ..."."""
+    kind = {errno.ENOSPC: "disk full", errno.EDQUOT: "disk quota exceeded",
+            errno.EROFS: "read-only file system", errno.EACCES: "permission denied",
+            errno.EPERM: "permission denied", errno.EIO: "I/O error"}.get(err.errno)
+    return f"{kind}: {err}" if kind else str(err)
+
+
+def checkpoint_epoch(path: str) -> int | None:
+    """The epoch saved in the checkpoint at path (None when there is none); raises OSError,
+    or another error of torch.load, when it cannot be read."""
+    import torch
+
+    if not os.path.exists(path):
+        return None
+    return int(torch.load(path, weights_only=True, map_location="cpu")["epoch"])
 
 
 def read_csv(path: str) -> list[dict[str, float]]:

@@ -151,6 +151,8 @@ class LearnerNode(Node):
             self.trainer.update_normalizers(chunk)
         for problem in report.unreadable:
             self.get_logger().error(f"preload: {problem}")
+        for problem in report.cut:
+            self.get_logger().warn(f"preload: {problem}")
         self.get_logger().info(report.summary(paths) + " into the normalizers")
 
     def health_report(self):
@@ -159,16 +161,22 @@ class LearnerNode(Node):
         t = self.trainer
         if t is None:
             return ("ok", self.doing, {"refused_not_this_run": self.refusals.count})
-        return ("ok", self.doing, {"epoch": t.epoch,
-                                   "policy_version": t.version,
-                                   "episodes_received": self.episodes_received,
-                                   "episodes_ignored": self.ignored,
-                                   "episodes_written_off": self.written_off,
-                                   "updates": t.totals["updates"],
-                                   "refused_not_this_run": self.refusals.count,
-                                   "refused_of_this_run": self.rejections.count,
-                                   **self.admission.health.report(),
-                                   "replay_episodes_stored": self.episodes_stored})
+        # A checkpoint behind the training (its writes fail: a full disk) is a warning: a
+        # resume now would roll the run back to the epoch latest.pt holds.
+        behind = t.checkpoint_behind is not None
+        return ("warn" if behind else "ok",
+                f"{self.doing}; checkpoint behind" if behind else self.doing,
+                {"epoch": t.epoch,
+                 "checkpoint": t.checkpoint_report(),
+                 "policy_version": t.version,
+                 "episodes_received": self.episodes_received,
+                 "episodes_ignored": self.ignored,
+                 "episodes_written_off": self.written_off,
+                 "updates": t.totals["updates"],
+                 "refused_not_this_run": self.refusals.count,
+                 "refused_of_this_run": self.rejections.count,
+                 **self.admission.health.report(),
+                 "replay_episodes_stored": self.episodes_stored})
 
     # ---- callbacks (executor thread) -----------------------------------------------------
 

@@ -6,7 +6,8 @@ import os
 import sys
 import time
 
-from cdp_core.bag import BagError, BagWriter, read_messages, read_metadata, reindex
+from cdp_core.bag import (BagError, BagWriter, parse_qos, read_messages, read_metadata,
+                          readable_counts, reindex)
 
 from .common import CliError
 from .graph import _fq, _is_hidden, _qos_from_args, ros_node, wait_for
@@ -31,8 +32,12 @@ def _stamp(ns: int) -> str:
 def cmd_bag_info(args) -> int:
     try:
         info = read_metadata(args.bag)
+        readable, cut = readable_counts(args.bag)
     except BagError as err:
         raise CliError(str(err)) from None
+    if cut is not None:  # metadata.yaml has its last flush's counts: say what can be read
+        for name, topic in info.topics.items():
+            topic.count = readable.get(name, 0)
     lines = [
         "Files:             " + ("\n                   ".join(f.path for f in info.files)),
         f"Bag size:          {_size(args.bag)}",
@@ -50,6 +55,9 @@ def cmd_bag_info(args) -> int:
                      "Serialization Format: cdr")
     if not topics:
         lines.append("Topic information: ")
+    if cut is not None:
+        lines.append(f"Damaged:           {cut.describe(args.bag)}; the counts above are the "
+                     "messages that can be read")
     print("\n".join(lines))
     return 0
 
@@ -78,7 +86,7 @@ def cmd_bag_record(args) -> int:
     with its arrival time, until Ctrl-C or SIGTERM; the bag is then closed complete."""
     import rclpy
 
-    from cdp_bridge.bag import message_definition
+    from cdp_bridge.bag import message_definition, qos_of
 
     if not args.topics and not args.all:
         raise CliError("name the topics to record, or -a/--all")
@@ -110,14 +118,14 @@ def cmd_bag_record(args) -> int:
                         print(f"[record] skipping {topic}: {err}", file=sys.stderr)
                         subscribed.add(topic)
                         continue
-                    bag.add_topic(topic, type_name, definition)
+                    qos = _matching_qos(publishers)
+                    bag.add_topic(topic, type_name, definition, qos_of(qos))
                     counts[topic] = 0
 
                     def on_message(data, topic=topic):
                         bag.write(topic, data)
                         counts[topic] += 1
-                    node.create_subscription(msg_class, topic, on_message,
-                                             _matching_qos(publishers), raw=True)
+                    node.create_subscription(msg_class, topic, on_message, qos, raw=True)
                     subscribed.add(topic)
                     print(f"[record] subscribed to {topic} ({type_name})", file=sys.stderr)
 
@@ -160,12 +168,28 @@ def _ack_window(node, publishers, window: int) -> int:
     return max(1, min([window] + [d // 2 for d in depths]))
 
 
+def _play_qos(topic):
+    """The QoS the bag says the topic's publishers offered (a latched TaskSpec is published
+    latched again, so that a transient-local subscriber matches it), else reliable and
+    volatile with a deep history."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    recorded = parse_qos(topic.qos) or {}
+    latched = recorded.get("durability") == "transient_local"
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST,
+                      depth=max(1, recorded.get("depth") or 1) if latched else 1000,
+                      reliability=(ReliabilityPolicy.BEST_EFFORT
+                                   if recorded.get("reliability") == "best_effort"
+                                   else ReliabilityPolicy.RELIABLE),
+                      durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
+                                  else DurabilityPolicy.VOLATILE))
+
+
 def cmd_bag_play(args) -> int:
     """Publish a bag's messages (raw CDR, in recorded order) at --rate times the recorded
     pace, or with --no-loss as fast as every subscriber acknowledges them."""
     import rclpy
     from rclpy.duration import Duration
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     if not args.rate > 0:
         raise CliError(f"--rate must be > 0, not {args.rate}")
@@ -180,25 +204,28 @@ def cmd_bag_play(args) -> int:
               if not args.topics or t.name in {_fq(x) for x in args.topics}]
     if not topics:
         raise CliError(f"{args.bag} holds none of the topics {args.topics}")
-    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                     reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.VOLATILE)
     played = 0
+    latched = {t.name for t in topics if (parse_qos(t.qos) or {}).get("durability")
+               == "transient_local"}
     with ros_node() as node:
         publishers = {t.name: node.create_publisher(import_interface(t.type),
-                                                    remap.get(t.name, t.name), qos)
+                                                    remap.get(t.name, t.name), _play_qos(t))
                       for t in topics}
-        if args.wait_for_subscriptions:
-            need = args.wait_for_subscriptions
-            if not wait_for(node, lambda: all(p.get_subscription_count() >= need
-                                              for p in publishers.values()), args.timeout):
-                raise CliError(f"fewer than {need} subscription(s) matched within "
-                               f"{args.timeout:g} s")
+        need = args.wait_for_subscriptions
+        waited: set[str] = set()
         started = first = None
         window, unacked = _ack_window(node, publishers, args.ack_window), 0
         try:
             for topic, _type, data, log_time in read_messages(args.bag, list(publishers)):
                 publisher = publishers[topic]
+                # A latched topic (a TaskSpec) is kept for late subscribers: published at
+                # once, it lets them start and subscribe to the rest, which is waited for.
+                if need and topic not in latched and topic not in waited:
+                    if not wait_for(node, lambda: publisher.get_subscription_count() >= need,
+                                    args.timeout):
+                        raise CliError(f"fewer than {need} subscription(s) to {topic} matched "
+                                       f"within {args.timeout:g} s")
+                    waited.add(topic)
                 if args.no_loss:
                     if unacked >= window:
                         for p in publishers.values():

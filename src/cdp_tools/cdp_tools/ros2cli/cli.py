@@ -221,7 +221,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --no-loss, messages sent before waiting for their "
                         "acknowledgements (default: %(default)s; the replay node keeps 2000)")
     p.add_argument("--wait-for-subscriptions", type=int, default=0, metavar="N",
-                   help="start once every played topic has N matched subscriptions")
+                   help="publish a topic's first message once it has N matched "
+                        "subscriptions (a latched topic, as the bag's QoS says, at once: a "
+                        "TaskSpec then starts the nodes that subscribe to the rest)")
     _add_timeout(p, default=60.0, what="the subscriptions")
     p.set_defaults(func=cmd_bag_play)
     p = bag_cmds.add_parser("info", help="Print information about a bag to the screen")
