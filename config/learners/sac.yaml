@@ -7,6 +7,7 @@
 learner_node:
   ros__parameters:
     algorithm: sac
+    device: auto               # the GPU where torch sees one (a log line says which)
     layer_norm: true
     updates_per_step: 0.25
     batch_size: 512

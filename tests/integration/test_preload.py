@@ -69,6 +69,10 @@ def test_a_preloaded_bag_is_admitted_like_live_episodes(processes, ros_client, t
     assert "preload: took 5 episodes" in text and "refused 5" in text, text
     for reason in ("duplicate", "NaN", "env id", "not a decodable Episode"):
         assert reason in text, reason
+    # Every kind of refusal is named with its count and its first instance in full, the
+    # numbers as sent (nothing masked): five kinds here.
+    (summary,) = [line for line in text.splitlines() if "preload: took 5 episodes" in line]
+    assert summary.count(", first: ") == 5 and "1e+30" in summary, summary
     first = ros_client.call(sample, SampleBatch.Request(batch_size=64))
     assert first.success and set(first.trajectory_indices) <= set(range(5))
 
