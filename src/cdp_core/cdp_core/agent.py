@@ -535,7 +535,7 @@ class Agent:
             theirs = {k: tuple(v.shape) for k, v in state.get(net, {}).items()}
             if mine != theirs:
                 raise ValueError(
-                    f"checkpoint {net} network has other layers than this agent's "
+                    f"checkpoint {net} network has other layer sizes than this agent's "
                     f"(checkpoint hidden_layers={saved_config.get('hidden_layers')}, "
                     f"hidden_size={saved_config.get('hidden_size')}, layer_norm="
                     f"{saved_config.get('layer_norm', False)}; here {self.config.hidden_layers}, "
