@@ -19,5 +19,6 @@ setup(
     entry_points={"console_scripts": [
         "learner_node = cdp_learner_node.learner_node:main",
         "evaluate = cdp_learner_node.evaluate:main",
+        "export = cdp_learner_node.export:main",
     ]},
 )

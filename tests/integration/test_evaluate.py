@@ -63,7 +63,7 @@ def test_evaluate_renders_a_video_from_a_checkpoint(processes, tmp_path):
 def test_evaluate_reports_a_missing_checkpoint(processes, tmp_path):
     out = processes.run(["ros2", "run", "cdp_learner_node", "evaluate",
                          str(tmp_path / "nope.pt")], timeout=120, cwd=ROOT)
-    assert out.returncode == 1 and "cannot load" in out.stderr
+    assert out.returncode == 1 and "cannot use" in out.stderr and "no checkpoint at" in out.stderr
 
 
 def test_evaluate_runs_the_task_as_the_run_made_it(processes, tmp_path):

@@ -32,7 +32,8 @@ from .episode import EpisodeArrays
 from .her import RewardFn, normalizer_blocks, relabel_probability
 from .policy import PolicySnapshot
 from .replay import Batch
-from .spec import EpisodeSpec
+from .rewards import GoalReward
+from .spec import EpisodeSpec, TaskSpec
 from .training import (ComputeMeter, CsvLog, CycleGate, DensityTdCorrelation, EpochRecord,
                        checkpoint_epoch, checkpoint_state, save_checkpoint_file, updates_due,
                        write_failure)
@@ -279,7 +280,8 @@ class Trainer:
             self.best_success = success
         state = checkpoint_state(self.agent.state_dict(), env_id=self.config.env_id,
                                  epoch=epoch, version=self.version,
-                                 best_success=self.best_success, totals=self.totals)
+                                 best_success=self.best_success, totals=self.totals,
+                                 task=self.task_dict())
         latest = os.path.join(self.checkpoint_dir, "latest.pt")
         try:
             save_checkpoint_file(state, latest)
@@ -312,6 +314,12 @@ class Trainer:
                 self.log.error(f"epoch {epoch}: could not write the checkpoint to {best} "
                                f"(test success {success:.3f}): {write_failure(err)}; it holds "
                                "an earlier best (latest.pt is current); training goes on")
+
+    def task_dict(self) -> dict | None:
+        """The task as a checkpoint keeps it (None where the reward is no GoalReward rule)."""
+        if not isinstance(self.reward_fn, GoalReward):
+            return None
+        return TaskSpec(self.spec, self.reward_fn).as_dict()
 
     def checkpoint_on_disk(self, path: str) -> str:
         """What latest.pt holds, read from disk (after a failed write: the rename never

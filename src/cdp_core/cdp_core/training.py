@@ -254,11 +254,16 @@ class DensityTdCorrelation:
 
 
 def checkpoint_state(agent_state: dict, *, env_id: str, epoch: int, version: int,
-                     best_success: float, totals: dict) -> dict:
+                     best_success: float, totals: dict, task: dict | None = None) -> dict:
     """The learner's checkpoint: torch tensors and plain Python values only, so that
-    torch.load(path, weights_only=True) reads it."""
-    return {"agent": agent_state, "env_id": env_id, "epoch": int(epoch), "version": int(version),
-            "best_success": float(best_success), **{k: totals[k] for k in totals}}
+    torch.load(path, weights_only=True) reads it. task: the TaskSpec's as_dict() (shapes,
+    bounds, success rule), which an exported policy carries (cdp_core.export)."""
+    state = {"agent": agent_state, "env_id": env_id, "epoch": int(epoch),
+             "version": int(version), "best_success": float(best_success),
+             **{k: totals[k] for k in totals}}
+    if task is not None:
+        state["task"] = task
+    return state
 
 
 def save_checkpoint_file(state: dict, path: str) -> None:

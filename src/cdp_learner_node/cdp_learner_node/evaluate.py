@@ -94,16 +94,16 @@ def main(argv=None) -> int:
         os.environ["MUJOCO_GL"] = offscreen_backend()  # before mujoco is imported
 
     import numpy as np
-    import torch
 
-    from cdp_core.agent import Agent, AgentConfig
-    from cdp_core.policy import NumpyActor
+    from cdp_core.export import ExportError, checkpoint_policy, load_checkpoint
+    from cdp_core.policy import actor_for_task
     from cdp_core.rollout import RolloutWorker
 
     try:
-        state = torch.load(args.checkpoint, weights_only=True)
-    except (OSError, RuntimeError) as err:
-        print(f"evaluate: cannot load {args.checkpoint}: {err}", file=sys.stderr)
+        state = load_checkpoint(args.checkpoint)
+        snapshot, _ = checkpoint_policy(state)
+    except ExportError as err:
+        print(f"evaluate: cannot use {args.checkpoint}: {err}", file=sys.stderr)
         return 1
     env_id = state["env_id"]
     try:
@@ -120,12 +120,12 @@ def main(argv=None) -> int:
     if render and not set_render_size(env, *args.size):
         print(f"evaluate: {env_id} has no MuJoCo renderer to size; frames keep its default size",
               file=sys.stderr)
-    config = AgentConfig(**{k: v for k, v in state["agent"]["config"].items()
-                           if k in AgentConfig.__dataclass_fields__})
-    config.device = "cpu"  # the policy runs in numpy; a GPU-trained checkpoint loads here too
-    agent = Agent(worker.spec, config)
-    agent.load_state_dict(state["agent"])
-    actor = NumpyActor(agent.snapshot(int(state["version"])))
+    try:  # the env node's numpy actor, as the run acted
+        actor = actor_for_task(snapshot, worker.spec)
+    except ValueError as err:
+        print(f"evaluate: the checkpoint cannot act in this task: {err}", file=sys.stderr)
+        worker.close()
+        return 1
 
     recorder = None
     if args.bag:
