@@ -18,6 +18,7 @@ runs it (read_onnx_metadata reads the task back with onnxruntime or the onnx pac
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import warnings
@@ -202,14 +203,22 @@ def export_onnx(snapshot: PolicySnapshot, info: PolicyInfo, path: str) -> None:
     _check_task(snapshot, info.task)
     module = policy_module(snapshot)
     batch = torch.export.Dim("N", min=1)
-    # The exporter warns of its own internals (the shared batch axis, pytree deprecations).
-    with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        warnings.simplefilter("ignore", FutureWarning)
-        program = torch.onnx.export(
-            module, _example_inputs(snapshot), input_names=list(INPUTS), output_names=[OUTPUT],
-            dynamic_shapes={"observation": {0: batch}, "desired_goal": {0: batch}},
-            opset_version=ONNX_OPSET, external_data=False, verbose=False)
+    # The exporter warns of its own internals (the shared batch axis, pytree deprecations,
+    # torchvision's operators it skips): nothing a user of this file acts on.
+    exporter_log = logging.getLogger("torch.onnx")
+    level = exporter_log.level
+    exporter_log.setLevel(logging.ERROR)
+    try:
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            warnings.simplefilter("ignore", FutureWarning)
+            program = torch.onnx.export(
+                module, _example_inputs(snapshot), input_names=list(INPUTS),
+                output_names=[OUTPUT],
+                dynamic_shapes={"observation": {0: batch}, "desired_goal": {0: batch}},
+                opset_version=ONNX_OPSET, external_data=False, verbose=False)
+    finally:
+        exporter_log.setLevel(level)
     model = program.model_proto
     del model.metadata_props[:]
     for key, value in metadata(snapshot, info).items():
