@@ -16,6 +16,10 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/RefitDensity.srv"
   "srv/UpdatePriorities.srv"
   "srv/CurrentPolicy.srv"
+  "msg/GoalObservation.msg"
+  "msg/PolicyCommand.msg"
+  "action/ReachGoal.action"
+  DEPENDENCIES builtin_interfaces action_msgs
 )
 
 ament_export_dependencies(rosidl_default_runtime)
