@@ -11,6 +11,7 @@
   <exec_depend>cdp_msgs</exec_depend>
   <exec_depend>cdp_core</exec_depend>
   <exec_depend>cdp_bridge</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
 
   <export>
     <build_type>ament_python</build_type>

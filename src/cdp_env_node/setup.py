@@ -16,5 +16,6 @@ setup(
     maintainer_email="cdp-team@example.com",
     description="MuJoCo simulation node: runs N environments with the newest policy and publishes finished episodes.",
     license="MIT",
-    entry_points={"console_scripts": ["env_node = cdp_env_node.env_node:main"]},
+    entry_points={"console_scripts": ["env_node = cdp_env_node.env_node:main",
+                                    "sim_robot = cdp_env_node.sim_robot:main"]},
 )

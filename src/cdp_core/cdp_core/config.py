@@ -559,3 +559,71 @@ class RunIdentityConfig:
     def senders(self) -> frozenset[str] | None:
         names = frozenset(s.strip() for s in self.episode_senders.split(",") if s.strip())
         return names or None
+
+
+@dataclass
+class PolicyNodeConfig:
+    """The policy node's parameters (cdp_policy_node): an exported policy served on a robot.
+    Its topics and action are fixed names in its namespace (remap to rename): observation
+    (GoalObservation in), command (PolicyCommand out), reach_goal (the ReachGoal action)."""
+
+    policy_file: str = ""
+    """The exported ONNX file to act with (cdp_learner_node export --onnx); configure loads
+    it and checks it against the task it carries."""
+    autostart: bool = False
+    """Configure and activate at start (as a lifecycle manager would); false: wait for the
+    change_state service."""
+    answer_observations: bool = True
+    """Answer every observation with a command for its own desired goal while no ReachGoal
+    runs (per message); false: only a ReachGoal run commands."""
+    control_rate_hz: float = 0.0
+    """Act on at most this many observations a second (those in between get no command);
+    0: on every observation."""
+    max_observation_age_s: float = 0.5
+    """An observation stamped longer ago than this on arrival (or this far in the future)
+    gets the hold action; 0: stamps are not checked."""
+    watchdog_s: float = 1.0
+    """While active, no observation for this long: the hold action is sent once, a running
+    ReachGoal ends ("observations stopped"); 0: no watchdog."""
+    hold_action: list[float] = field(default_factory=lambda: [0.0])
+    """The command sent instead of the policy's (one value: every action component; else
+    action_dim values), within the task's action bound. Zeros hold a Fetch arm in place."""
+    onnx_threads: int = 1
+    """onnxruntime's threads for one forward pass (one: a control step's pass is
+    microseconds, more threads only add jitter)."""
+
+    def __post_init__(self) -> None:
+        require(self, control_rate_hz=0.0, max_observation_age_s=0.0, watchdog_s=0.0,
+                onnx_threads=1)
+
+    def hold_for(self, action_dim: int) -> list[float]:
+        """hold_action at the task's action size."""
+        values = [float(v) for v in self.hold_action]
+        return values * action_dim if len(values) == 1 else values
+
+
+@dataclass
+class SimRobotConfig:
+    """The simulated robot's parameters (cdp_env_node sim_robot): a gymnasium goal env behind
+    the policy node's topics, observation out and command in, at the env's control rate."""
+
+    env_id: str = "FetchReach-v4"
+    """The goal env to run."""
+    seed: int = 0
+    """Episode i starts with env.reset(seed=seed + i)."""
+    task: TaskConfig = field(default_factory=TaskConfig)
+    """How the task is made (parameters task.*), as for an env node."""
+    episodes: int = 0
+    """Run this many episodes of the task's horizon, then exit; 0: never reset by itself
+    (the reset service starts an episode) and run until stopped."""
+    control_rate_hz: float = 0.0
+    """Steps a second; 0: the env's own control rate (1 / its dt: 25 Hz for Fetch)."""
+    realtime: bool = True
+    """Keep to control_rate_hz; false: step as soon as the command for the last observation
+    arrives (tests, benches)."""
+    command_timeout_s: float = 0.0
+    """How long a step waits for the command answering its observation before it applies the
+    hold (zero) action, as a robot whose controller missed a cycle; 0: one control period."""
+
+    def __post_init__(self) -> None:
+        require(self, episodes=0, control_rate_hz=0.0, command_timeout_s=0.0)

@@ -1,0 +1,331 @@
+"""Policy node: an exported CDP policy (cdp_learner_node export --onnx) acting on a robot.
+
+    ros2 run cdp_policy_node policy_node --ros-args -p policy_file:=reach.onnx -p autostart:=true
+
+A lifecycle node: configure loads the file and checks it against the task it carries (and
+the hold action against the task's action bound), activate starts acting, deactivate stops
+and sends the hold action. It serves the policy two ways, over fixed names in its namespace:
+
+- per message: each GoalObservation on `observation` gets a PolicyCommand on `command`,
+  computed for the observation's own desired goal (answer_observations);
+- per goal: the ReachGoal action `reach_goal` drives the robot to the goal it is given, one
+  command per observation, with a step limit, feedback (distance, steps) and cancel.
+
+Nothing unsafe is commanded: an observation that is late, not finite, of the wrong size or
+outside the task's bounds, and a policy output that is not finite or out of bound, give the
+hold action with the reason (cdp_core.deploy.PolicyGuard); a watchdog sends the hold action
+and ends a running goal when observations stop. Runs on rclpy, numpy and onnxruntime: no
+torch, no gymnasium, so it runs on a robot's computer. docs/deploy.md has the interface.
+"""
+from __future__ import annotations
+
+import array
+import collections
+import threading
+import time
+
+import numpy as np
+import rclpy
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
+
+from cdp_bridge.control import ACTION_NAME, COMMAND_TOPIC, CONTROL_QOS, OBSERVATION_TOPIC
+from cdp_bridge.nodeutil import (check_params_files, declare_config, ignore_further_interrupts,
+                                 limit_blas_threads, shutdown_quietly)
+from cdp_core.config import PolicyNodeConfig
+from cdp_core.deploy import Decision, GoalRun, OnnxPolicy, PolicyGuard
+from cdp_msgs.action import ReachGoal
+from cdp_msgs.msg import GoalObservation, PolicyCommand
+
+
+class HoldLog:
+    """Each distinct reason for a hold logged at once, then at most every 5 s with a count."""
+
+    def __init__(self, logger, every_s: float = 5.0) -> None:
+        self.logger, self.every_s = logger, every_s
+        self.last: dict[str, float] = {}
+        self.unlogged: collections.Counter = collections.Counter()
+
+    def note(self, reason: str) -> None:
+        kind = reason.split(" (")[0]
+        now = time.monotonic()
+        if now - self.last.get(kind, -1e9) >= self.every_s:
+            extra = self.unlogged.pop(kind, 0)
+            self.logger.warn(f"hold: {reason}" + (f" (and {extra} more since)" if extra else ""))
+            self.last[kind] = now
+        else:
+            self.unlogged[kind] += 1
+
+
+class PolicyNode(LifecycleNode):
+    def __init__(self):
+        super().__init__("policy_node")
+        check_params_files(self)
+        self.config = declare_config(self, PolicyNodeConfig)
+        self.lock = threading.Lock()
+        self.policy: OnnxPolicy | None = None
+        self.guard: PolicyGuard | None = None
+        self.active = False
+        self.run: GoalRun | None = None
+        self.run_handle = None
+        self.run_done = threading.Event()
+        self.last_observation = None  # monotonic time of the newest observation while active
+        self.stopped = False  # the watchdog fired and no observation came since
+        self.last_acted = -1e9
+        self.served = self.held = self.skipped = 0
+        self.latencies_us: collections.deque = collections.deque(maxlen=100_000)
+        self.holds = HoldLog(self.get_logger())
+        self.command_pub = self.create_publisher(PolicyCommand, COMMAND_TOPIC, CONTROL_QOS)
+        self.create_subscription(GoalObservation, OBSERVATION_TOPIC, self.on_observation,
+                                 CONTROL_QOS, callback_group=MutuallyExclusiveCallbackGroup())
+        self.action_server = ActionServer(
+            self, ReachGoal, ACTION_NAME, execute_callback=self.execute_goal,
+            goal_callback=self.accept_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
+            callback_group=ReentrantCallbackGroup())
+        if self.config.watchdog_s > 0:
+            self.create_timer(min(0.1, self.config.watchdog_s / 4), self.watchdog,
+                              callback_group=MutuallyExclusiveCallbackGroup())
+        self.get_logger().info(f"policy node: '{self.resolve(OBSERVATION_TOPIC)}' in, "
+                               f"'{self.resolve(COMMAND_TOPIC)}' out, action "
+                               f"'{self.resolve(ACTION_NAME)}'; unconfigured")
+
+    def resolve(self, name: str) -> str:
+        return self.resolve_topic_name(name)
+
+    # ---- lifecycle ---------------------------------------------------------------------
+
+    def on_configure(self, state) -> TransitionCallbackReturn:
+        c = self.config
+        if not c.policy_file:
+            self.get_logger().error("configure failed: no policy_file (an ONNX file written by "
+                                    "`ros2 run cdp_learner_node export CHECKPOINT --onnx FILE`)")
+            return TransitionCallbackReturn.FAILURE
+        try:
+            policy = OnnxPolicy(c.policy_file, c.onnx_threads)
+            guard = PolicyGuard(policy.task, policy.act,
+                                c.hold_for(policy.task.episode.action_dim),
+                                c.max_observation_age_s)
+            e = policy.task.episode
+            probe = guard.decide(np.zeros(e.obs_dim), np.zeros(e.goal_dim),
+                                 np.zeros(e.goal_dim))
+            if probe.hold:
+                raise ValueError(f"the policy does not act on a zero observation: {probe.reason}")
+        except (OSError, ValueError) as err:
+            self.get_logger().error(f"configure failed: {err}")
+            return TransitionCallbackReturn.FAILURE
+        with self.lock:
+            self.policy, self.guard = policy, guard
+        m = policy.metadata
+        self.get_logger().info(
+            f"configured: {c.policy_file}: {e.env_id} {m.get('policy.algorithm')} actor "
+            f"{m.get('policy.layer_sizes')}, policy version {policy.version}, epoch "
+            f"{m.get('policy.epoch')}; observation {e.obs_dim}, goal {e.goal_dim}, action "
+            f"{e.action_dim} within +-{e.max_abs_action:g}; hold action "
+            f"{guard.hold_action.tolist()}")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state) -> TransitionCallbackReturn:
+        with self.lock:
+            self.active, self.last_observation, self.stopped = True, None, False
+        self.get_logger().info("active: acting on observations")
+        return super().on_activate(state)
+
+    def on_deactivate(self, state) -> TransitionCallbackReturn:
+        self.stop_acting("deactivated")
+        self.get_logger().info(f"inactive: {self.summary()}")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state) -> TransitionCallbackReturn:
+        with self.lock:
+            self.policy = self.guard = None
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state) -> TransitionCallbackReturn:
+        if self.active:
+            self.stop_acting("shutting down")
+        return TransitionCallbackReturn.SUCCESS
+
+    def stop_acting(self, reason: str) -> None:
+        """Not active any more: a running goal ends, the hold action goes out once."""
+        with self.lock:
+            was_active, self.active = self.active, False
+            guard = self.guard
+            if self.run is not None:
+                self.run.finish(reason)
+                self.run_done.set()
+        if was_active and guard is not None:
+            self.publish(guard.hold(reason), None, 0)
+
+    # ---- acting ------------------------------------------------------------------------
+
+    def on_observation(self, msg: GoalObservation) -> None:
+        received = time.perf_counter()
+        c = self.config
+        with self.lock:
+            if not self.active or self.guard is None:
+                return
+            self.last_observation = time.monotonic()
+            if self.stopped:
+                self.stopped = False
+                self.get_logger().info("observations again: acting")
+            if c.control_rate_hz and received - self.last_acted < 0.999 / c.control_rate_hz:
+                self.skipped += 1
+                return
+            stamp_ns = msg.stamp.sec * 1_000_000_000 + msg.stamp.nanosec
+            age_s = (self.get_clock().now().nanoseconds - stamp_ns) / 1e9
+            run, handle = self.run, self.run_handle
+            if run is not None:
+                decision = run.step(msg.observation, msg.achieved_goal, age_s)
+            elif c.answer_observations:
+                decision = self.guard.decide(msg.observation, msg.achieved_goal,
+                                             msg.desired_goal, age_s)
+            else:
+                return
+            self.last_acted = received
+        self.publish(decision, msg.stamp, msg.sequence)
+        self.latencies_us.append((time.perf_counter() - received) * 1e6)
+        if run is not None:
+            if run.outcome:
+                self.run_done.set()
+            else:
+                feedback = ReachGoal.Feedback()
+                feedback.distance, feedback.steps = float(run.distance), run.steps
+                handle.publish_feedback(feedback)
+
+    def publish(self, decision: Decision, stamp, sequence: int) -> None:
+        msg = PolicyCommand()
+        if stamp is not None:
+            msg.stamp = stamp
+        else:
+            msg.stamp = self.get_clock().now().to_msg()
+        msg.sequence = int(sequence)
+        msg.action = array.array("f", np.asarray(decision.action, np.float32).tobytes())
+        msg.hold, msg.reason = decision.hold, decision.reason
+        msg.policy_version = self.policy.version if self.policy is not None else -1
+        self.command_pub.publish(msg)
+        self.served += 1
+        if decision.hold:
+            self.held += 1
+            self.holds.note(decision.reason)
+
+    def watchdog(self) -> None:
+        with self.lock:
+            if (not self.active or self.stopped or self.last_observation is None
+                    or time.monotonic() - self.last_observation < self.config.watchdog_s):
+                return
+            self.stopped = True
+            guard, run = self.guard, self.run
+            if run is not None:
+                run.finish("observations stopped")
+                self.run_done.set()
+        self.get_logger().warn(f"no observation for {self.config.watchdog_s:g} s: sending the "
+                               "hold action and waiting for observations")
+        self.publish(guard.hold("observations stopped"), None, 0)
+
+    # ---- per goal ----------------------------------------------------------------------
+
+    def accept_goal(self, request) -> GoalResponse:
+        with self.lock:
+            why = ("the node is not active" if not self.active else
+                   "another goal is running" if self.run is not None else "")
+        if why:
+            self.get_logger().warn(f"ReachGoal refused: {why}")
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    def execute_goal(self, handle):
+        request = handle.request
+        result = ReachGoal.Result()
+        with self.lock:
+            try:
+                if not self.active or self.run is not None:
+                    raise ValueError("the node is not active" if not self.active
+                                     else "another goal is running")
+                run = GoalRun(self.guard, request.desired_goal, request.max_steps,
+                              request.stop_on_success)
+            except ValueError as err:
+                run = None
+                result.outcome = f"refused: {err}"
+            if run is not None:
+                self.run, self.run_handle = run, handle
+                self.run_done.clear()
+        if run is None:
+            self.get_logger().warn(f"ReachGoal {result.outcome}")
+            handle.abort()
+            return result
+        self.get_logger().info(f"ReachGoal: towards {np.round(run.goal, 4).tolist()}, at most "
+                               f"{run.max_steps} steps")
+        while not self.run_done.wait(0.05):
+            if handle.is_cancel_requested:
+                with self.lock:
+                    decision = run.finish("canceled")
+                self.publish(decision, None, 0)
+                break
+        with self.lock:  # the observation, cancel, watchdog or deactivation that ended
+            self.run = self.run_handle = None  # the run has sent the hold action
+        result.success, result.steps = bool(run.success), run.steps
+        result.final_distance, result.outcome = float(run.distance), run.outcome
+        self.get_logger().info(f"ReachGoal {run.outcome} after {run.steps} steps (distance "
+                               f"{run.distance:.4f}, success {run.success})")
+        if run.outcome == "canceled":
+            handle.canceled()
+        elif run.outcome in ("reached", "step limit"):
+            handle.succeed()
+        else:
+            handle.abort()
+        return result
+
+    def summary(self) -> str:
+        lat = np.asarray(self.latencies_us)
+        timing = (f"; latency from observation received to command published p50 "
+                  f"{np.percentile(lat, 50):.0f} us, p99 {np.percentile(lat, 99):.0f} us "
+                  f"over {len(lat)}" if len(lat) else "")
+        return (f"{self.served} commands ({self.held} holds), {self.skipped} observations "
+                f"over the rate cap{timing}")
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def main(args=None):
+    import signal
+
+    from rclpy.duration import Duration
+    from rclpy.signals import SignalHandlerOptions
+
+    limit_blas_threads(1)
+    # SIGINT and SIGTERM stop the spin here, not rclpy's context: the hold action must still
+    # go out before the node's publisher is gone.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGTERM, _interrupt)
+    signal.signal(signal.SIGINT, _interrupt)
+    node = None
+    executor = MultiThreadedExecutor(num_threads=3)
+    try:
+        node = PolicyNode()
+        executor.add_node(node)
+        if node.config.autostart:
+            if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                return 1
+            node.trigger_activate()
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        ignore_further_interrupts()
+        if node is not None:
+            if node.active:
+                node.stop_acting("shutting down")
+                node.command_pub.wait_for_all_acked(Duration(seconds=0.5))
+            rclpy.logging.get_logger(node.get_name()).info(f"stopping: {node.summary()}")
+            node.destroy_node()
+        executor.shutdown(timeout_sec=1.0)
+        shutdown_quietly()
+    return 0
+
+
+if __name__ == "__main__":
+    main()
