@@ -290,3 +290,75 @@ def pixels_of_color(path, rgb, tol=0.02) -> int:
 
     image = matplotlib.image.imread(str(path))[..., :3]
     return int((abs(image - np.array(rgb) / 255.0).max(axis=-1) < tol).sum())
+
+
+@pytest.fixture(scope="session")
+def trained_reach(tmp_path_factory):
+    """A run folder of FetchReach trained to 90% test success in one process (about a
+    minute; the FetchReach configs' shape, as tests/unit/test_trainer.py): its
+    checkpoints/best.pt serves the export and policy node tests."""
+    import logging
+
+    from cdp_core.local import LocalStack
+    from cdp_core.stack import StackConfig
+    from cdp_core.training import read_csv
+
+    run_dir = tmp_path_factory.mktemp("trained_reach")
+    config = StackConfig.from_sections(
+        {"/**": {"env_id": "FetchReach-v4"}, "env_node": {"n_envs": 2},
+         "learner_node": {"n_epochs": 4, "n_cycles": 10, "n_batches": 40, "batch_size": 256,
+                          "test_episodes": 10, "tensorboard": False, "stop_success": 0.9}},
+        run_dir=str(run_dir))
+    stack = LocalStack(config)
+    trainer = stack.trainer(logging.getLogger("trained_reach"))
+    try:
+        trainer.run()
+    finally:
+        trainer.close()
+        stack.close()
+    rows = read_csv(run_dir / "progress.csv")
+    assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]
+    return run_dir
+
+
+# A plain control loop over a gymnasium goal env: episode i from env.reset(seed=seed + i),
+# success at the last step. The deployment tests run it with onnxruntime alone, and with the
+# stack's own actor for the outcomes to expect.
+PLAIN_LOOP = '''
+import json, sys
+import gymnasium as gym
+import gymnasium_robotics
+import numpy as np
+
+def run(env_id, act, episodes, seed):
+    gym.register_envs(gymnasium_robotics)
+    env = gym.make(env_id)
+    successes = []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        done = False
+        while not done:
+            a = act(obs["observation"][None].astype(np.float32),
+                    obs["desired_goal"][None].astype(np.float32))[0]
+            obs, _, terminated, truncated, info = env.step(a)
+            done = terminated or truncated
+        successes.append(bool(info["is_success"]))
+    env.close()
+    return successes
+
+if __name__ == "__main__":
+    import onnxruntime
+    path, env_id, episodes, seed = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+    session = onnxruntime.InferenceSession(path, providers=["CPUExecutionProvider"])
+    act = lambda o, g: session.run(["action"], {"observation": o, "desired_goal": g})[0]
+    successes = run(env_id, act, episodes, seed)
+    print(json.dumps({"successes": successes, "torch": "torch" in sys.modules,
+                      "cdp": any(m.startswith("cdp_") for m in sys.modules)}))
+'''
+
+
+def plain_loop_successes(env_id: str, actor, episodes: int, seed: int) -> list[bool]:
+    """PLAIN_LOOP's outcomes for an actor with act(o, g) (the stack's NumpyActor)."""
+    namespace: dict = {}
+    exec(compile(PLAIN_LOOP, "plain_loop", "exec"), namespace)  # noqa: S102 - the test's own
+    return namespace["run"](env_id, actor.act, episodes, seed)

@@ -1,85 +1,29 @@
 """`ros2 run cdp_learner_node export`: a trained FetchReach checkpoint, exported, run by
 onnxruntime alone (no torch, no stack) in a plain loop over the env, reaches the success
 `evaluate` measures, episode for episode as the stack's own actor on the same seeds."""
+import json
 import os
 import re
-import runpy
 import sys
 
-import numpy as np
 import pytest
 from scipy.stats import fisher_exact
 
-from cdp_core.export import read_onnx_metadata, task_from_metadata
-from cdp_core.local import LocalStack
+from cdp_core.export import (checkpoint_policy, load_checkpoint, read_onnx_metadata,
+                             task_from_metadata)
 from cdp_core.policy import NumpyActor
-from cdp_core.stack import StackConfig
-from cdp_core.training import read_csv
-from conftest import ROOT
+from conftest import PLAIN_LOOP, ROOT, plain_loop_successes
 
 pytestmark = pytest.mark.integration
 
 TASK = "FetchReach-v4"
 EPISODES, SEED = 40, 11
 
-# The deployment side: onnxruntime, numpy and the simulator, nothing of the stack or torch.
-ONNX_LOOP = '''
-import json, sys
-import gymnasium as gym
-import gymnasium_robotics
-import numpy as np
-import onnxruntime
-
-def run(env_id, act, episodes, seed):
-    gym.register_envs(gymnasium_robotics)
-    env = gym.make(env_id)
-    successes = []
-    for i in range(episodes):
-        obs, _ = env.reset(seed=seed + i)
-        done = False
-        while not done:
-            a = act(obs["observation"][None].astype(np.float32),
-                    obs["desired_goal"][None].astype(np.float32))[0]
-            obs, _, terminated, truncated, info = env.step(a)
-            done = terminated or truncated
-        successes.append(bool(info["is_success"]))
-    env.close()
-    return successes
-
-if __name__ == "__main__":
-    path, env_id, episodes, seed = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
-    session = onnxruntime.InferenceSession(path, providers=["CPUExecutionProvider"])
-    act = lambda o, g: session.run(["action"], {"observation": o, "desired_goal": g})[0]
-    successes = run(env_id, act, episodes, seed)
-    print(json.dumps({"successes": successes, "torch": "torch" in sys.modules,
-                      "cdp": any(m.startswith("cdp_") for m in sys.modules)}))
-'''
-
-
-def train_reach(run_dir) -> None:
-    """FetchReach to 90% in one process (the configs' shape, as tests/unit/test_trainer.py)."""
-    import logging
-
-    config = StackConfig.from_sections(
-        {"/**": {"env_id": TASK}, "env_node": {"n_envs": 2},
-         "learner_node": {"n_epochs": 4, "n_cycles": 10, "n_batches": 40, "batch_size": 256,
-                          "test_episodes": 10, "tensorboard": False, "stop_success": 0.9}},
-        run_dir=str(run_dir))
-    stack = LocalStack(config)
-    trainer = stack.trainer(logging.getLogger("test_export"))
-    try:
-        trainer.run()
-    finally:
-        trainer.close()
-        stack.close()
-
 
 @pytest.mark.timeout(900)
-def test_an_exported_reach_policy_acts_anywhere_as_it_did_in_the_stack(processes, tmp_path):
-    train_reach(tmp_path)
-    rows = read_csv(tmp_path / "progress.csv")
-    assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]
-    best = str(tmp_path / "checkpoints" / "best.pt")
+def test_an_exported_reach_policy_acts_anywhere_as_it_did_in_the_stack(processes, tmp_path,
+                                                                       trained_reach):
+    best = str(trained_reach / "checkpoints" / "best.pt")
     onnx_path, ts_path = str(tmp_path / "reach.onnx"), str(tmp_path / "reach.pt")
     out = processes.run(["ros2", "run", "cdp_learner_node", "export", best, "--onnx", onnx_path,
                          "--torchscript", ts_path], timeout=300, cwd=ROOT)
@@ -94,21 +38,16 @@ def test_an_exported_reach_policy_acts_anywhere_as_it_did_in_the_stack(processes
     assert task_from_metadata(read_onnx_metadata(onnx_path)).episode.obs_dim == 10
 
     loop = tmp_path / "onnx_loop.py"
-    loop.write_text(ONNX_LOOP)
+    loop.write_text(PLAIN_LOOP)
     deployed = processes.run([sys.executable, str(loop), onnx_path, TASK, str(EPISODES),
                               str(SEED)], timeout=300)
     assert deployed.returncode == 0, deployed.stderr
-    import json
-
     result = json.loads(deployed.stdout.strip().splitlines()[-1])
     assert not result["torch"] and not result["cdp"]  # onnxruntime alone acted
     # The stack's own actor (the env nodes' numpy forward pass) in the same loop, same seeds:
     # the same outcome in every episode.
-    from cdp_core.export import checkpoint_policy, load_checkpoint
-
     snapshot, _ = checkpoint_policy(load_checkpoint(best))
-    same_loop = runpy.run_path(str(loop))["run"]
-    assert same_loop(TASK, NumpyActor(snapshot).act, EPISODES, SEED) == result["successes"]
+    assert plain_loop_successes(TASK, NumpyActor(snapshot), EPISODES, SEED) == result["successes"]
 
     evaluated = processes.run(["ros2", "run", "cdp_learner_node", "evaluate", best,
                                "--episodes", str(EPISODES), "--seed", str(SEED)],
