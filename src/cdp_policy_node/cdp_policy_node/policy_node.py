@@ -311,7 +311,8 @@ def main(args=None):
             if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
                 return 1
             node.trigger_activate()
-        executor.spin()
+        while True:  # short waits: the signal handler runs between them
+            executor.spin_once(timeout_sec=0.2)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
