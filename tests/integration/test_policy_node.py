@@ -23,7 +23,7 @@ from cdp_core.export import checkpoint_info, checkpoint_policy, export_onnx, loa
 from cdp_core.policy import NumpyActor
 from cdp_msgs.action import ReachGoal
 from cdp_msgs.msg import GoalObservation, PolicyCommand
-from conftest import plain_loop_successes, wait_until
+from conftest import ROOT, plain_loop_successes, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
 TASK = "FetchReach-v4"
@@ -253,3 +253,40 @@ def test_bad_observations_the_watchdog_and_the_lifecycle(processes, reach_policy
                       "autostart:=true")
     assert bad.wait(timeout=60) == 1
     assert "configure failed:" in (tmp_path / "bad.log").read_text()
+
+
+def test_following_a_live_run_it_acts_with_the_runs_newest_signed_policy(processes, tmp_path):
+    from cdp_core.auth import load_run_key, namespace_of
+
+    run_dir = tmp_path / "run"
+    run = processes.popen([os.path.join(ROOT, "scripts", "run.sh"),
+                           os.path.join(ROOT, "config", "FetchReach-v4.yaml"), "--run-dir",
+                           str(run_dir), "--set", "learner_node.n_epochs=3",
+                           "--set", "learner_node.tensorboard=false"],
+                          stdout=open(tmp_path / "run.out", "w"), stderr=subprocess.STDOUT)
+    learner_log = run_dir / "logs" / "learner_node.log"
+    wait_until(lambda: learner_log.exists() and "epoch 0 cycle 2/" in learner_log.read_text(),
+               300, what="the run's learner publishing policies")
+    key = str(run_dir / "run.key")
+    namespace = namespace_of(load_run_key(key))
+    log = tmp_path / "policy.log"
+    node = processes.popen(["ros2", "run", "cdp_policy_node", "policy_node", "--ros-args",
+                            "-r", f"__ns:={namespace}", "-p", f"run_key_file:={key}",
+                            "-p", f"follow_task:={TASK}", "-p", "autostart:=true"],
+                           stdout=open(log, "w"), stderr=subprocess.STDOUT)
+    wait_until(lambda: "acting with the run's policy version" in log.read_text(), 120,
+               what="the policy node taking the run's policy")
+    out = processes.run(["ros2", "run", "cdp_env_node", "sim_robot", "--ros-args", "-r",
+                         f"__ns:={namespace}", "-p", f"env_id:={TASK}", "-p", "episodes:=2",
+                         "-p", "realtime:=false", "-p", "command_timeout_s:=5.0"], timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    episodes = [json.loads(line) for line in out.stdout.splitlines() if line.startswith("{")]
+    assert len(episodes) == 2
+    assert all(e["missed"] == e["held"] == e["refused"] == 0 for e in episodes), episodes
+    text = log.read_text()
+    assert "the learner's current policy:" in text  # confirmed over the signed challenge
+    assert "refused" not in text, text[-3000:]
+    node.send_signal(signal.SIGTERM)
+    assert node.wait(timeout=30) == 0
+    run.send_signal(signal.SIGINT)
+    run.wait(timeout=120)

@@ -569,7 +569,11 @@ class PolicyNodeConfig:
 
     policy_file: str = ""
     """The exported ONNX file to act with (cdp_learner_node export --onnx); configure loads
-    it and checks it against the task it carries."""
+    it and checks it against the task it carries. Empty: follow a live run (follow_task)."""
+    follow_task: str = ""
+    """With no policy_file: follow the live run of this task in the node's namespace, acting
+    with its newest signed policy (PolicyParams, a numpy forward pass as the env nodes do)
+    on the task its env nodes announce; the run's run_key_file is then needed."""
     autostart: bool = False
     """Configure and activate at start (as a lifecycle manager would); false: wait for the
     change_state service."""

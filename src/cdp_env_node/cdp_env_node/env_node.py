@@ -24,17 +24,16 @@ from rclpy.node import Node
 
 from cdp_core.policy import NumpyActor, actor_for_task
 from cdp_core.config import TEST_SEED_OFFSET, EnvNodeConfig, RunIdentityConfig
-from cdp_core.freshness import PolicyFollower, describe
 from cdp_core.rollout import PolicyLag, RolloutWorker
 from cdp_msgs.msg import Episode, PolicyParams, TestResult
 from cdp_msgs.msg import TaskSpec as TaskSpecMsg
-from cdp_msgs.srv import CurrentPolicy
-from cdp_bridge.convert import (EPISODE_QOS, POLICY_QOS, REPORT_QOS, fill_episode_msg,
+from cdp_bridge.convert import (EPISODE_QOS, REPORT_QOS, fill_episode_msg,
                                snapshot_from_msg)
 from cdp_bridge.nodeutil import (BackgroundSpin, check_params_files, declare_config,
                                  discovery_hint, ignore_further_interrupts, limit_blas_threads,
                                  shutdown_quietly)
-from cdp_bridge.auth import Refusals, node_auth, tag_of
+from cdp_bridge.auth import Refusals, node_auth
+from cdp_bridge.follow import LivePolicy
 from cdp_bridge.health import WAITING_FOR_POLICY_KEY, Health
 from cdp_bridge.task import TASK_QOS, TASK_TOPIC, fill_task_msg
 
@@ -47,10 +46,6 @@ class EnvNode(Node):
         self.auth = node_auth(self, declare_config(self, RunIdentityConfig).run_key_file)
         self.refusals = Refusals(self.get_logger())
         self.rejections = Refusals(self.get_logger())  # the run's own, but not acted on
-        self.follower = PolicyFollower()
-        if not self.auth.enabled:  # nothing can be confirmed without a key: order alone
-            self.follower.confirm((0, 0))
-        self.asked_current = None  # (future, request tag, when) of the challenge in flight
         self.env_id = c.env_id
         self.lag = PolicyLag(c.max_policy_lag)
         self.worker = RolloutWorker(c.env_id, c.n_envs, c.seed, c.noise_eps, c.random_eps,
@@ -69,10 +64,9 @@ class EnvNode(Node):
                                                            self.get_name())))
         self.episode_pub = self.create_publisher(Episode, c.episodes_topic, EPISODE_QOS)
         self.test_pub = self.create_publisher(TestResult, c.test_topic, REPORT_QOS)
-        self.create_subscription(PolicyParams, c.policy_topic, self.on_policy, POLICY_QOS)
-        self.current_client = self.create_client(CurrentPolicy, c.current_policy_service)
-
         self.lock = threading.Lock()
+        self.live = LivePolicy(self, self.auth, self.lock, self.take_policy, self.refusals,
+                               self.rejections, c.policy_topic, c.current_policy_service)
         self.policy_changed = threading.Condition(self.lock)
         self.actor: NumpyActor | None = None
         self.version = -1
@@ -89,38 +83,11 @@ class EnvNode(Node):
         self.doing = "starting"
         self.waiting_for_policy = False
         self.policies_refused = 0
-        self.policies_stale = 0
         self.tests_run = 0
         self.health = Health(self, self.health_report)
         self.get_logger().info(
             f"{c.env_id}: {c.n_envs} envs, T={self.spec.horizon}, publishing on "
             f"'{c.episodes_topic}', policy from '{c.policy_topic}'")
-
-    def on_policy(self, msg: PolicyParams) -> None:
-        order = (msg.incarnation, msg.sequence)
-        if msg.run_id == self.auth.run_id:  # stale by its order alone: no tag check needed
-            with self.lock:
-                verdict = self.follower.judge(order)
-            if verdict not in (PolicyFollower.HOLD, PolicyFollower.TAKE):
-                self.policies_stale += 1
-                self.rejections.refuse(f"PolicyParams version {msg.version}", "the learner",
-                                       verdict)
-                return
-        problem = self.auth.problem(msg)
-        if problem:  # a forged policy would steer what is collected and tested
-            self.refusals.refuse(f"PolicyParams version {msg.version}", msg.run_id or "unsigned",
-                                 problem)
-            return
-        with self.lock:
-            verdict = self.follower.judge(order)
-            if verdict == PolicyFollower.HOLD:  # until the learner confirms what is current
-                self.follower.hold(order, msg)
-            elif verdict == PolicyFollower.TAKE:
-                self.take_policy(msg)
-            else:
-                self.policies_stale += 1
-        if verdict not in (PolicyFollower.HOLD, PolicyFollower.TAKE):
-            self.rejections.refuse(f"PolicyParams version {msg.version}", "the learner", verdict)
 
     def take_policy(self, msg: PolicyParams) -> None:
         """Act with msg from now on (the lock held; its freshness judged)."""
@@ -131,7 +98,7 @@ class EnvNode(Node):
             self.rejections.refuse(f"PolicyParams version {msg.version}", "the learner",
                                    f"not a policy of this task: {err}", kind="invalid policy")
             return
-        self.follower.take((msg.incarnation, msg.sequence))
+        self.live.taken(msg)
         if self.lag.on_policy(msg.version, msg.incarnation):
             self.get_logger().warn(
                 f"a restarted learner (policy version {self.version} -> {msg.version}): "
@@ -140,41 +107,6 @@ class EnvNode(Node):
         if msg.test_epoch >= 0:
             self.pending_tests.append((msg, actor))
         self.policy_changed.notify_all()
-
-    def ask_current_policy(self) -> None:
-        """Until the learner has confirmed its current policy: ask it (a signed challenge
-        with a fresh nonce), again every 2 s while unanswered."""
-        if self.follower.confirmed:
-            return
-        now = time.monotonic()
-        if self.asked_current is not None and now - self.asked_current[2] < 2.0:
-            return
-        if self.asked_current is not None:
-            self.current_client.remove_pending_request(self.asked_current[0])
-        request = self.auth.sign(CurrentPolicy.Request())
-        future = self.current_client.call_async(request)
-        self.asked_current = (future, tag_of(request), now)
-        future.add_done_callback(self.on_current_policy)
-
-    def on_current_policy(self, future) -> None:
-        asked = self.asked_current
-        response = future.result()
-        if asked is None or future is not asked[0] or response is None:
-            return
-        problem = self.auth.problem(response, asked[1])
-        if problem or not response.success:
-            self.refusals.refuse("a CurrentPolicy answer", response.run_id or "unsigned",
-                                 problem or response.message, response.run_id)
-            return
-        floor = (response.incarnation, response.sequence)
-        with self.lock:
-            if self.follower.confirmed:
-                return
-            held = self.follower.confirm(floor)
-            if held is not None:
-                self.take_policy(held)
-        self.get_logger().info(f"the learner's current policy: {describe(floor)} (version "
-                               f"{response.version}); no older policy is taken")
 
     def health_report(self):
         self.refusals.tick()
@@ -186,14 +118,14 @@ class EnvNode(Node):
                                    WAITING_FOR_POLICY_KEY: str(self.waiting_for_policy).lower(),
                                    "episodes_resent": self.episodes_resent,
                                    "policies_refused": self.policies_refused,
-                                   "policies_stale": self.policies_stale,
+                                   "policies_stale": self.live.stale,
                                    "refused_not_this_run": self.refusals.count,
                                    "test_rollouts_run": self.tests_run})
 
     def run(self) -> None:
         while rclpy.ok():
             self.health.beat()
-            self.ask_current_policy()
+            self.live.ask_current()
             self.run_pending_tests()
             with self.lock:
                 while not self.lag.may_collect() and rclpy.ok() and not self.pending_tests:
@@ -202,7 +134,7 @@ class EnvNode(Node):
                     self.health.beat()
                     self.resend_to_new_subscriptions()
                     self.policy_changed.wait(timeout=0.5)
-                    self.ask_current_policy()
+                    self.live.ask_current()
                 self.waiting_for_policy = False
                 if self.pending_tests:
                     continue

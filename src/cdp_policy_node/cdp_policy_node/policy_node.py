@@ -14,8 +14,11 @@ and sends the hold action. It serves the policy two ways, over fixed names in it
 Nothing unsafe is commanded: an observation that is late, not finite, of the wrong size or
 outside the task's bounds, and a policy output that is not finite or out of bound, give the
 hold action with the reason (cdp_core.deploy.PolicyGuard); a watchdog sends the hold action
-and ends a running goal when observations stop. Runs on rclpy, numpy and onnxruntime: no
-torch, no gymnasium, so it runs on a robot's computer. docs/deploy.md has the interface.
+and ends a running goal when observations stop. Instead of a file it can follow a live run (follow_task, with the run's run_key_file, in the
+run's namespace): the run's newest signed policy, taken by the env nodes' freshness rules
+(cdp_bridge.follow), acted on with a numpy forward pass. Runs on rclpy, numpy and
+onnxruntime: no torch, no gymnasium, so it runs on a robot's computer. docs/deploy.md has
+the interface.
 """
 from __future__ import annotations
 
@@ -31,11 +34,16 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallb
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
+from cdp_bridge.auth import Refusals, node_auth
 from cdp_bridge.control import ACTION_NAME, COMMAND_TOPIC, CONTROL_QOS, OBSERVATION_TOPIC
+from cdp_bridge.convert import snapshot_from_msg
+from cdp_bridge.follow import LivePolicy
 from cdp_bridge.nodeutil import (check_params_files, declare_config, ignore_further_interrupts,
                                  limit_blas_threads, shutdown_quietly)
-from cdp_core.config import PolicyNodeConfig
+from cdp_bridge.task import TASK_TOPIC, TaskListener
+from cdp_core.config import EnvNodeConfig, PolicyNodeConfig, RunIdentityConfig
 from cdp_core.deploy import Decision, GoalRun, OnnxPolicy, PolicyGuard
+from cdp_core.policy import actor_for_task
 from cdp_msgs.action import ReachGoal
 from cdp_msgs.msg import GoalObservation, PolicyCommand
 
@@ -63,10 +71,24 @@ class PolicyNode(LifecycleNode):
     def __init__(self):
         super().__init__("policy_node")
         check_params_files(self)
-        self.config = declare_config(self, PolicyNodeConfig)
+        c = self.config = declare_config(self, PolicyNodeConfig)
+        identity = declare_config(self, RunIdentityConfig)
         self.lock = threading.Lock()
         self.policy: OnnxPolicy | None = None
         self.guard: PolicyGuard | None = None
+        self.version = -1  # of the policy acting
+        self.live = self.tasks = self.live_actor = None
+        if not c.policy_file and c.follow_task:
+            # A live run: its signed policies, on the task its env nodes announce.
+            self.auth = node_auth(self, identity.run_key_file)
+            refusals = Refusals(self.get_logger())
+            self.live = LivePolicy(self, self.auth, self.lock, self.take_live_policy, refusals,
+                                   Refusals(self.get_logger()), EnvNodeConfig.policy_topic,
+                                   EnvNodeConfig.current_policy_service,
+                                   callback_group=MutuallyExclusiveCallbackGroup())
+            self.tasks = TaskListener(self, c.follow_task, identity.senders(), self.auth,
+                                      refusals, callback_group=MutuallyExclusiveCallbackGroup())
+            self.pending_policy = None  # a policy that came before the task
         self.active = False
         self.run: GoalRun | None = None
         self.run_handle = None
@@ -84,9 +106,8 @@ class PolicyNode(LifecycleNode):
             self, ReachGoal, ACTION_NAME, execute_callback=self.execute_goal,
             goal_callback=self.accept_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
             callback_group=ReentrantCallbackGroup())
-        if self.config.watchdog_s > 0:
-            self.create_timer(min(0.1, self.config.watchdog_s / 4), self.watchdog,
-                              callback_group=MutuallyExclusiveCallbackGroup())
+        self.create_timer(min(0.1, c.watchdog_s / 4) if c.watchdog_s else 0.1, self.tick,
+                          callback_group=MutuallyExclusiveCallbackGroup())
         self.get_logger().info(f"policy node: '{self.resolve(OBSERVATION_TOPIC)}' in, "
                                f"'{self.resolve(COMMAND_TOPIC)}' out, action "
                                f"'{self.resolve(ACTION_NAME)}'; unconfigured")
@@ -98,10 +119,13 @@ class PolicyNode(LifecycleNode):
 
     def on_configure(self, state) -> TransitionCallbackReturn:
         c = self.config
-        if not c.policy_file:
+        if not c.policy_file and not c.follow_task:
             self.get_logger().error("configure failed: no policy_file (an ONNX file written by "
-                                    "`ros2 run cdp_learner_node export CHECKPOINT --onnx FILE`)")
+                                    "`ros2 run cdp_learner_node export CHECKPOINT --onnx FILE`) "
+                                    "and no follow_task (a live run's task)")
             return TransitionCallbackReturn.FAILURE
+        if not c.policy_file:
+            return self.configure_live()
         try:
             policy = OnnxPolicy(c.policy_file, c.onnx_threads)
             guard = PolicyGuard(policy.task, policy.act,
@@ -116,7 +140,7 @@ class PolicyNode(LifecycleNode):
             self.get_logger().error(f"configure failed: {err}")
             return TransitionCallbackReturn.FAILURE
         with self.lock:
-            self.policy, self.guard = policy, guard
+            self.policy, self.guard, self.version = policy, guard, policy.version
         m = policy.metadata
         self.get_logger().info(
             f"configured: {c.policy_file}: {e.env_id} {m.get('policy.algorithm')} actor "
@@ -125,6 +149,47 @@ class PolicyNode(LifecycleNode):
             f"{e.action_dim} within +-{e.max_abs_action:g}; hold action "
             f"{guard.hold_action.tolist()}")
         return TransitionCallbackReturn.SUCCESS
+
+    def configure_live(self) -> TransitionCallbackReturn:
+        c = self.config
+        task = self.tasks.task
+        if task is None:
+            self.get_logger().warn(f"configure failed: no TaskSpec of {c.follow_task} announced "
+                                   f"yet on '{self.resolve(TASK_TOPIC)}'")
+            return TransitionCallbackReturn.FAILURE
+        try:
+            guard = PolicyGuard(task, None, c.hold_for(task.episode.action_dim),
+                                c.max_observation_age_s)
+        except ValueError as err:
+            self.get_logger().error(f"configure failed: {err}")
+            return TransitionCallbackReturn.FAILURE
+        with self.lock:
+            self.guard = guard
+            if self.pending_policy is not None:
+                self.take_live_policy(self.pending_policy)
+        self.get_logger().info(
+            f"configured: following the live run of {task.task_id} in "
+            f"'{self.get_namespace()}' (its policies on '{self.resolve(EnvNodeConfig.policy_topic)}'"
+            f"); hold action {guard.hold_action.tolist()}")
+        return TransitionCallbackReturn.SUCCESS
+
+    def take_live_policy(self, msg) -> None:
+        """A fresh policy of the run (the lock held): act with it from now on."""
+        if self.guard is None:
+            self.pending_policy = msg
+            self.live.taken(msg)
+            return
+        try:
+            actor = actor_for_task(snapshot_from_msg(msg), self.guard.task.episode)
+        except ValueError as err:
+            self.get_logger().error(f"PolicyParams version {msg.version} refused: {err}")
+            return
+        self.live.taken(msg)
+        first = self.live_actor is None
+        self.live_actor, self.version = actor, int(msg.version)
+        self.guard.act = actor.act
+        if first:
+            self.get_logger().info(f"acting with the run's policy version {msg.version}")
 
     def on_activate(self, state) -> TransitionCallbackReturn:
         with self.lock:
@@ -139,7 +204,8 @@ class PolicyNode(LifecycleNode):
 
     def on_cleanup(self, state) -> TransitionCallbackReturn:
         with self.lock:
-            self.policy = self.guard = None
+            self.policy = self.guard = self.live_actor = None
+            self.version = -1
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state) -> TransitionCallbackReturn:
@@ -203,12 +269,18 @@ class PolicyNode(LifecycleNode):
         msg.sequence = int(sequence)
         msg.action = array.array("f", np.asarray(decision.action, np.float32).tobytes())
         msg.hold, msg.reason = decision.hold, decision.reason
-        msg.policy_version = self.policy.version if self.policy is not None else -1
+        msg.policy_version = self.version
         self.command_pub.publish(msg)
         self.served += 1
         if decision.hold:
             self.held += 1
             self.holds.note(decision.reason)
+
+    def tick(self) -> None:
+        if self.live is not None:
+            self.live.ask_current()
+        if self.config.watchdog_s:
+            self.watchdog()
 
     def watchdog(self) -> None:
         with self.lock:
@@ -307,12 +379,17 @@ def main(args=None):
     try:
         node = PolicyNode()
         executor.add_node(node)
-        if node.config.autostart:
-            if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
-                return 1
-            node.trigger_activate()
+        # autostart: configure, then activate; a live run's configure waits for its task.
+        starting, next_try = node.config.autostart, 0.0
         while True:  # short waits: the signal handler runs between them
             executor.spin_once(timeout_sec=0.2)
+            if starting and time.monotonic() >= next_try:
+                if node.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+                    node.trigger_activate()
+                    starting = False
+                elif node.live is None:
+                    return 1
+                next_try = time.monotonic() + 1.0
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
