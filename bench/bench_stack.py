@@ -5,7 +5,7 @@
 3. SampleBatch round trip p50/p99 against a real replay node;
 4. the ratio of a full-stack epoch's wall time (real processes via scripts/run.sh) to an
    in-process loop of the same core components doing the same work (target <= 1.10);
-5. where each core's time goes in a FetchPush-v4 stack epoch (bench/cpu_split.py: every
+5. where each core's time goes in a FetchPush-v4 stack epoch (cdp_tools.cpu_split: every
    node's CPU-seconds per epoch and wall / (all CPU-seconds / cores)), side by side for
    CORE_VARIANTS: the learner on 1 thread with gymnasium-robotics' own observation code
    (the config before 2026-12-13), 2 threads with OpenMP's spinning or passive waits, and

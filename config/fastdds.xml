@@ -1,5 +1,5 @@
 <?xml version="1.0" encoding="UTF-8"?>
-<!-- Fast DDS profile of the CDP stack (README "Networking"; measured by bench/bench_hosts.py).
+<!-- Fast DDS profile of the CDP stack (docs/networking.md; measured by bench/bench_hosts.py).
      Discovery: quicker between processes started at different times, periodic announcements
      often enough for short-lived tools, and a lease that outlasts a short link cut.
      Transports: shared memory between processes of one host (unchanged), and UDP sized for

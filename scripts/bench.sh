@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
-# Run a benchmark in the stack's environment:  scripts/bench.sh [stack|replay|suite] [args...]
+# Run a benchmark in the stack's environment:  scripts/bench.sh NAME [args...]
+# NAME: bench/bench_NAME.py (stack, replay, learners, policy_node, ...) or bench/NAME.py
+# (suite); an unknown NAME lists them.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$ROOT/scripts/setup.sh"
@@ -12,4 +14,9 @@ which="${1:-stack}"
 export ROS_DOMAIN_ID="${BENCH_ROS_DOMAIN_ID:-61}"
 script="$ROOT/bench/bench_$which.py"
 [[ -f "$script" ]] || script="$ROOT/bench/$which.py"
+if [[ ! -f "$script" ]]; then
+  names="$(cd "$ROOT/bench" && ls bench_*.py | sed 's/^bench_//; s/\.py$//' | tr '\n' ' ')"
+  echo "scripts/bench.sh: no bench '$which'; the benches: ${names}suite" >&2
+  exit 2
+fi
 exec python "$script" "$@"

@@ -1,14 +1,14 @@
 # Source this file to get the stack's environment in a shell: the venv, the colcon install
 # space, and DDS kept on this machine.  `source scripts/env.sh`
 # It is the one place the ROS domain id and discovery range are set; override either by
-# exporting it before sourcing (see README "Networking").
+# exporting it before sourcing (see docs/networking.md).
 _cdp_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 export CDP_ROOT="$_cdp_root"
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-42}"
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 # Faster discovery, a lease that outlasts short link cuts, and UDP sized for real networks
-# (config/fastdds.xml, README "Networking").
+# (config/fastdds.xml, docs/networking.md).
 export FASTRTPS_DEFAULT_PROFILES_FILE="${FASTRTPS_DEFAULT_PROFILES_FILE:-$_cdp_root/config/fastdds.xml}"
 export PATH="$_cdp_root/.venv/bin:$PATH"
 _cdp_install="$_cdp_root/${CDP_INSTALL_BASE:-install}"

@@ -3,7 +3,7 @@
 # epochs. Here: 19 env nodes x 2 envs (38 episodes a cycle) feed one replay node, and the one
 # learner trains on batches of 19 x 256 = 4864, the same samples per update as the 19 averaged
 # worker gradients. Needs about 22+ cores (19 env nodes, replay, learner): spread env nodes over
-# several hosts as README "Networking" shows, or lower `workers` and keep the
+# several hosts as docs/networking.md shows, or lower `workers` and keep the
 # episodes-per-cycle to batch ratio. Started by scripts/run.sh or bench/suite.py --suite paper.
 run:
   ros__parameters:

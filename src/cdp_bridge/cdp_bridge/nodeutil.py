@@ -130,7 +130,7 @@ def discovery_hint() -> str:
     return (f"this node is on ROS_DOMAIN_ID={domain}, ROS_AUTOMATIC_DISCOVERY_RANGE={scope}"
             + (f", ROS_STATIC_PEERS={peers}" if peers else "")
             + "; peers must share the domain, and nodes on other hosts need SUBNET discovery "
-            "(README, Networking)")
+            "(docs/networking.md)")
 
 
 def ignore_further_interrupts() -> None:
