@@ -175,6 +175,11 @@ def test_cdp_with_two_env_nodes_refits_reports_and_resumes(processes, ros_client
         assert (msg.epoch, msg.env_steps, msg.updates) == (row["epoch"], row["env_steps"],
                                                            row["updates"])
         assert msg.test_success_rate == pytest.approx(row["test_success_rate"])
+        assert msg.sample_gradients_per_step == pytest.approx(row["sample_gradients_per_step"])
+        assert msg.learner_cpu_s_per_step == pytest.approx(row["learner_cpu_s_per_step"])
+    # Where the run is: its epochs, and the time left at the measured rates (none at the end).
+    assert [m.n_epochs for m in epoch_stats] == [2, 2]
+    assert epoch_stats[0].run_eta_s > 0 and epoch_stats[1].run_eta_s == 0
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     events = EventAccumulator(str(run_dir / "tensorboard"))

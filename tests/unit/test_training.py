@@ -176,3 +176,29 @@ def test_write_failure_names_the_cause():
         "read-only file system: [Errno 30] Read-only file system: '/x'")
     assert write_failure(OSError(errno.ENOTDIR, "Not a directory")) == (
         "[Errno 20] Not a directory")
+
+
+def test_the_run_clock_says_what_is_left_from_measured_rates():
+    from cdp_core.training import RunClock, duration
+
+    clock = RunClock(n_epochs=4, n_cycles=10, window=3)
+    assert all(math.isnan(v) for v in clock.left(0, 0))
+    for seconds in (100.0, 2.0, 4.0, 6.0):  # only the last 3 cycles count: 4 s a cycle
+        clock.cycle_done(seconds)
+    clock.test_done(5.0)
+    epoch_left, run_left = clock.left(1, 4)  # epoch 1 of 0-3, 4 of 10 cycles done
+    assert epoch_left == 6 * 4.0 + 5.0
+    assert run_left == epoch_left + 2 * (10 * 4.0 + 5.0)
+    assert clock.left(3, 10) == (5.0, 5.0)  # the last epoch's test is all that is left
+    assert [duration(s) for s in (math.nan, 42.4, 750, 4 * 3600)] == ["?", "42 s", "12 min",
+                                                                     "4.0 h"]
+
+
+def test_epoch_stats_carries_every_column_of_the_csv():
+    from cdp_msgs.msg import EpochStats
+
+    from cdp_core.training import EpochRecord
+
+    fields = EpochStats.get_fields_and_field_types()
+    assert set(EpochRecord.columns()) <= set(fields), set(EpochRecord.columns()) - set(fields)
+    assert {"n_epochs", "run_eta_s"} <= set(fields)

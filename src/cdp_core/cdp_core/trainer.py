@@ -35,7 +35,7 @@ from .replay import Batch
 from .rewards import GoalReward
 from .spec import EpisodeSpec, TaskSpec
 from .training import (ComputeMeter, CsvLog, CycleGate, DensityTdCorrelation, EpochRecord,
-                       checkpoint_epoch, checkpoint_state, save_checkpoint_file, updates_due,
+                       RunClock, checkpoint_epoch, duration, checkpoint_state, save_checkpoint_file, updates_due,
                        write_failure)
 
 
@@ -98,6 +98,8 @@ class Trainer:
         self.epoch = 0  # the epoch in progress
         self.totals = {"episodes": 0, "env_steps": 0, "updates": 0, "wall_time_s": 0.0}
         self.best_success = -1.0
+        self.last_success = math.nan  # the newest epoch's test success, for progress lines
+        self.clock = RunClock(config.n_epochs, config.n_cycles)
         self.run_dir = os.path.abspath(config.run_dir)
         self.checkpoint_dir = os.path.join(self.run_dir, "checkpoints")
         # The epoch latest.pt holds (None: none written), and why it is behind the training
@@ -200,21 +202,22 @@ class Trainer:
             times = {"wait_episodes_s": 0.0, "wait_batches_s": 0.0, "train_s": 0.0}
             correlation = DensityTdCorrelation()
             for cycle in range(c.n_cycles):
+                cycle_start = time.monotonic()
                 self.take_episodes(cycles_done, times)
                 self.train_cycle(sums, times, correlation)
                 cycles_done += 1
                 self.version += 1
                 self.publish_policy()
+                self.clock.cycle_done(time.monotonic() - cycle_start)
                 if (cycle + 1) % max(1, c.n_cycles // 5) == 0 and cycle + 1 < c.n_cycles:
-                    self.log.info(
-                        f"epoch {epoch} cycle {cycle + 1}/{c.n_cycles}: "
-                        f"{time.monotonic() - epoch_start:.0f} s, train {times['train_s']:.0f} s, "
-                        f"waiting for episodes {times['wait_episodes_s']:.0f} s")
+                    self.log.info(self.cycle_line(epoch, cycle + 1, epoch_start, times))
             test_start = time.monotonic()
             self.publish_policy(test_epoch=epoch)
             self.batches.start_refit(epoch)
             success, test_episodes = self.outlet.test_success(epoch, c.test_episodes)
             times["test_s"] = time.monotonic() - test_start
+            self.clock.test_done(times["test_s"])
+            self.last_success = success
             n = max(sums["n"], 1)
             self.totals["wall_time_s"] = time.monotonic() - run_start
             epoch_steps = max(self.totals["env_steps"] - steps_before, 1)
@@ -240,11 +243,30 @@ class Trainer:
                 break
         self.log.info(f"training finished; results in {self.run_dir}")
 
+    def cycle_line(self, epoch: int, cycles: int, epoch_start: float, times: dict) -> str:
+        """Where the run is and how long is left, for a person planning around it."""
+        c = self.config
+        epoch_left, run_left = self.clock.left(epoch, cycles)
+        last = self.last_success
+        return (f"epoch {epoch} cycle {cycles}/{c.n_cycles} of epochs 0-{c.n_epochs - 1} "
+                f"| env steps {self.totals['env_steps']} | last test success "
+                f"{'n/a' if math.isnan(last) else f'{last:.3f}'} | left: epoch "
+                f"{duration(epoch_left)}, run {duration(run_left)} | "
+                f"{time.monotonic() - epoch_start:.0f} s, train {times['train_s']:.0f} s, "
+                f"waiting for episodes {times['wait_episodes_s']:.0f} s")
+
+    def run_left_s(self, epoch: int) -> float:
+        """Seconds left to the run's end once `epoch` has ended (NaN before any timing)."""
+        if epoch + 1 >= self.config.n_epochs:
+            return 0.0
+        return self.clock.left(epoch + 1, 0)[1]
+
     def report(self, record: EpochRecord) -> None:
         """The epoch's figures to the log, the CSV, TensorBoard and the outlet. A write that
         fails (a full disk) is logged and training goes on; the CSV keeps the row and writes
         it with the next one that succeeds."""
-        self.log.info(record.progress_line())
+        self.log.info(f"{record.progress_line()} | of epochs 0-{self.config.n_epochs - 1}, "
+                      f"run left {duration(self.run_left_s(record.epoch))}")
         try:
             self.csv.append(record)
         except OSError as err:

@@ -2,6 +2,7 @@
 update-to-data rate limiter, epoch records, CSV, checkpoints."""
 from __future__ import annotations
 
+import collections
 import contextlib
 import csv
 import errno
@@ -117,6 +118,44 @@ class EpochRecord:
                 f"sample-gradients and {1000 * self.learner_cpu_s_per_step:.2f} CPU-ms per "
                 f"env step" + (f", {1000 * self.learner_gpu_s_per_step:.2f} GPU-ms"
                                if self.learner_gpu_s_per_step > 0 else ""))
+
+
+class RunClock:
+    """How long the epoch and the run have left, from measured rates: the mean of the last
+    `window` cycles' durations (episodes waited for and updates made) and the last epoch's
+    testing time; NaN before a cycle has been timed."""
+
+    def __init__(self, n_epochs: int, n_cycles: int, window: int = 10) -> None:
+        self.n_epochs, self.n_cycles = n_epochs, n_cycles
+        self.recent: collections.deque = collections.deque(maxlen=window)
+        self.test_s = 0.0
+
+    def cycle_done(self, seconds: float) -> None:
+        self.recent.append(seconds)
+
+    def test_done(self, seconds: float) -> None:
+        self.test_s = seconds
+
+    def left(self, epoch: int, cycles_done: int) -> tuple[float, float]:
+        """(seconds to the end of this epoch, test included; to the end of the run) after
+        cycles_done cycles of epoch (0-based)."""
+        if not self.recent:
+            return math.nan, math.nan
+        per_cycle = sum(self.recent) / len(self.recent)
+        this_epoch = (self.n_cycles - cycles_done) * per_cycle + self.test_s
+        later = max(0, self.n_epochs - epoch - 1) * (self.n_cycles * per_cycle + self.test_s)
+        return this_epoch, this_epoch + later
+
+
+def duration(seconds: float) -> str:
+    """A time left, as a person reads it: 45 s, 12 min, 3.4 h; '?' when unknown."""
+    if math.isnan(seconds):
+        return "?"
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
 
 
 class ComputeMeter:

@@ -481,7 +481,10 @@ class LearnerNode(Node):
             return self.tests.close()
 
     def report(self, record: EpochRecord) -> None:
-        self.stats_pub.publish(EpochStats(**{c: getattr(record, c) for c in EpochRecord.columns()}))
+        self.stats_pub.publish(EpochStats(
+            **{c: getattr(record, c) for c in EpochRecord.columns()},
+            n_epochs=self.trainer.config.n_epochs,
+            run_eta_s=float(self.trainer.run_left_s(record.epoch))))
 
     # ---- main thread ----------------------------------------------------------------------
 

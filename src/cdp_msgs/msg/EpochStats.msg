@@ -38,3 +38,12 @@ float64 refit_time_s
 # Mean importance weight that scaled the critic loss over the epoch's updates (PER's
 # importance sampling; exactly 1 for the other replay methods).
 float64 mean_importance_weight
+# What the learner spent this epoch, per env step taken in: sample-gradients (updates x batch
+# size), and the learner process's CPU-seconds and GPU-seconds in its updates (0 on a CPU).
+float64 sample_gradients_per_step
+float64 learner_cpu_s_per_step
+float64 learner_gpu_s_per_step
+# Where the run is: the epochs it is planned to have, and the seconds left to its end at the
+# rates measured so far (cycle durations and the last test's; 0 after the last epoch).
+int64 n_epochs
+float64 run_eta_s
