@@ -71,7 +71,7 @@ def test_discovery_hint_names_the_domain_and_range(monkeypatch):
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     hint = discovery_hint()
     assert "ROS_DOMAIN_ID=17" in hint and "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST" in hint
-    assert "Networking" in hint
+    assert "docs/networking.md" in hint  # a page that exists
 
 
 def test_a_params_file_without_a_section_for_the_node_is_found(tmp_path):
