@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Run the test suite (unit + integration), bootstrapping the set-up on first use.
-#   scripts/test.sh [pytest args...]
+#   scripts/test.sh [pytest args...]     everything (what CI runs)
+#   scripts/test.sh --fast [pytest args] the everyday tier: the unit tests that do not train
+#                                        (-m "not slow") and one short run of the whole stack
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$ROOT/scripts/setup.sh"
@@ -11,4 +13,9 @@ set -u
 cd "$ROOT"
 # tests/conftest.py: fail at once, rather than skip, when the ROS environment is missing.
 export CDP_REQUIRE_ROS=1
+if [[ "${1:-}" == "--fast" ]]; then
+  shift
+  exec python -m pytest tests/unit -m "not slow" \
+    "tests/integration/test_stack.py::test_fetch_reach_trains_to_90_percent_and_resumes" "$@"
+fi
 exec python -m pytest "$@"

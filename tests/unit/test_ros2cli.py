@@ -458,6 +458,7 @@ def test_run(fake_prefix):
     assert rc == 1 and "Package 'no_such_pkg' not found" in err
 
 
+@pytest.mark.slow
 def test_bag_record_play_and_info(ros_env, demo_node, tmp_path):
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore, get_types_from_msg

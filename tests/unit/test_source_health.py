@@ -113,6 +113,7 @@ def test_admission_refuses_what_the_screening_holds_apart_and_counts_it_seen():
     admission.admit("faulty", 1, 1, any_source=True, **fields(at_the_bounds()))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", ["FetchPush-v4", "FetchReach-v4"])
 def test_the_simulators_own_episodes_are_never_outliers(task):
     """Random-action episodes of two env nodes' worth of seeds, screened as a run would."""

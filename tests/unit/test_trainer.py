@@ -29,6 +29,7 @@ def make(tmp_path, method="uniform", **overrides):
     return stack.trainer(LOG), stack
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_trainer_learns_fetch_reach_in_process_and_resumes(tmp_path):
     trainer, stack = make(tmp_path, stop_success=0.9)
@@ -158,6 +159,7 @@ def test_updates_per_step_is_exact_over_cycles_and_resumes(tmp_path, ratio, step
     assert sum(done) == math.floor(ratio * 4 * steps_per_cycle + 1e-9)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algorithm", ["td3", "sac"])
 def test_a_modern_learner_learns_fetch_reach_and_resumes_at_its_ratio(tmp_path, algorithm):
     # The recipe of config/learners (LayerNorm, per-update targets) at 0.5 updates per env
