@@ -1,6 +1,6 @@
 """A run split over two "hosts": network namespaces joined by a veth pair that this test
 creates (the replay node and the learner in one, the env node in the other, DDS over UDP
-between them), started with scripts/run.sh --nodes as README "Networking" says. FetchReach
+between them), started with scripts/run.sh --nodes as docs/networking.md says. FetchReach
 trains across them through a 30 s link cut, and under 5% frame loss: no deadlock, and every
 episode the env node published is held. Skipped, with the reason, where `ip netns` is not
 permitted. Every namespace is removed at the end (cdp_tools.netns checks)."""
