@@ -135,7 +135,9 @@ def discovery_hint() -> str:
 
 def ignore_further_interrupts() -> None:
     """Call when a node starts shutting down: a second SIGINT (Ctrl-C of the run's group and
-    the run script's own stop both send one) must not cut the clean-up short."""
+    the run script's own stop both send one) must not cut the clean-up short. A second one
+    that lands as this is called raises its KeyboardInterrupt at the call: callers catch it
+    and call again."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)

@@ -260,7 +260,10 @@ def main(args=None):
         if rclpy.ok():  # a real failure; errors from a publish racing shutdown are not
             raise
     finally:
-        ignore_further_interrupts()
+        try:
+            ignore_further_interrupts()
+        except KeyboardInterrupt:  # the second Ctrl-C landed as the clean-up began
+            ignore_further_interrupts()
         if spin is not None:
             spin.stop()
         if node is not None:

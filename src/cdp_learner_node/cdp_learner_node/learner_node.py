@@ -519,7 +519,10 @@ def main(args=None):
         code = 1
         raise
     finally:
-        ignore_further_interrupts()
+        try:
+            ignore_further_interrupts()
+        except KeyboardInterrupt:  # the second Ctrl-C landed as the clean-up began
+            ignore_further_interrupts()
         if spin is not None:
             spin.stop()
         if node is not None:

@@ -359,6 +359,12 @@ class PolicyNode(LifecycleNode):
 
 
 def _interrupt(signum, frame):
+    # Once: a second signal (Ctrl-C of the group and a supervisor's own) must not cut the
+    # clean-up short, which sends the hold action.
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     raise KeyboardInterrupt
 
 
@@ -393,7 +399,10 @@ def main(args=None):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        ignore_further_interrupts()
+        try:
+            ignore_further_interrupts()
+        except KeyboardInterrupt:  # the second Ctrl-C landed as the clean-up began
+            ignore_further_interrupts()
         if node is not None:
             if node.active:
                 node.stop_acting("shutting down")

@@ -443,7 +443,10 @@ def main(args=None):
         if rclpy.ok():  # not the context invalidated by a signal's shutdown mid-wait
             raise
     finally:
-        ignore_further_interrupts()
+        try:
+            ignore_further_interrupts()
+        except KeyboardInterrupt:  # the second Ctrl-C landed as the clean-up began
+            ignore_further_interrupts()
         if node is not None:
             if node.recorder is not None:
                 node.recorder.close()
