@@ -91,7 +91,10 @@ def test_the_learner_names_a_full_disk_and_reports_its_checkpoint_behind(
     last = checkpoint_values()[-1]
     assert last[0] == DiagnosticStatus.OK and last[1].startswith("current:"), last
     log = (run_dir / "logs" / "learner_node.log").read_text()
-    failures = [line for line in log.splitlines() if "could not write the checkpoint" in line]
+    # latest.pt's failed writes (the disk may fill between an epoch's latest.pt and its
+    # best.pt, whose failure is logged too and names latest.pt as current).
+    failures = [line for line in log.splitlines()
+                if "could not write the checkpoint" in line and "latest.pt:" in line]
     assert failures, log[-3000:]
     assert "disk full: [Errno 28] No space left on device" in failures[0], failures[0]
     assert (f"a resume would start from epoch {held + 1} (latest.pt holds epoch {held})"
