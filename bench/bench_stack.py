@@ -29,7 +29,9 @@ import numpy as np
 import torch
 
 from cdp_core.agent import Agent, AgentConfig
+from cdp_core.config import SharedConfig
 from cdp_core.envs import make_env, spec_of
+from cdp_core.her import HerSettings
 from cdp_core.local import LocalStack
 from cdp_core.policy import NumpyActor
 from cdp_core.rollout import RolloutWorker
@@ -92,7 +94,7 @@ def bench_ros(tmp: str, seconds: float) -> dict:
     import rclpy
     from cdp_msgs.msg import Episode
     from cdp_msgs.srv import SampleBatch
-    from cdp_bridge.convert import EPISODE_QOS, fill_episode_msg
+    from cdp_bridge.convert import EPISODE_QOS, fill_episode_msg, sample_request
     from cdp_bridge.nodeutil import BackgroundSpin, wait_future
 
     results = {}
@@ -135,7 +137,7 @@ def bench_ros(tmp: str, seconds: float) -> dict:
         for batch_size in (256, 2048):
             times = []
             for k in range(300):
-                req = SampleBatch.Request(batch_size=batch_size)
+                req = sample_request(batch_size, HerSettings.of(SharedConfig()))
                 t = time.perf_counter()
                 future = client.call_async(req)
                 assert wait_future(future, 30)

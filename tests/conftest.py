@@ -17,7 +17,12 @@ import uuid
 
 import pytest
 
+from cdp_core.config import SharedConfig
+from cdp_core.her import HerSettings
 from cdp_tools.processes import stop_group  # tests import it from here too
+
+RUN_HER = HerSettings.of(SharedConfig())
+"""The HER settings of the tests' runs (the defaults), which their SampleBatch requests carry."""
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # ROS documents domain ids 0-101 as safe on Linux (higher ones can collide with ephemeral

@@ -12,7 +12,8 @@ from rclpy.serialization import serialize_message
 
 from cdp_bridge.bag import EPISODE_TYPE, message_definition
 from cdp_core.bag import BagWriter
-from conftest import wait_until
+from cdp_bridge.convert import sample_request
+from conftest import RUN_HER, wait_until
 from test_replay_validation import GOAL, OBS, T, episode, fetch_reach_announced, start_replay_node
 
 pytestmark = pytest.mark.integration
@@ -41,7 +42,7 @@ def stored(client, sample):
 
     def answered():
         try:
-            answers.append(client.call(sample, SampleBatch.Request(batch_size=1), timeout=2.0))
+            answers.append(client.call(sample, sample_request(1, RUN_HER), timeout=2.0))
         except AssertionError:
             return False
         return True
@@ -73,7 +74,7 @@ def test_a_preloaded_bag_is_admitted_like_live_episodes(processes, ros_client, t
     # numbers as sent (nothing masked): five kinds here.
     (summary,) = [line for line in text.splitlines() if "preload: took 5 episodes" in line]
     assert summary.count(", first: ") == 5 and "1e+30" in summary, summary
-    first = ros_client.call(sample, SampleBatch.Request(batch_size=64))
+    first = ros_client.call(sample, sample_request(64, RUN_HER))
     assert first.success and set(first.trajectory_indices) <= set(range(5))
 
     # Killed after preloading, restarted on its checkpoint: the episode log gives the five

@@ -13,7 +13,8 @@ import pytest
 from cdp_core.auth import ensure_run_key
 from cdp_core.replay import read_held
 from cdp_core.training import read_csv
-from conftest import assert_reach_learned, wait_until
+from cdp_bridge.convert import sample_request
+from conftest import RUN_HER, assert_reach_learned, wait_until
 from test_stack import (CYCLES, REACH, RUN, episodes_per_epoch, pids_of, run_namespace)
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]
@@ -128,7 +129,7 @@ def test_recorded_messages_sent_again_change_nothing_collected_tested_or_counted
     for victim, after in (("env_node_0", 2), ("learner_node", 3), ("replay_node", 4)):
         wait_until(lambda: epochs() >= after, 400, what=f"{after} epochs")
         if victim == "replay_node":
-            recorded_request = run_auth.sign(SampleBatch.Request(batch_size=64))
+            recorded_request = run_auth.sign(sample_request(64, RUN_HER))
             assert ros_client.call(sample, recorded_request).success
         pid = pids_of(run_dir)[victim]
         os.kill(pid, signal.SIGKILL)

@@ -10,7 +10,8 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from cdp_core.replay import ReplayConfig, ReplayMemory
 from cdp_core.spec import EpisodeSpec
-from conftest import ROOT, announce_task, wait_until
+from cdp_bridge.convert import sample_request
+from conftest import ROOT, RUN_HER, announce_task, wait_until
 
 pytestmark = pytest.mark.integration
 T, OBS, GOAL, ACT = 50, 10, 3, 4  # FetchReach-v4
@@ -68,7 +69,7 @@ def publish_until_stored(client, pub, episodes, sample, total=None):
         pub.publish(msg)
 
     def stored():
-        answer = client.call(sample, SampleBatch.Request(batch_size=1))
+        answer = client.call(sample, sample_request(1, RUN_HER))
         return answer.success and answer.episodes_stored >= total
     wait_until(stored, 30, interval=0.1, what=f"{total} episodes stored")
 
@@ -80,10 +81,10 @@ def test_bad_input_is_rejected_and_the_node_keeps_serving(replay_node, ros_clien
     refit = client.node.create_client(RefitDensity, "refit_density")
     pub = episode_publisher(client)
 
-    empty = client.call(sample, SampleBatch.Request(batch_size=8))
+    empty = client.call(sample, sample_request(8, RUN_HER))
     assert not empty.success and "empty" in empty.message
     for size in (0, 1001):
-        bad = client.call(sample, SampleBatch.Request(batch_size=size))
+        bad = client.call(sample, sample_request(size, RUN_HER))
         assert not bad.success and "batch_size" in bad.message and len(bad.o) == 0
 
     nan_goals = np.zeros((T + 1) * GOAL, np.float32)
@@ -99,7 +100,7 @@ def test_bad_input_is_rejected_and_the_node_keeps_serving(replay_node, ros_clien
         msg.sequence = i
         pub.publish(msg)
     publish_until_stored(client, pub, [episode(sequence=len(bad_episodes))], sample)
-    batch = client.call(sample, SampleBatch.Request(batch_size=64))
+    batch = client.call(sample, sample_request(64, RUN_HER))
     assert batch.success and batch.episodes_stored == 1
     assert batch.batch_size == 64 and len(batch.o) == 64 * OBS and len(batch.g) == 64 * GOAL
     assert len(batch.r) == 64 and set(np.unique(batch.r)) <= {-1.0, 0.0}
@@ -137,7 +138,7 @@ def test_per_node_serves_weights_and_applies_priority_updates(processes, ros_cli
     pub = episode_publisher(client)
     publish_until_stored(client, pub, moving_episodes(20), sample)
 
-    batch = client.call(sample, SampleBatch.Request(batch_size=256))
+    batch = client.call(sample, sample_request(256, RUN_HER))
     assert batch.success and len(batch.weights) == 256
     w = np.frombuffer(batch.weights, np.float32)
     assert np.all((w > 0) & (w <= 1))
@@ -163,7 +164,7 @@ def test_per_node_serves_weights_and_applies_priority_updates(processes, ros_cli
     assert ok.success and ok.updated == 20 * T
     hot, rest = (50 + 1e-6) ** 0.6, 999 * (1e-3 + 1e-6) ** 0.6
     expected = hot / (hot + rest)
-    after = client.call(sample, SampleBatch.Request(batch_size=1000))
+    after = client.call(sample, sample_request(1000, RUN_HER))
     hits = np.mean((np.frombuffer(after.trajectory_indices, np.uint32) == 7)
                    & (np.frombuffer(after.time_indices, np.uint32) == 13))
     assert abs(hits - expected) < 5 * np.sqrt(expected * (1 - expected) / 1000), (hits, expected)
@@ -189,7 +190,7 @@ def test_cdp_node_refits_publishes_density_stats_and_serves_complementary_densit
         forged = client.call(refit, RefitDensity.Request(epoch=epoch))
         assert not forged.success and reason in forged.message, forged.message
     publish_until_stored(client, pub, moving_episodes(60, seed=1), sample)
-    before = client.call(sample, SampleBatch.Request(batch_size=64))
+    before = client.call(sample, sample_request(64, RUN_HER))
     assert len(before.complementary_density) == 0  # no model yet: uniform
     report = client.call(refit, RefitDensity.Request(epoch=3))
     assert report.success and report.fit_samples == 60 and report.fit_iterations > 0
@@ -201,7 +202,7 @@ def test_cdp_node_refits_publishes_density_stats_and_serves_complementary_densit
     assert 1.0 < stats.effective_trajectories < 60.0  # rank-based: not uniform, not one
     counts, comp_of_slot = np.zeros(60), np.full(60, np.nan)
     for _ in range(5):
-        after = client.call(sample, SampleBatch.Request(batch_size=1000))
+        after = client.call(sample, sample_request(1000, RUN_HER))
         comp = np.frombuffer(after.complementary_density, np.float32)
         assert comp.shape == (1000,) and np.all((comp >= 0) & (comp <= 1))
         slots = np.frombuffer(after.trajectory_indices, np.uint32)
@@ -267,7 +268,7 @@ def test_a_restarted_replay_node_still_refuses_what_it_had_accepted(processes, r
     def stored_now():
         # Asked again until answered, as the learner does: an answer sent before the new
         # server has matched this client's response reader is lost.
-        future = sample.call_async(SampleBatch.Request(batch_size=1))
+        future = sample.call_async(sample_request(1, RUN_HER))
         deadline = time.monotonic() + 2.0
         while not future.done() and time.monotonic() < deadline:
             time.sleep(0.05)

@@ -20,7 +20,8 @@ from cdp_msgs.msg import DensityStats, EpochStats
 from cdp_core.auth import ensure_run_key, namespace_of
 from cdp_core.replay import read_held
 from cdp_core.training import read_csv
-from conftest import RESENDS, ROOT, assert_reach_learned, wait_until
+from cdp_bridge.convert import sample_request
+from conftest import RESENDS, ROOT, RUN_HER, assert_reach_learned, wait_until
 
 RUN = os.path.join(ROOT, "scripts", "run.sh")
 REACH = os.path.join(ROOT, "config", "FetchReach-v4.yaml")
@@ -423,11 +424,11 @@ def test_strangers_on_the_domain_change_nothing_that_is_learned(processes, ros_c
     sample = ros_client.node.create_client(SampleBatch, f"{ns}/sample_batch")
     assert refit.wait_for_service(timeout_sec=30) and sample.wait_for_service(timeout_sec=30)
     answers = [ros_client.call(refit, RefitDensity.Request(epoch=-2 ** 63)),
-               ros_client.call(sample, spoof(SampleBatch.Request(batch_size=64)))]
+               ros_client.call(sample, spoof(sample_request(64, RUN_HER)))]
     assert [a.success for a in answers] == [False, False]
     assert "no run id" in answers[0].message and "forged" in answers[1].message
     # An answer from the replay node, made for a request of the run, verifies for it only.
-    request = run_auth.sign(SampleBatch.Request(batch_size=64))
+    request = run_auth.sign(sample_request(64, RUN_HER))
     answer = ros_client.call(sample, request)
     assert answer.success and run_auth.problem(answer, bytes(request.auth)) == ""
     again = ros_client.call(sample, request)  # recorded and sent again

@@ -87,3 +87,35 @@ def test_replay_and_learner_without_the_simulator_serve_the_announced_task(
     assert "rogue_driver" in last.last_rejection and "differs" in last.last_rejection
     # The rogue's episodes never reached the buffer: everything stored came from env_node.
     assert last.rejected_episodes == 3
+
+
+def test_learner_with_other_her_settings_is_refused_batches_with_the_reason(
+        processes, ros_client, tmp_path):
+    """Nodes started by hand, the learner with replay_k 8 against the replay node's 4: the
+    replay node serves it no batch, and both logs name the field with both values."""
+    logs = {name: tmp_path / f"{name}.log" for name in ("replay", "learner", "env")}
+    common = ["-p", "env_id:=FetchReach-v4"]
+    processes.popen(["ros2", "run", "cdp_replay_node", "replay_node", "--ros-args", *common,
+                     "-p", "stats_period_s:=0.5"],
+                    stdout=open(logs["replay"], "w"), stderr=-2, cwd=ROOT)
+    learner = processes.popen(
+        ["ros2", "run", "cdp_learner_node", "learner_node", "--ros-args", *common,
+         "-p", "replay_k:=8", "-p", "n_epochs:=1", "-p", "n_cycles:=2", "-p", "n_batches:=4",
+         "-p", "batch_size:=64", "-p", "episodes_per_cycle:=2", "-p", "test_episodes:=2",
+         "-p", "tensorboard:=false", "-p", f"run_dir:={tmp_path / 'run'}"],
+        stdout=open(logs["learner"], "w"), stderr=-2, cwd=ROOT)
+    processes.popen(["ros2", "run", "cdp_env_node", "env_node", "--ros-args", *common,
+                     "-p", "n_envs:=2", "-p", "test_rollouts:=2"],
+                    stdout=open(logs["env"], "w"), stderr=-2, cwd=ROOT)
+    stats = ros_client.subscribe(ReplayStats, "replay_stats")
+    reason = "replay_k: 4 here, 8 the learner's"
+    wait_until(lambda: reason in logs["learner"].read_text(), 180,
+               what="the learner told why its batches are refused")
+    wait_until(lambda: any(reason in s.last_rejection for s in stats), 30,
+               what="the replay node reporting the refusal")
+    replay_log = logs["replay"].read_text()
+    assert "HER settings differ" in replay_log and reason in replay_log
+    # Refused, not trained on: no epoch was finished and the learner is still waiting.
+    assert learner.poll() is None
+    assert read_csv(tmp_path / "run" / "progress.csv") == []
+    assert "Traceback" not in logs["learner"].read_text() + replay_log

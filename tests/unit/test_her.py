@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from cdp_core.her import future_probability, sample_transitions, sample_uniform
+from cdp_core.her import HerSettings, future_probability, sample_transitions, sample_uniform
 
 
 class RecordingRng:
@@ -32,6 +32,23 @@ def test_future_probability():
     assert future_probability(0) == 0.0
     with pytest.raises(ValueError):
         future_probability(-1)
+
+
+def test_her_settings_name_each_difference_with_both_values():
+    mine = HerSettings("future", 4)
+    assert mine.relabel_probability == pytest.approx(0.8)
+    assert HerSettings("none", 4).relabel_probability == 0.0
+    assert mine.differences("future", 4) == ""
+    assert mine.differences("future", 8, "here", "the learner's") == (
+        "replay_k: 4 here, 8 the learner's")
+    both = mine.differences("none", 0)
+    assert both == "replay_strategy: 'future' here, 'none' there; replay_k: 4 here, 0 there"
+    # A peer's values straight off the wire are compared, not validated: '' is a difference.
+    assert "replay_strategy: 'future' here, '' there" in mine.differences("", 4)
+    with pytest.raises(ValueError, match="replay_strategy must be one of"):
+        HerSettings("final", 4)
+    with pytest.raises(ValueError, match="replay_k must be >= 0"):
+        HerSettings("future", -1)
 
 
 def test_hand_computed_relabelling():

@@ -8,9 +8,11 @@ from __future__ import annotations
 import array
 
 import numpy as np
+from cdp_msgs.srv import SampleBatch
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from cdp_core.episode import EpisodeAdmission, EpisodeArrays, episode_from_flat
+from cdp_core.her import HerSettings
 from cdp_core.policy import PolicySnapshot
 from cdp_core.replay import Batch
 from cdp_core.spec import EpisodeSpec
@@ -126,6 +128,13 @@ def snapshot_from_msg(msg) -> PolicySnapshot:
         activation=msg.activation, layer_norm=bool(msg.layer_norm))
     snapshot.validate()
     return snapshot
+
+
+def sample_request(batch_size: int, her: HerSettings):
+    """A SampleBatch request for batch_size transitions from a learner with these HER
+    settings (unsigned: MessageAuth.sign stamps and signs it)."""
+    return SampleBatch.Request(batch_size=int(batch_size), replay_strategy=her.replay_strategy,
+                               replay_k=int(her.replay_k))
 
 
 def fill_sample_response(response, spec: EpisodeSpec, batch: Batch, episodes_stored: int):

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from .her import relabel_probability
+from .her import HerSettings
 
 
 YAML_FORM = "yaml_form"
@@ -69,14 +69,10 @@ class SharedConfig:
     no sender proof, since the user chose them. Taken once: a resumed run has them already."""
 
     def __post_init__(self) -> None:
-        relabel_probability(self.replay_strategy, self.replay_k)  # raises with the reason
+        HerSettings.of(self)  # raises with the reason
         if not self.outlier_threshold >= 0:
             raise ValueError(f"outlier_threshold must be >= 0 (0: off), not "
                              f"{self.outlier_threshold}")
-
-    @property
-    def relabel_probability(self) -> float:
-        return relabel_probability(self.replay_strategy, self.replay_k)
 
 
 def shared_field(name: str):
@@ -305,7 +301,7 @@ class ReplayConfig:
     def __post_init__(self) -> None:
         if isinstance(self.density, dict):  # from a flat parameter group (density.*)
             self.density = DensityConfig(**self.density)
-        relabel_probability(self.replay_strategy, self.replay_k)
+        HerSettings.of(self)  # raises with the reason
         if self.capacity_transitions < 1 or self.max_batch_size < 1 or self.per_beta_steps < 1:
             raise ValueError("capacity_transitions, max_batch_size and per_beta_steps must be "
                              f">= 1, not {self.capacity_transitions}, {self.max_batch_size}, "

@@ -1,6 +1,7 @@
 """Hindsight Experience Replay: transitions with goals relabelled by the 'future' strategy."""
 from __future__ import annotations
 
+from dataclasses import dataclass, fields
 from typing import Callable
 
 import numpy as np
@@ -25,6 +26,37 @@ def relabel_probability(replay_strategy: str, replay_k: int) -> float:
         raise ValueError(f"replay_strategy must be one of {REPLAY_STRATEGIES}, "
                          f"not {replay_strategy!r}")
     return future_probability(replay_k) if replay_strategy == "future" else 0.0
+
+
+@dataclass(frozen=True)
+class HerSettings:
+    """The HER settings the replay node (which relabels the batches) and the learner (whose
+    normalizers see relabelled goals too) must share. Each SampleBatch request carries the
+    learner's, and a replay node whose own differ refuses it, naming the fields, however
+    either was started (docs/contract.md)."""
+
+    replay_strategy: str
+    replay_k: int
+
+    def __post_init__(self) -> None:
+        relabel_probability(self.replay_strategy, self.replay_k)  # raises with the reason
+
+    @classmethod
+    def of(cls, config) -> "HerSettings":
+        """The settings of a config that has replay_strategy and replay_k fields."""
+        return cls(config.replay_strategy, int(config.replay_k))
+
+    @property
+    def relabel_probability(self) -> float:
+        return relabel_probability(self.replay_strategy, self.replay_k)
+
+    def differences(self, other_strategy: str, other_k: int, here: str = "here",
+                    there: str = "there") -> str:
+        """'' when a peer's settings (as they came off the wire, unchecked) equal these;
+        else each differing field with both values, e.g. 'replay_k: 4 here, 8 there'."""
+        other = {"replay_strategy": other_strategy, "replay_k": other_k}
+        return "; ".join(f"{f.name}: {getattr(self, f.name)!r} {here}, {other[f.name]!r} {there}"
+                         for f in fields(self) if getattr(self, f.name) != other[f.name])
 
 
 def sample_transitions(o: np.ndarray, ag: np.ndarray, g: np.ndarray, u: np.ndarray,

@@ -20,7 +20,7 @@ from .buffer import EpisodeBuffer
 from .episode import EpisodeAdmission, EpisodeArrays
 from .episode_log import EpisodeLog
 from .config import ReplayConfig
-from .her import RewardFn, relabel_probability, sample_transitions
+from .her import HerSettings, RewardFn, sample_transitions
 from .samplers import SAMPLERS, NothingStoredYet, RefitReport, RequestRefused
 from .spec import EpisodeSpec
 
@@ -121,7 +121,7 @@ class ReplayMemory:
         if config.replay_method not in SAMPLERS:
             raise ValueError(f"replay_method must be one of {tuple(SAMPLERS)}, "
                              f"not {config.replay_method!r}")
-        self.future_p = relabel_probability(config.replay_strategy, config.replay_k)
+        self.future_p = HerSettings.of(config).relabel_probability
         self.spec = spec
         self.config = config
         self.method = config.replay_method

@@ -29,7 +29,7 @@ import torch
 from .config import AgentConfig, TrainerConfig
 from .agent import Agent
 from .episode import EpisodeArrays
-from .her import RewardFn, normalizer_blocks, relabel_probability
+from .her import HerSettings, RewardFn, normalizer_blocks
 from .policy import PolicySnapshot
 from .replay import Batch
 from .rewards import GoalReward
@@ -80,7 +80,7 @@ class Trainer:
     def __init__(self, config: TrainerConfig, agent: AgentConfig, spec: EpisodeSpec,
                  reward_fn: RewardFn, *, episodes: EpisodeSource, batches: BatchSource,
                  outlet: Outlet, log):
-        self.future_p = relabel_probability(config.replay_strategy, config.replay_k)
+        self.future_p = HerSettings.of(config).relabel_probability
         torch.set_num_threads(config.torch_threads)
         self.config = config
         self.spec = spec

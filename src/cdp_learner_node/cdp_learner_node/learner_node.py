@@ -32,6 +32,7 @@ from rclpy.node import Node
 from cdp_core.config import (AgentConfig, LearnerNodeConfig, RunIdentityConfig, TrainerConfig,
                              bag_paths)
 from cdp_core.episode import EpisodeAdmission, EpisodeArrays, EpisodeRejected
+from cdp_core.her import HerSettings
 from cdp_core.freshness import TestLedger, TestRequest, next_incarnation
 from cdp_core.source_health import SourceHealth
 from cdp_core.policy import PolicySnapshot
@@ -44,7 +45,7 @@ from cdp_msgs.srv import CurrentPolicy, RefitDensity, SampleBatch, UpdatePriorit
 from cdp_bridge.auth import Refusals, episode_refusal_kind, node_auth, tag_of
 from cdp_bridge.convert import (EPISODE_SUBSCRIPTION_QOS, POLICY_QOS, REPORT_QOS,
                                REPORT_SUBSCRIPTION_QOS, admit_episode_msg,
-                               batch_from_response, f32, fill_policy_msg, u32)
+                               batch_from_response, f32, fill_policy_msg, sample_request, u32)
 from cdp_bridge.health import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, WAITING_FOR_POLICY_KEY,
                                Health, value_of)
 from cdp_bridge.task import TaskListener
@@ -77,6 +78,7 @@ class LearnerNode(Node):
         self.auth = node_auth(self, identity.run_key_file)
         self.refusals = Refusals(self.get_logger())
         self.rejections = Refusals(self.get_logger())  # the run's own, but not taken
+        self.her = HerSettings.of(config)
         self.doing = f"waiting for a TaskSpec of {config.env_id}"
         self.trainer = None
         self.health = Health(self, self.health_report)
@@ -368,7 +370,7 @@ class LearnerNode(Node):
             time.sleep(0.05)
 
     def request_batch(self, batch_size: int):
-        return self.call(self.sample_client, SampleBatch.Request(batch_size=batch_size))
+        return self.call(self.sample_client, sample_request(batch_size, self.her))
 
     def call(self, client, request):
         """client.call_async of the signed request; the future keeps the request's tag,

@@ -23,6 +23,7 @@ from rclpy.node import Node
 from cdp_core.episode import EpisodeAdmission, EpisodeRejected
 from cdp_core.episode_log import EpisodeLog
 from cdp_core.freshness import RequestWindow
+from cdp_core.her import HerSettings
 from cdp_core.source_health import SourceHealth
 from cdp_core.config import ReplayConfig, ReplayNodeConfig, RunIdentityConfig, bag_paths
 from cdp_core.replay import (CheckpointMismatch, NothingStoredYet, ReplayMemory,
@@ -64,6 +65,7 @@ class ReplayNode(Node):
         self.task = self.tasks.wait(self.health.beat)
         self.spec = self.task.episode
         self.memory = ReplayMemory(self.spec, self.task.success, config)
+        self.her = HerSettings.of(config)
         if self.checkpoint_path:
             # A fresh run replays nothing of an earlier one.
             self.memory.attach_log(EpisodeLog(self.checkpoint_path + ".episodes", self.spec,
@@ -300,6 +302,19 @@ class ReplayNode(Node):
                 self.recorder = None
 
     def sample(self, request, response):
+        differences = self.her.differences(request.replay_strategy, int(request.replay_k),
+                                           "here", "the learner's")
+        if differences:
+            # Batches relabelled otherwise than the learner's normalizers assume would train
+            # it on goals it does not expect: nothing is served until the settings agree.
+            reason = (f"the learner's HER settings differ from this replay node's "
+                      f"({differences}); start both with the same (scripts/run.sh gives "
+                      f"every node the run's)")
+            self.rejected_requests += 1
+            self.reject("SampleBatch request", "the learner", reason, kind="settings differ")
+            response.success, response.message, response.batch_size = False, reason, 0
+            response.episodes_stored = self.memory.buffer.size
+            return response
         try:
             batch = self.memory.sample(int(request.batch_size))
         except NothingStoredYet as err:
