@@ -19,8 +19,8 @@ import time
 
 from rclpy.serialization import deserialize_message
 
-from cdp_bridge.bag import EPISODE_TYPE, EpisodeRecorder
-from cdp_core.bag import read_messages, read_metadata
+from cdp_bridge.bag import EPISODE_TYPE, STANDALONE_EPISODE_TOPIC, EpisodeRecorder
+from cdp_core.bag import SPLIT_BYTES, read_messages, read_metadata
 from cdp_msgs.msg import Episode
 from cdp_tools.results import write_result
 
@@ -46,7 +46,7 @@ def main(argv=None) -> int:
         return 1
     horizon = episodes[0].horizon
     with tempfile.TemporaryDirectory() as tmp:
-        recorder = EpisodeRecorder(os.path.join(tmp, "bag"), 256 << 20, "/episodes")
+        recorder = EpisodeRecorder(os.path.join(tmp, "bag"), SPLIT_BYTES, STANDALONE_EPISODE_TOPIC)
         cpu, wall = time.process_time(), time.perf_counter()
         for msg in episodes:
             recorder.write(msg)

@@ -19,12 +19,9 @@ stack's last epoch finished within TQC's seconds), and the stack's wall-clock to
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
-
-import numpy as np
 
 from cdp_core.training import read_csv
 from cdp_tools.results import write_result

@@ -112,7 +112,7 @@ def bench_ros(tmp: str, seconds: float) -> dict:
         # A real env node, random actions, free-running, into a topic only this bench reads.
         env_proc = start_node("cdp_env_node", "env_node", "-p", f"env_id:={ENV_ID}",
                               "-p", "n_envs:=8", "-p", "max_policy_lag:=-1",
-                              "-p", "episode_subscribers:=[bench_client]", "-p", "episodes_topic:=bench_episodes",
+                              "-p", "episode_subscribers:=[bench_client]", "-r", "episodes:=bench_episodes",
                               log=os.path.join(tmp, "env.log"))
         deadline = time.monotonic() + 120
         while counts["episodes"] < 16 and time.monotonic() < deadline:

@@ -17,10 +17,15 @@ from cdp_msgs.msg import Episode
 from cdp_msgs.msg import TaskSpec as TaskSpecMsg
 
 from .convert import EPISODE_QOS, episode_fields
+from .names import EPISODES_TOPIC, TASK_TOPIC
 from .task import TASK_QOS, fill_task_msg
 
 EPISODE_TYPE = "cdp_msgs/msg/Episode"
 TASK_TYPE = "cdp_msgs/msg/TaskSpec"
+# Where a bag made outside a run (evaluate --bag, cdp_tools.bag import) keeps its episodes
+# and task: a run's recording's topics without the run's namespace.
+STANDALONE_EPISODE_TOPIC = "/" + EPISODES_TOPIC
+STANDALONE_TASK_TOPIC = "/" + TASK_TOPIC
 CHUNK_BYTES = 128 << 10
 
 

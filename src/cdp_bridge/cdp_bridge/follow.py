@@ -9,21 +9,21 @@ from typing import Callable
 
 from cdp_bridge.auth import tag_of
 from cdp_bridge.convert import POLICY_QOS
+from cdp_bridge.names import CURRENT_POLICY_SERVICE, POLICY_TOPIC
 from cdp_core.freshness import PolicyFollower, describe
 from cdp_msgs.msg import PolicyParams
 from cdp_msgs.srv import CurrentPolicy
 
 
 class LivePolicy:
-    """Subscribes to `policy_topic` and calls take(msg) for each policy to act with, with
+    """Subscribes to the run's `policy` topic and calls take(msg) for each policy to act with, with
     `lock` held. refusals: for messages that are not the run's; rejections: for the run's own
     that are stale. Call ask_current() regularly (a health beat) until it is confirmed."""
 
     ASK_EVERY_S = 2.0
 
     def __init__(self, node, auth, lock, take: Callable[[PolicyParams], None], refusals,
-                 rejections, policy_topic: str, current_policy_service: str,
-                 callback_group=None) -> None:
+                 rejections, callback_group=None) -> None:
         self.node, self.auth, self.lock, self.take = node, auth, lock, take
         self.refusals, self.rejections = refusals, rejections
         self.follower = PolicyFollower()
@@ -31,9 +31,9 @@ class LivePolicy:
             self.follower.confirm((0, 0))
         self.asked = None  # (future, request tag, when) of the challenge in flight
         self.stale = 0
-        node.create_subscription(PolicyParams, policy_topic, self.on_policy, POLICY_QOS,
+        node.create_subscription(PolicyParams, POLICY_TOPIC, self.on_policy, POLICY_QOS,
                                  callback_group=callback_group)
-        self.client = node.create_client(CurrentPolicy, current_policy_service,
+        self.client = node.create_client(CurrentPolicy, CURRENT_POLICY_SERVICE,
                                          callback_group=callback_group)
 
     def on_policy(self, msg: PolicyParams) -> None:

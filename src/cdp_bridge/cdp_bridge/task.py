@@ -17,7 +17,8 @@ from cdp_core.rewards import GoalReward
 from cdp_core.spec import EpisodeSpec, TaskSpec
 from cdp_msgs.msg import TaskSpec as TaskSpecMsg
 
-TASK_TOPIC = "task_spec"
+from cdp_bridge.names import TASK_TOPIC  # noqa: F401  (its users import it from here)
+
 # Latched: a replay node or learner started (or restarted) later still gets every env node's.
 TASK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                       reliability=ReliabilityPolicy.RELIABLE,

@@ -177,10 +177,14 @@ def read_metadata(path: str) -> BagInfo:
         raise BagError(f"{path} is not a bag: {meta_path} is not rosbag2 metadata ({err!r})") from None
 
 
+SPLIT_BYTES = 256 << 20
+"""Default size at which a bag's writer starts its next .mcap file."""
+
+
 class BagWriter:
     """Appends serialized messages to a new bag folder (it must not exist, or be empty)."""
 
-    def __init__(self, path: str, split_bytes: int = 256 << 20, chunk_bytes: int = 1 << 20,
+    def __init__(self, path: str, split_bytes: int = SPLIT_BYTES, chunk_bytes: int = 1 << 20,
                  flush_s: float = 10.0):
         if os.path.exists(path) and os.listdir(path):
             raise BagError(f"{path} exists and is not empty: a bag is never appended to")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from .bag import SPLIT_BYTES
 from .her import HerSettings
 
 
@@ -224,15 +225,6 @@ class EnvNodeConfig:
     """The node whose new or returning subscription triggers a resend: the one that stores
     episodes. Not the learner: a restarted learner resumes from its checkpoint and counts
     only the episodes that come after it."""
-    episodes_topic: str = "episodes"
-    """Topic for finished episodes."""
-    policy_topic: str = "policy"
-    """Topic of the learner's PolicyParams."""
-    current_policy_service: str = "current_policy"
-    """The learner's CurrentPolicy service: asked at start which policy is current, so that
-    no older (recorded) policy is taken."""
-    test_topic: str = "test_results"
-    """Topic for TestResult reports."""
 
     def __post_init__(self) -> None:
         if isinstance(self.task, dict):  # from a flat parameter group (task.*)
@@ -328,8 +320,6 @@ class ReplayNodeConfig:
     i.e. each epoch end; empty: never (the run script sets run_dir/checkpoints)."""
     resume: bool = False
     """Start from checkpoint_path's episodes (a resumed run) if it exists."""
-    episodes_topic: str = "episodes"
-    """Topic of incoming episodes."""
     max_epoch: int = -1
     """The run's last epoch (the learner's n_epochs - 1, derived by cdp_core.stack): a
     RefitDensity request for a later or negative epoch is refused. -1: no upper bound."""
@@ -337,7 +327,7 @@ class ReplayNodeConfig:
     """Record every accepted episode, in the order accepted, to this rosbag2 folder (MCAP,
     zstd chunks; cdp_core.bag). A restarted node records on into the next free
     `<record_path>_<k>`. Empty: no recording (scripts/run.sh --record sets RUN_DIR/bag)."""
-    record_split_mb: int = 256
+    record_split_mb: int = SPLIT_BYTES >> 20
     """Start a new .mcap file of the bag once the current one holds this many MB."""
     preload: str = shared_field("preload")
     """Bags whose episodes start the buffer (shared with the learner: SharedConfig)."""

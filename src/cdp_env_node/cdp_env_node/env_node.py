@@ -35,7 +35,8 @@ from cdp_bridge.nodeutil import (BackgroundSpin, check_params_files, declare_con
 from cdp_bridge.auth import Refusals, node_auth
 from cdp_bridge.follow import LivePolicy
 from cdp_bridge.health import WAITING_FOR_POLICY_KEY, Health
-from cdp_bridge.task import TASK_QOS, TASK_TOPIC, fill_task_msg
+from cdp_bridge.names import EPISODES_TOPIC, POLICY_TOPIC, TASK_TOPIC, TEST_RESULTS_TOPIC
+from cdp_bridge.task import TASK_QOS, fill_task_msg
 
 
 class EnvNode(Node):
@@ -62,11 +63,11 @@ class EnvNode(Node):
         self.task_pub = self.create_publisher(TaskSpecMsg, TASK_TOPIC, TASK_QOS)
         self.task_pub.publish(self.auth.sign(fill_task_msg(TaskSpecMsg(), self.task,
                                                            self.get_name())))
-        self.episode_pub = self.create_publisher(Episode, c.episodes_topic, EPISODE_QOS)
-        self.test_pub = self.create_publisher(TestResult, c.test_topic, REPORT_QOS)
+        self.episode_pub = self.create_publisher(Episode, EPISODES_TOPIC, EPISODE_QOS)
+        self.test_pub = self.create_publisher(TestResult, TEST_RESULTS_TOPIC, REPORT_QOS)
         self.lock = threading.Lock()
         self.live = LivePolicy(self, self.auth, self.lock, self.take_policy, self.refusals,
-                               self.rejections, c.policy_topic, c.current_policy_service)
+                               self.rejections)
         self.policy_changed = threading.Condition(self.lock)
         self.actor: NumpyActor | None = None
         self.version = -1
@@ -87,7 +88,8 @@ class EnvNode(Node):
         self.health = Health(self, self.health_report)
         self.get_logger().info(
             f"{c.env_id}: {c.n_envs} envs, T={self.spec.horizon}, publishing on "
-            f"'{c.episodes_topic}', policy from '{c.policy_topic}'")
+            f"'{self.episode_pub.topic_name}', policy from "
+            f"'{self.resolve_topic_name(POLICY_TOPIC)}'")
 
     def take_policy(self, msg: PolicyParams) -> None:
         """Act with msg from now on (the lock held; its freshness judged)."""

@@ -129,14 +129,15 @@ def main(argv=None) -> int:
 
     recorder = None
     if args.bag:
-        from cdp_bridge.bag import EpisodeRecorder
+        from cdp_bridge.bag import (STANDALONE_EPISODE_TOPIC, STANDALONE_TASK_TOPIC,
+                                    EpisodeRecorder)
         from cdp_bridge.convert import fill_episode_msg
-        from cdp_core.bag import BagError
+        from cdp_core.bag import SPLIT_BYTES, BagError
         from cdp_msgs.msg import Episode
 
         try:
-            recorder = EpisodeRecorder(args.bag, 256 << 20, "/episodes", worker.task,
-                                       "/task_spec", new_only=True)
+            recorder = EpisodeRecorder(args.bag, SPLIT_BYTES, STANDALONE_EPISODE_TOPIC,
+                                       worker.task, STANDALONE_TASK_TOPIC, new_only=True)
         except BagError as err:
             print(f"evaluate: {err}", file=sys.stderr)
             return 1

@@ -42,6 +42,9 @@ from cdp_core.training import EpochRecord, LostEpisodeStall
 from cdp_msgs.msg import Episode, EpochStats, PolicyParams, TestResult
 from diagnostic_msgs.msg import DiagnosticArray
 from cdp_msgs.srv import CurrentPolicy, RefitDensity, SampleBatch, UpdatePriorities
+from cdp_bridge.names import (CURRENT_POLICY_SERVICE, EPISODES_TOPIC, EPOCH_STATS_TOPIC,
+                              POLICY_TOPIC, REFIT_DENSITY_SERVICE, SAMPLE_BATCH_SERVICE,
+                              TEST_RESULTS_TOPIC, UPDATE_PRIORITIES_SERVICE)
 from cdp_bridge.auth import Refusals, episode_refusal_kind, node_auth, tag_of
 from cdp_bridge.convert import (EPISODE_SUBSCRIPTION_QOS, POLICY_QOS, REPORT_QOS,
                                REPORT_SUBSCRIPTION_QOS, admit_episode_msg,
@@ -119,17 +122,17 @@ class LearnerNode(Node):
         if config.resume:
             self.restore_admission()
         self.newest_policy = (0, -1)  # (sequence, version) of the newest published
-        self.policy_pub = self.create_publisher(PolicyParams, "policy", POLICY_QOS)
-        self.stats_pub = self.create_publisher(EpochStats, "epoch_stats", REPORT_QOS)
-        self.create_subscription(Episode, "episodes", self.on_episode, EPISODE_SUBSCRIPTION_QOS)
-        self.create_subscription(TestResult, "test_results", self.on_test_result,
+        self.policy_pub = self.create_publisher(PolicyParams, POLICY_TOPIC, POLICY_QOS)
+        self.stats_pub = self.create_publisher(EpochStats, EPOCH_STATS_TOPIC, REPORT_QOS)
+        self.create_subscription(Episode, EPISODES_TOPIC, self.on_episode, EPISODE_SUBSCRIPTION_QOS)
+        self.create_subscription(TestResult, TEST_RESULTS_TOPIC, self.on_test_result,
                                  REPORT_SUBSCRIPTION_QOS)
-        self.create_service(CurrentPolicy, "current_policy", self.on_current_policy)
+        self.create_service(CurrentPolicy, CURRENT_POLICY_SERVICE, self.on_current_policy)
         self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self.on_diagnostics,
                                  DIAGNOSTICS_QOS)
-        self.sample_client = self.create_client(SampleBatch, "sample_batch")
-        self.refit_client = self.create_client(RefitDensity, "refit_density")
-        self.priority_client = self.create_client(UpdatePriorities, "update_priorities")
+        self.sample_client = self.create_client(SampleBatch, SAMPLE_BATCH_SERVICE)
+        self.refit_client = self.create_client(RefitDensity, REFIT_DENSITY_SERVICE)
+        self.priority_client = self.create_client(UpdatePriorities, UPDATE_PRIORITIES_SERVICE)
         self.get_logger().info(self.trainer.describe())
         if bag_paths(self.node_config.preload):
             self.preload(bag_paths(self.node_config.preload))

@@ -40,8 +40,9 @@ from cdp_bridge.convert import snapshot_from_msg
 from cdp_bridge.follow import LivePolicy
 from cdp_bridge.nodeutil import (check_params_files, declare_config, ignore_further_interrupts,
                                  limit_blas_threads, shutdown_quietly)
-from cdp_bridge.task import TASK_TOPIC, TaskListener
-from cdp_core.config import EnvNodeConfig, PolicyNodeConfig, RunIdentityConfig
+from cdp_bridge.names import POLICY_TOPIC, TASK_TOPIC
+from cdp_bridge.task import TaskListener
+from cdp_core.config import PolicyNodeConfig, RunIdentityConfig
 from cdp_core.deploy import Decision, GoalRun, OnnxPolicy, PolicyGuard
 from cdp_core.policy import actor_for_task
 from cdp_msgs.action import ReachGoal
@@ -83,8 +84,7 @@ class PolicyNode(LifecycleNode):
             self.auth = node_auth(self, identity.run_key_file)
             refusals = Refusals(self.get_logger())
             self.live = LivePolicy(self, self.auth, self.lock, self.take_live_policy, refusals,
-                                   Refusals(self.get_logger()), EnvNodeConfig.policy_topic,
-                                   EnvNodeConfig.current_policy_service,
+                                   Refusals(self.get_logger()),
                                    callback_group=MutuallyExclusiveCallbackGroup())
             self.tasks = TaskListener(self, c.follow_task, identity.senders(), self.auth,
                                       refusals, callback_group=MutuallyExclusiveCallbackGroup())
@@ -169,7 +169,7 @@ class PolicyNode(LifecycleNode):
                 self.take_live_policy(self.pending_policy)
         self.get_logger().info(
             f"configured: following the live run of {task.task_id} in "
-            f"'{self.get_namespace()}' (its policies on '{self.resolve(EnvNodeConfig.policy_topic)}'"
+            f"'{self.get_namespace()}' (its policies on '{self.resolve(POLICY_TOPIC)}'"
             f"); hold action {guard.hold_action.tolist()}")
         return TransitionCallbackReturn.SUCCESS
 

@@ -36,7 +36,10 @@ from cdp_bridge.nodeutil import (check_params_files, declare_config, ignore_furt
                                  limit_blas_threads, shutdown_quietly)
 from cdp_bridge.auth import Refusals, episode_refusal_kind, node_auth, tag_of
 from cdp_bridge.health import Health
-from cdp_bridge.task import TASK_TOPIC, TaskListener
+from cdp_bridge.names import (DENSITY_STATS_TOPIC, EPISODES_TOPIC, REFIT_DENSITY_SERVICE,
+                              REPLAY_STATS_TOPIC, SAMPLE_BATCH_SERVICE, TASK_TOPIC,
+                              UPDATE_PRIORITIES_SERVICE)
+from cdp_bridge.task import TaskListener
 from cdp_bridge.bag import (PRELOAD_SOURCE_PREFIX, EpisodeRecorder, preload_episodes,
                             recorded_keys, run_bags)
 
@@ -77,7 +80,7 @@ class ReplayNode(Node):
         if node_config.record_path:
             self.recorder = EpisodeRecorder(node_config.record_path,
                                             node_config.record_split_mb << 20,
-                                            self.resolve_topic_name(node_config.episodes_topic),
+                                            self.resolve_topic_name(EPISODES_TOPIC),
                                             self.task, self.resolve_topic_name(TASK_TOPIC))
             self.get_logger().info(f"recording accepted episodes to {self.recorder.path}")
         # Counted over the whole run, across restarts (the snapshot keeps them, the episode
@@ -95,16 +98,16 @@ class ReplayNode(Node):
             self.preload(bag_paths(node_config.preload))
 
         # Sampling and the epoch refit in separate groups: a long refit never blocks sampling.
-        self.create_subscription(Episode, node_config.episodes_topic, self.on_episode,
+        self.create_subscription(Episode, EPISODES_TOPIC, self.on_episode,
                                  EPISODE_SUBSCRIPTION_QOS)
-        for srv_type, name, handler in ((SampleBatch, "sample_batch", self.sample),
-                                        (RefitDensity, "refit_density", self.refit),
-                                        (UpdatePriorities, "update_priorities",
+        for srv_type, name, handler in ((SampleBatch, SAMPLE_BATCH_SERVICE, self.sample),
+                                        (RefitDensity, REFIT_DENSITY_SERVICE, self.refit),
+                                        (UpdatePriorities, UPDATE_PRIORITIES_SERVICE,
                                          self.update_priorities)):
             self.create_service(srv_type, name, self.served(f"the {name} request", handler),
                                 callback_group=MutuallyExclusiveCallbackGroup())
-        self.stats_pub = self.create_publisher(ReplayStats, "replay_stats", REPORT_QOS)
-        self.density_pub = self.create_publisher(DensityStats, "density_stats", REPORT_QOS)
+        self.stats_pub = self.create_publisher(ReplayStats, REPLAY_STATS_TOPIC, REPORT_QOS)
+        self.density_pub = self.create_publisher(DensityStats, DENSITY_STATS_TOPIC, REPORT_QOS)
         self.create_timer(node_config.stats_period_s, self.publish_stats)
         self.refitting_since: float | None = None
         self.get_logger().info(

@@ -23,11 +23,8 @@ import sys
 
 import numpy as np
 
-from cdp_core.bag import BagError, read_messages
+from cdp_core.bag import SPLIT_BYTES, BagError, read_messages
 from cdp_core.spec import TaskSpec as TaskSpecType
-
-EPISODE_TOPIC = "/episodes"
-TASK_TOPIC = "/task_spec"
 ARRAYS = ("observations", "achieved_goals", "desired_goals", "actions", "is_success")
 
 
@@ -120,7 +117,8 @@ def import_arrays(path: str, bag: str, env_id: str = "", source: str = "import"
     user's own input to preload), each admitted first by the rules a preload applies (the
     task's dimensions and bounds, finite values, no repeated key); returns how many were
     written and a summary of what was refused ('' when none)."""
-    from cdp_bridge.bag import PRELOAD_SOURCE_PREFIX, EpisodeRecorder, PreloadReport
+    from cdp_bridge.bag import (PRELOAD_SOURCE_PREFIX, STANDALONE_EPISODE_TOPIC,
+                                STANDALONE_TASK_TOPIC, EpisodeRecorder, PreloadReport)
     from cdp_bridge.convert import fill_episode_msg
     from cdp_core.episode import EpisodeAdmission, EpisodeRejected
     from cdp_core.spec import TaskSpec
@@ -167,7 +165,8 @@ def import_arrays(path: str, bag: str, env_id: str = "", source: str = "import"
     admission = EpisodeAdmission(spec)
     refused = PreloadReport()
     written = 0
-    bag_out = EpisodeRecorder(bag, 256 << 20, EPISODE_TOPIC, task, TASK_TOPIC, new_only=True)
+    bag_out = EpisodeRecorder(bag, SPLIT_BYTES, STANDALONE_EPISODE_TOPIC, task,
+                              STANDALONE_TASK_TOPIC, new_only=True)
     try:
         for i in range(n):
             key = (str(extra["source"][i]) if extra["source"] is not None else source,

@@ -1,0 +1,22 @@
+"""The fixed names of a run's topics and services, relative to the namespace of the run
+(/cdp_<run id>): the one place each is written, for the nodes, the tools, the benches and the
+tests. They are not parameters; ROS remapping renames one (`--ros-args -r episodes:=other`)."""
+
+EPISODES_TOPIC = "episodes"
+"""cdp_msgs/Episode, producers -> replay node and learner."""
+TASK_TOPIC = "task_spec"
+"""cdp_msgs/TaskSpec, latched, producers -> replay node and learner."""
+POLICY_TOPIC = "policy"
+"""cdp_msgs/PolicyParams, learner -> producers."""
+TEST_RESULTS_TOPIC = "test_results"
+"""cdp_msgs/TestResult, producers -> learner."""
+EPOCH_STATS_TOPIC = "epoch_stats"
+REPLAY_STATS_TOPIC = "replay_stats"
+DENSITY_STATS_TOPIC = "density_stats"
+"""The reports (cdp_msgs/EpochStats, ReplayStats, DensityStats), for anyone."""
+CURRENT_POLICY_SERVICE = "current_policy"
+"""cdp_msgs/srv/CurrentPolicy, served by the learner."""
+SAMPLE_BATCH_SERVICE = "sample_batch"
+REFIT_DENSITY_SERVICE = "refit_density"
+UPDATE_PRIORITIES_SERVICE = "update_priorities"
+"""cdp_msgs/srv/SampleBatch, RefitDensity, UpdatePriorities, served by the replay node."""
