@@ -1,6 +1,8 @@
 """A fourth replay method written against cdp_core.samplers' contract alone, registered from
 this file, runs through ReplayMemory (store, draw, refit outside the lock, checkpoint) and is
 accepted by a run's config by name."""
+import os
+import sys
 import threading
 
 import numpy as np
@@ -33,8 +35,8 @@ class RecentFirst(Sampler):
 
     fits_model = True
 
-    def __init__(self, memory):
-        super().__init__(memory)
+    def __init__(self, memory, settings=None):
+        super().__init__(memory, settings)
         self.order = np.zeros(memory.capacity, np.int64)  # store count of each slot
         self.scale = 1.0
         self.calls: list[str] = []
@@ -146,3 +148,75 @@ def test_register_refuses_what_is_not_a_sampler():
         register_sampler("nothing", object)
     with pytest.raises(ValueError, match="already registered"):
         register_sampler("cdp", RecentFirst)
+
+
+PLUGIN = "cdp_test_samplers.recent:RecentWindow"
+PLUGINS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "plugins")
+
+
+@pytest.fixture
+def plugins_importable(monkeypatch):
+    monkeypatch.syspath_prepend(PLUGINS)
+    yield
+    for name in [m for m in sys.modules if m.startswith("cdp_test_samplers")]:
+        del sys.modules[name]
+
+
+def test_a_method_from_a_package_draws_with_its_own_settings(plugins_importable):
+    from cdp_core.samplers import settings_from_params
+
+    settings = settings_from_params(PLUGIN, {"method.window_episodes": 3, "other": 1})
+    assert settings.window_episodes == 3
+    memory = ReplayMemory(SPEC, reward_fn, ReplayConfig(replay_method=PLUGIN,
+                                                        capacity_transitions=50), settings)
+    for i in range(8):  # 10 episodes' room: nothing overwritten yet
+        memory.add_episode(episode(0.1 * i))
+    batch = memory.sample(2000)
+    assert set(np.unique(batch.slots)) == {5, 6, 7}  # the newest three only
+    for i in range(4):  # slots wrap: episodes 8..11 go to slots 8, 9, 0, 1
+        memory.add_episode(episode(0.5))
+    assert set(np.unique(memory.sample(2000).slots)) == {9, 0, 1}
+
+
+def test_a_method_from_a_package_is_refused_with_the_reason(plugins_importable):
+    from cdp_core.samplers import sampler_class, settings_from_params
+
+    for method, reason in (
+            ("cdp_test_samplers.nowhere:RecentWindow", "cannot import cdp_test_samplers.nowhere"),
+            ("cdp_test_samplers.recent:Missing", "has no Sampler subclass Missing"),
+            ("cdp_test_samplers.recent:NotASampler", "has no Sampler subclass NotASampler"),
+            ("cdp_test_samplers.recent:", "write package.module:Class"),
+            ("recent_window", "unknown replay_method 'recent_window'")):
+        with pytest.raises(ValueError, match=reason):
+            sampler_class(method)
+    with pytest.raises(ValueError, match="method.windows is not a setting of RecentWindow; its "
+                                         "settings are method.announce, method.window_episodes"):
+        settings_from_params(PLUGIN, {"method.windows": 3})
+    with pytest.raises(ValueError, match="window_episodes must be >= 1, not 0"):
+        settings_from_params(PLUGIN, {"method.window_episodes": 0})
+    with pytest.raises(ValueError, match="UniformSampler has no settings"):
+        settings_from_params("uniform", {"method.window_episodes": 3})
+
+
+def test_a_run_config_checks_a_package_method_and_its_settings(plugins_importable):
+    def config(**replay):
+        return StackConfig.from_sections({"/**": {"env_id": "FetchReach-v4"},
+                                          "replay_node": {"replay_method": PLUGIN, **replay}})
+
+    cfg = config(**{"method.window_episodes": 4})
+    params = cfg.node_params()["replay_node"]
+    assert params["replay_method"] == PLUGIN
+    assert (params["method.window_episodes"], params["method.announce"]) == (4, False)
+    assert "method.window_episodes" not in cfg.node_params()["learner_node"]
+    assert config().node_params()["replay_node"]["method.window_episodes"] == 8
+    for replay, reason in (({"method.window_episodes": "four"}, "method.window_episodes"),
+                           ({"method.window_episodes": 0}, "window_episodes must be >= 1"),
+                           ({"method.window": 2}, "method.window is not a setting")):
+        with pytest.raises(ConfigError, match=reason):
+            config(**replay)
+    with pytest.raises(ConfigError, match="cannot import cdp_test_samplers.gone"):
+        StackConfig.from_sections({"/**": {"env_id": "FetchReach-v4"}, "replay_node": {
+            "replay_method": "cdp_test_samplers.gone:RecentWindow"}})
+    with pytest.raises(ConfigError, match="UniformSampler has no settings"):
+        StackConfig.from_sections({"/**": {"env_id": "FetchReach-v4"},
+                                   "replay_node": {"method.window_episodes": 2}})

@@ -249,6 +249,10 @@ training episodes' starts."""
 BUILTIN_REPLAY_METHODS = ("uniform", "cdp", "per")
 """The samplers cdp_core.replay ships (its SAMPLERS may hold more, registered beside them)."""
 
+METHOD_SETTINGS_PREFIX = "method."
+"""The replay node's parameters of a replay method's own settings: method.<field>
+(cdp_core.samplers)."""
+
 
 @dataclass
 class ReplayConfig:

@@ -17,6 +17,7 @@ import numpy as np
 from .episode import EpisodeArrays
 from .policy import NumpyActor, PolicySnapshot
 from .replay import Batch, ReplayMemory
+from .samplers import settings_from_params
 from .rollout import RolloutWorker
 from .stack import StackConfig, seed_of_tester
 from .training import EpochRecord
@@ -38,7 +39,9 @@ class LocalStack:
                                     0.0, 0.0, env.indexed_lookups, env.task)
         self.spec = self.workers[0].spec
         self.reward_fn = self.workers[0].task.success
-        self.memory = ReplayMemory(self.spec, self.reward_fn, stack.replay)
+        self.memory = ReplayMemory(self.spec, self.reward_fn, stack.replay,
+                                   settings_from_params(stack.replay.replay_method,
+                                                        stack.method_settings))
         self.actor: NumpyActor | None = None
         self.arrived = 0
         self.refit_time_s = 0.0

@@ -21,7 +21,7 @@ from .episode import EpisodeAdmission, EpisodeArrays
 from .episode_log import EpisodeLog
 from .config import ReplayConfig
 from .her import HerSettings, RewardFn, sample_transitions
-from .samplers import SAMPLERS, NothingStoredYet, RefitReport, RequestRefused
+from .samplers import NothingStoredYet, RefitReport, RequestRefused, sampler_class
 from .spec import EpisodeSpec
 
 class CheckpointMismatch(ValueError):
@@ -117,10 +117,11 @@ class ReplayMemory:
     outside it and swaps its result in whole.
     """
 
-    def __init__(self, spec: EpisodeSpec, reward_fn: RewardFn, config: ReplayConfig):
-        if config.replay_method not in SAMPLERS:
-            raise ValueError(f"replay_method must be one of {tuple(SAMPLERS)}, "
-                             f"not {config.replay_method!r}")
+    def __init__(self, spec: EpisodeSpec, reward_fn: RewardFn, config: ReplayConfig,
+                 method_settings=None):
+        """method_settings: the replay method's own settings (its class's `settings`
+        dataclass, cdp_core.samplers), None for a method without any."""
+        sampler = sampler_class(config.replay_method)
         self.future_p = HerSettings.of(config).relabel_probability
         self.spec = spec
         self.config = config
@@ -132,7 +133,7 @@ class ReplayMemory:
         self.lock = threading.Lock()
         self.refit_lock = threading.Lock()  # one refit at a time
         self.batches_served = 0
-        self.sampler = SAMPLERS[self.method](_MemoryView(self))
+        self.sampler = sampler(_MemoryView(self), method_settings)
         self.log: EpisodeLog | None = None
 
     def attach_log(self, log: EpisodeLog) -> None:

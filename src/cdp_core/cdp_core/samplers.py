@@ -18,19 +18,24 @@ memory refuses a second).
     refit_commit(epoch, work, result) -> RefitReport (swap the result in)
     state() / check_state(...) / restore(...)   the sampler's part of a checkpoint
 
-A new method is one Sampler subclass and `register_sampler(name, cls)`; the replay node and
-the configs take it by name (replay_method). UniformSampler (DDPG+HER), CdpSampler (+
+A new method is one Sampler subclass, named in a config by where it lives:
+`replay_method: package.module:Class` (importable where the replay node runs). Its settings,
+if it has any, are a dataclass named by the class's `settings` attribute: they are the replay
+node's parameters `method.<field>`, checked like every other parameter, and the sampler gets
+them as `self.settings`. `register_sampler(name, cls)` gives a class a short name in one
+process (tests, LocalStack). UniformSampler (DDPG+HER), CdpSampler (+
 Curiosity-Driven Prioritization) and PerSampler (+ Prioritized Experience Replay) are the
 three shipped.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
-from .config import ReplayConfig
+from .config import METHOD_SETTINGS_PREFIX, ReplayConfig
 from .density import TrajectoryDensityModel, complementary_density, log_sum_density
 from .her import sample_uniform
 from .priorities import RankPrioritizer
@@ -109,8 +114,12 @@ class Sampler:
     keeps_td_priorities = False
     """update_priorities is served (else the memory refuses the request)."""
 
-    def __init__(self, memory: MemoryView):
+    settings: type | None = None
+    """The dataclass of the method's own settings (parameters method.<field>), or None."""
+
+    def __init__(self, memory: MemoryView, settings=None):
         self.memory = memory
+        self.settings = settings
 
     def stored(self, slot: int) -> None:
         pass
@@ -161,8 +170,8 @@ class CdpSampler(Sampler):
 
     fits_model = True
 
-    def __init__(self, memory: MemoryView):
-        super().__init__(memory)
+    def __init__(self, memory: MemoryView, settings=None):
+        super().__init__(memory, settings)
         capacity = memory.capacity
         self.density = TrajectoryDensityModel(memory.config.density)
         self.prioritizer = RankPrioritizer(capacity, memory.config.rank_exponent)
@@ -260,8 +269,8 @@ class PerSampler(Sampler):
 
     keeps_td_priorities = True
 
-    def __init__(self, memory: MemoryView):
-        super().__init__(memory)
+    def __init__(self, memory: MemoryView, settings=None):
+        super().__init__(memory, settings)
         c = memory.config
         self.max_td = c.per_max_td or float(memory.horizon)
         self.per = PrioritizedTransitionSampler(memory.capacity * memory.horizon, c.per_alpha,
@@ -309,3 +318,61 @@ def register_sampler(name: str, cls: type[Sampler]) -> None:
     if name in SAMPLERS and SAMPLERS[name] is not cls:
         raise ValueError(f"replay method {name!r} is already registered ({SAMPLERS[name].__name__})")
     SAMPLERS[name] = cls
+
+
+def sampler_class(method: str) -> type[Sampler]:
+    """The Sampler class a replay_method names: a registered name (uniform, cdp, per, ...)
+    or `package.module:Class`, imported. ValueError with the reason otherwise."""
+    if method in SAMPLERS:
+        return SAMPLERS[method]
+    module_name, colon, class_name = method.partition(":")
+    if not colon:
+        raise ValueError(f"unknown replay_method {method!r}: the named methods are "
+                         f"{', '.join(SAMPLERS)}, and one from a package is written "
+                         "package.module:Class")
+    if not module_name or not class_name.isidentifier():
+        raise ValueError(f"replay_method {method!r}: write package.module:Class")
+    import importlib
+
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as err:
+        raise ValueError(f"replay_method {method!r}: cannot import {module_name} ({err}); "
+                         "it must be importable where the replay node runs (PYTHONPATH or "
+                         "an installed package)") from None
+    cls = getattr(module, class_name, None)
+    if not (isinstance(cls, type) and issubclass(cls, Sampler)):
+        raise ValueError(f"replay_method {method!r}: {module_name} has no Sampler subclass "
+                         f"{class_name} (a method is a subclass of cdp_core.samplers.Sampler)")
+    if cls.settings is not None and not dataclasses.is_dataclass(cls.settings):
+        raise ValueError(f"replay_method {method!r}: {class_name}.settings must be a dataclass "
+                         f"or None, not {cls.settings!r}")
+    return cls
+
+
+def method_settings(cls: type[Sampler], values: dict):
+    """cls's settings from {field: value} (None for a method without settings); ValueError
+    naming an unknown field, or the settings' own reason for a bad value."""
+    if cls.settings is None:
+        if values:
+            raise ValueError(f"{cls.__name__} has no settings, so {METHOD_SETTINGS_PREFIX}"
+                             f"{next(iter(values))} is not a parameter")
+        return None
+    known = {f.name for f in dataclasses.fields(cls.settings)}
+    for name in values:
+        if name not in known:
+            raise ValueError(f"{METHOD_SETTINGS_PREFIX}{name} is not a setting of "
+                             f"{cls.__name__}; its settings are "
+                             + ", ".join(METHOD_SETTINGS_PREFIX + k for k in sorted(known)))
+    try:
+        return cls.settings(**values)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{cls.__name__}'s settings: {err}") from None
+
+
+def settings_from_params(method: str, params: dict):
+    """The settings of replay_method `method` from parameters named method.<field> (others
+    in params ignored): what LocalStack does with StackConfig.method_settings."""
+    values = {k[len(METHOD_SETTINGS_PREFIX):]: v for k, v in params.items()
+              if k.startswith(METHOD_SETTINGS_PREFIX)}
+    return method_settings(sampler_class(method), values)

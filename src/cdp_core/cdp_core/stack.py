@@ -39,9 +39,10 @@ import yaml
 
 from .training import updates_due
 from .auth import KEY_FILE
-from .config import (BUILTIN_REPLAY_METHODS, TEST_SEED_OFFSET, AgentConfig, EnvNodeConfig,
-                     LearnerNodeConfig, ReplayConfig, ReplayNodeConfig, RunIdentityConfig,
-                     SharedConfig, TrainerConfig, YAML_FORM)
+from .config import (BUILTIN_REPLAY_METHODS, METHOD_SETTINGS_PREFIX, TEST_SEED_OFFSET,
+                     AgentConfig, EnvNodeConfig, LearnerNodeConfig, ReplayConfig,
+                     ReplayNodeConfig, RunIdentityConfig, SharedConfig, TrainerConfig,
+                     YAML_FORM)
 
 SECTIONS: dict[str, tuple[type, ...]] = {
     "env_node": (EnvNodeConfig, RunIdentityConfig),
@@ -257,6 +258,9 @@ class StackConfig:
     given: dict = field(default_factory=dict)
     """The sections as the config files and overrides gave them (the run's config.yaml)."""
     notes: list[str] = field(default_factory=list)
+    method_settings: dict = field(default_factory=dict)
+    """The replay method's own settings as the replay node's parameters (method.<field>:
+    value), for a method from a package that has settings (cdp_core.samplers)."""
     """What the person starting the run must know that is no error (a cut preload bag and
     what is taken from it); the run script prints them."""
 
@@ -344,6 +348,8 @@ class StackConfig:
                 if (section, key) in FIXED:
                     raise ConfigError(f"{where(section, key)} is not a parameter: it is "
                                       f"{FIXED[(section, key)]}")
+                if section == "replay_node" and key.startswith(METHOD_SETTINGS_PREFIX):
+                    continue  # the method's own: checked once the method is loaded
                 if key not in valid:
                     raise ConfigError(f"unknown parameter {where(section, key)}"
                                       f"{_suggest(key, valid)}")
@@ -381,13 +387,36 @@ class StackConfig:
             shared = dataclasses.replace(shared, preload=preload)
 
         method = given["replay_node"].get("replay_method", ReplayConfig.replay_method)
-        if method not in BUILTIN_REPLAY_METHODS:
-            from .samplers import SAMPLERS  # sklearn: only for a method registered beside ours
+        given_settings = {k[len(METHOD_SETTINGS_PREFIX):]: v
+                          for k, v in given["replay_node"].items()
+                          if k.startswith(METHOD_SETTINGS_PREFIX)}
+        method_values: dict = {}
+        if method not in BUILTIN_REPLAY_METHODS or given_settings:
+            # sklearn: only for a method from elsewhere, or settings given to one of ours
+            from .samplers import SAMPLERS, method_settings, sampler_class
 
-            if method not in SAMPLERS:
+            if method not in SAMPLERS and ":" not in method:
                 raise ConfigError(f"{where('replay_node', 'replay_method')}: unknown "
                                   f"replay_method {method!r}{_suggest(method, SAMPLERS)}; "
-                                  f"the methods are {', '.join(SAMPLERS)}")
+                                  f"the methods are {', '.join(SAMPLERS)}, and one from a "
+                                  "package is written package.module:Class")
+            try:
+                sampler = sampler_class(method)
+                defaults = ({} if sampler.settings is None else
+                            {f.name: f for f in fields(sampler.settings)})
+                for name, value in given_settings.items():
+                    if name in defaults:
+                        f = defaults[name]
+                        default = (f.default if f.default is not dataclasses.MISSING
+                                   else f.default_factory())
+                        given_settings[name] = _coerce(
+                            where("replay_node", METHOD_SETTINGS_PREFIX + name), value, default)
+                settings = method_settings(sampler, given_settings)
+            except ValueError as err:
+                raise ConfigError(f"{where('replay_node', 'replay_method')}: {err}") from None
+            if settings is not None:
+                method_values = {METHOD_SETTINGS_PREFIX + k: v
+                                 for k, v in dataclasses.asdict(settings).items()}
 
         run_dir = os.path.abspath(run_dir)
         common = dataclasses.asdict(shared)
@@ -425,7 +454,8 @@ class StackConfig:
                    replay=_build(ReplayConfig, replay_values, "replay_node"),
                    trainer=trainer, agent=_build(AgentConfig, learner_values, "learner_node"),
                    learner_node=_build(LearnerNodeConfig, learner_values, "learner_node"),
-                   given={k: v for k, v in given.items()}, notes=notes)
+                   given={k: v for k, v in given.items()}, notes=notes,
+                   method_settings=method_values)
 
     # -- what follows from it --
 
@@ -448,7 +478,7 @@ class StackConfig:
     def node_params(self) -> dict[str, dict]:
         """{node name: its parameters}: every parameter each node declares, derived values
         included, in the order the run starts them (replay node, learner, env nodes)."""
-        replay = {**_flatten(self.replay_node), **_flatten(self.replay)}
+        replay = {**_flatten(self.replay_node), **_flatten(self.replay), **self.method_settings}
         agent = _flatten(self.agent)
         agent.pop("max_action")
         learner = {**_flatten(self.trainer), **agent, **_flatten(self.learner_node)}

@@ -25,7 +25,9 @@ from cdp_core.episode_log import EpisodeLog
 from cdp_core.freshness import RequestWindow
 from cdp_core.her import HerSettings
 from cdp_core.source_health import SourceHealth
-from cdp_core.config import ReplayConfig, ReplayNodeConfig, RunIdentityConfig, bag_paths
+from cdp_core.config import (METHOD_SETTINGS_PREFIX, ReplayConfig, ReplayNodeConfig,
+                             RunIdentityConfig, bag_paths)
+from cdp_core.samplers import sampler_class
 from cdp_core.replay import (CheckpointMismatch, NothingStoredYet, ReplayMemory,
                              RequestRefused, recover_with_filter)
 from cdp_msgs.msg import DensityStats, Episode, ReplayStats
@@ -51,6 +53,9 @@ class ReplayNode(Node):
         node_config = declare_config(self, ReplayNodeConfig)
         config = declare_config(self, ReplayConfig)
         identity = declare_config(self, RunIdentityConfig)
+        method = sampler_class(config.replay_method)  # ValueError with the reason
+        method_settings = (declare_config(self, method.settings, METHOD_SETTINGS_PREFIX)
+                           if method.settings is not None else None)
         self.auth = node_auth(self, identity.run_key_file)
         self.refusals = Refusals(self.get_logger())
         self.rejections = Refusals(self.get_logger())  # the run's own, but not taken
@@ -67,7 +72,7 @@ class ReplayNode(Node):
         self.tasks = TaskListener(self, env_id, identity.senders(), self.auth, self.refusals)
         self.task = self.tasks.wait(self.health.beat)
         self.spec = self.task.episode
-        self.memory = ReplayMemory(self.spec, self.task.success, config)
+        self.memory = ReplayMemory(self.spec, self.task.success, config, method_settings)
         self.her = HerSettings.of(config)
         if self.checkpoint_path:
             # A fresh run replays nothing of an earlier one.
@@ -112,7 +117,8 @@ class ReplayNode(Node):
         self.refitting_since: float | None = None
         self.get_logger().info(
             f"{env_id}: capacity {self.memory.buffer.capacity} episodes "
-            f"({config.capacity_transitions} transitions), method {config.replay_method}, "
+            f"({config.capacity_transitions} transitions), method {config.replay_method}"
+            f"{f' ({method_settings})' if method_settings is not None else ''}, "
             f"strategy {config.replay_strategy}, replay_k {config.replay_k}")
 
     def restore(self) -> None:
