@@ -83,6 +83,14 @@ def test_fields_are_hashed_as_the_wire_carries_them():
         "sequence<float>", array.array("f", [0.5, 2.0]))
     # lengths are part of the encoding: moving bytes between fields changes the tag
     assert encode_field("string", "ab") != encode_field("string", "a")
+    # a list of strings: each with its length, so the split between them is part of it
+    assert encode_field("sequence<string>", ["ab", "c"]) != encode_field(
+        "sequence<string>", ["a", "bc"])
+    assert encode_field("sequence<string>", ["ab"]) != encode_field("sequence<string>",
+                                                                    ["ab", ""])
+    assert encode_field("sequence<string>", []) == (0).to_bytes(8, "little")
+    assert encode_field("sequence<string>", ["é"]) == (
+        (10).to_bytes(8, "little") + (2).to_bytes(8, "little") + "é".encode())
     with pytest.raises(TypeError):
         encode_field("sequence<some_msgs/Thing>", [])
 

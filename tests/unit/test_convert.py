@@ -87,7 +87,7 @@ def test_policy_for_another_task_or_size_is_refused():
         actor_for_task(snapshot, EpisodeSpec("FetchPush-v4", 50, 10, 3, 4))
 
 
-def sample_batch(rng, n=32, weights=True, complementary=True):
+def sample_batch(rng, n=32, weights=True, extras=("complementary_density",)):
     return Batch(o=rng.normal(size=(n, 25)).astype(np.float32),
                  g=rng.normal(size=(n, 3)).astype(np.float32),
                  u=rng.uniform(-1, 1, (n, 4)).astype(np.float32),
@@ -96,22 +96,25 @@ def sample_batch(rng, n=32, weights=True, complementary=True):
                  slots=rng.integers(0, 1000, n).astype(np.uint32),
                  t=rng.integers(0, 50, n).astype(np.uint32),
                  weights=rng.random(n).astype(np.float32) if weights else None,
-                 complementary=rng.random(n).astype(np.float32) if complementary else None)
+                 extras={name: rng.random(n).astype(np.float32) for name in extras})
 
 
-@pytest.mark.parametrize("weights,complementary", [(True, False), (False, True), (False, False)])
-def test_sample_batch_round_trip(weights, complementary):
-    batch = sample_batch(np.random.default_rng(3), weights=weights, complementary=complementary)
+@pytest.mark.parametrize("weights,extras", [(True, ()), (False, ("complementary_density",)),
+                                            (False, ()), (True, ("a", "b", "c"))])
+def test_sample_batch_round_trip(weights, extras):
+    batch = sample_batch(np.random.default_rng(3), weights=weights, extras=extras)
     response = fill_sample_response(SampleBatch.Response(), SPEC, batch, episodes_stored=77)
     assert response.success and response.batch_size == 32 and response.episodes_stored == 77
     back = batch_from_response(response, SPEC)
     for name in ("o", "g", "u", "o2", "r", "slots", "t"):
         np.testing.assert_array_equal(getattr(back, name), getattr(batch, name))
-    for name in ("weights", "complementary"):
-        if getattr(batch, name) is None:
-            assert getattr(back, name) is None
-        else:
-            np.testing.assert_array_equal(getattr(back, name), getattr(batch, name))
+    if batch.weights is None:
+        assert back.weights is None
+    else:
+        np.testing.assert_array_equal(back.weights, batch.weights)
+    assert list(back.extras) == list(extras)  # in order, each its own block
+    for name in extras:
+        np.testing.assert_array_equal(back.extras[name], batch.extras[name])
 
 
 @pytest.mark.parametrize("field,value,reason", [
@@ -122,6 +125,11 @@ def test_sample_batch_round_trip(weights, complementary):
     ("batch_size", 0, "empty batch"),
     ("u", None, "u contains NaN"),
     ("weights", -1.0, "negative"),
+    ("extra_values", [0.5] * 31, "extra_values has 31 values, expected 1 x 32"),
+    ("extra_names", ["complementary_density", "complementary_density"], "must be distinct"),
+    ("extra_names", [""], "must be distinct and non-empty"),
+    ("extra_names", ["a", "b"], "extra_values has 32 values, expected 2 x 32"),
+    ("extra_values", float("nan"), "extra_values contains NaN"),
 ])
 def test_unusable_sample_batch_answers_are_refused(field, value, reason):
     response = fill_sample_response(SampleBatch.Response(), SPEC,
@@ -130,6 +138,10 @@ def test_unusable_sample_batch_answers_are_refused(field, value, reason):
         values = list(response.u)
         values[5] = float("inf")
         response.u = values
+    elif field == "extra_values" and not isinstance(value, list):
+        values = list(response.extra_values)
+        values[3] = value
+        response.extra_values = values
     elif value == -1.0:
         values = list(response.weights)
         values[0] = -0.5

@@ -54,7 +54,7 @@ def test_bad_requests_are_refused():
 def test_cdp_is_uniform_before_the_first_fit_then_favours_rare_trajectories():
     memory, rare = filled("cdp")
     before = memory.sample(60_000)
-    assert before.complementary is None
+    assert before.extras == {}
     counts = np.bincount(before.slots, minlength=len(rare))
     assert abs(counts[rare].sum() / 60_000 - rare.mean()) < 0.01  # uniform: the rare share
 
@@ -69,7 +69,8 @@ def test_cdp_is_uniform_before_the_first_fit_then_favours_rare_trajectories():
     assert np.mean(probs[rare] > np.quantile(probs[~rare], 0.9)) > 0.95
     assert probs.min() == 0.0  # the most common trajectory has rank 0
     after = memory.sample(60_000)
-    assert after.complementary is not None and after.complementary.shape == (60_000,)
+    assert list(after.extras) == ["complementary_density"]
+    assert after.extras["complementary_density"].shape == (60_000,)
     share = np.isin(after.slots, np.flatnonzero(rare)).mean()
     assert share > 1.6 * rare.mean()
 

@@ -149,8 +149,10 @@ def fill_sample_response(response, spec: EpisodeSpec, batch: Batch, episodes_sto
     response.trajectory_indices, response.time_indices = u32(batch.slots), u32(batch.t)
     if batch.weights is not None:
         response.weights = f32(batch.weights)
-    if batch.complementary is not None:
-        response.complementary_density = f32(batch.complementary)
+    if batch.extras:
+        response.extra_names = list(batch.extras)
+        response.extra_values = f32(np.concatenate([np.asarray(v, np.float32).reshape(-1)
+                                                    for v in batch.extras.values()]))
     return response
 
 
@@ -171,12 +173,16 @@ def batch_from_response(response, spec: EpisodeSpec) -> Batch:
         if len(getattr(response, name)) != length:
             raise ValueError(f"{name} has {len(getattr(response, name))} values, "
                              f"expected {length}")
-    for name in ("weights", "complementary_density"):
-        if len(getattr(response, name)) not in (0, n):
-            raise ValueError(f"{name} has {len(getattr(response, name))} values, "
-                             f"expected 0 or {n}")
+    if len(response.weights) not in (0, n):
+        raise ValueError(f"weights has {len(response.weights)} values, expected 0 or {n}")
+    names = list(response.extra_names)
+    if len(set(names)) != len(names) or not all(names):
+        raise ValueError(f"extra_names must be distinct and non-empty, not {names}")
+    if len(response.extra_values) != len(names) * n:
+        raise ValueError(f"extra_values has {len(response.extra_values)} values, expected "
+                         f"{len(names)} x {n} for extra_names {names}")
     arrays = {name: read_f32(getattr(response, name))
-              for name in ("o", "o2", "g", "u", "r", "weights", "complementary_density")}
+              for name in ("o", "o2", "g", "u", "r", "weights", "extra_values")}
     for name, values in arrays.items():
         if not np.isfinite(values).all():
             raise ValueError(f"{name} contains NaN or Inf")
@@ -188,5 +194,4 @@ def batch_from_response(response, spec: EpisodeSpec) -> Batch:
         r=arrays["r"], slots=np.frombuffer(response.trajectory_indices, np.uint32),
         t=np.frombuffer(response.time_indices, np.uint32),
         weights=arrays["weights"] if len(arrays["weights"]) else None,
-        complementary=(arrays["complementary_density"]
-                       if len(arrays["complementary_density"]) else None))
+        extras={name: arrays["extra_values"][k * n:(k + 1) * n] for k, name in enumerate(names)})

@@ -121,6 +121,9 @@ def field_parts(ros_type: str, value) -> tuple[bytes, object]:
     element = _element_type(ros_type)
     if element == "string" and not _is_array(ros_type):
         data = str(value).encode("utf-8")
+    elif element == "string":  # each string with its length first: no two lists alike
+        data = b"".join(struct.pack("<Q", len(b)) + b
+                        for b in (str(v).encode("utf-8") for v in value))
     elif _is_array(ros_type):
         dtype = _ARRAY_DTYPES.get(element)
         if dtype is None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import os
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -41,7 +41,7 @@ class Batch:
     slots: np.ndarray
     t: np.ndarray
     weights: np.ndarray | None = None  # None: every importance weight is 1
-    complementary: np.ndarray | None = None  # CDP: complementary density per transition
+    extras: dict[str, np.ndarray] = field(default_factory=dict)  # the method's (Draw.extras)
 
 
 class _MemoryView:
@@ -198,7 +198,7 @@ class ReplayMemory:
                                     self.reward_fn, self.rng)
             self.batches_served += 1
         return Batch(tr["o"], tr["g"], tr["u"], tr["o2"], tr["r"], draw.slots, draw.t,
-                     draw.weights, draw.complementary)
+                     draw.weights, dict(draw.extras))
 
     def update_priorities(self, slots: np.ndarray, t: np.ndarray, td_errors: np.ndarray) -> int:
         """PER: new priorities from the learner's |TD errors|; refused whole on bad input

@@ -8,7 +8,7 @@ memory refuses a second).
 
     stored(slot)                 an episode was written to `slot` (new or overwriting)
     draw(batch_size, rng)        -> Draw: slots, time steps, optional importance weights
-                                    and complementary densities
+                                    and the method's own per-transition extras (by name)
     update_priorities(s, t, td)  the learner's |TD errors| (PER); the memory has checked
                                     shapes, finiteness, signs and bounds already
     probabilities()              (capacity,) replay probability per slot, if the method has them
@@ -81,9 +81,15 @@ class Draw:
     t: np.ndarray
     weights: np.ndarray | None = None
     """Importance weights (PER); None: all 1."""
-    complementary: np.ndarray | None = None
-    """Complementary density of each transition's trajectory (CDP), for the density/TD
-    correlation the learner reports."""
+    extras: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    """The method's own per-transition values by name, batch_size each: they travel with the
+    batch (SampleBatch extra_names/extra_values) for the learner's reports. CDP:
+    COMPLEMENTARY_DENSITY."""
+
+
+COMPLEMENTARY_DENSITY = "complementary_density"
+"""CDP's extra: the complementary density of each transition's trajectory, which the learner
+correlates with its TD errors (EpochStats)."""
 
 
 class MemoryView(Protocol):
@@ -207,8 +213,9 @@ class CdpSampler(Sampler):
         self._score_unscored()
         slots = self.prioritizer.sample(batch_size, rng)
         t = rng.integers(0, self.memory.horizon, batch_size)
-        complementary = self.complementary[slots] if self.log_normalizer is not None else None
-        return Draw(slots, t, None, complementary)
+        extras = ({COMPLEMENTARY_DENSITY: self.complementary[slots]}
+                  if self.log_normalizer is not None else {})
+        return Draw(slots, t, None, extras)
 
     def refit_begin(self, epoch: int):
         m = self.memory

@@ -32,6 +32,7 @@ from .episode import EpisodeArrays
 from .her import HerSettings, RewardFn, normalizer_blocks
 from .policy import PolicySnapshot
 from .replay import Batch
+from .samplers import COMPLEMENTARY_DENSITY
 from .rewards import GoalReward
 from .spec import EpisodeSpec, TaskSpec
 from .training import (ComputeMeter, CsvLog, CycleGate, DensityTdCorrelation, EpochRecord,
@@ -179,8 +180,9 @@ class Trainer:
             times["train_s"] += time.monotonic() - start
             if batch.weights is not None:  # PER: new priorities from this update's TD errors
                 self.batches.update_priorities(batch, info.td_errors)
-            if batch.complementary is not None:
-                correlation.add(batch.slots, info.td_errors, batch.complementary)
+            if COMPLEMENTARY_DENSITY in batch.extras:
+                correlation.add(batch.slots, info.td_errors,
+                                batch.extras[COMPLEMENTARY_DENSITY])
         if not interval:
             self.agent.update_target()
         self.totals["updates"] += n_updates
