@@ -105,7 +105,7 @@ def test_bad_input_is_rejected_and_the_node_keeps_serving(replay_node, ros_clien
     assert batch.batch_size == 64 and len(batch.o) == 64 * OBS and len(batch.g) == 64 * GOAL
     assert len(batch.r) == 64 and set(np.unique(batch.r)) <= {-1.0, 0.0}
     assert max(batch.time_indices) < T and set(batch.trajectory_indices) == {0}
-    assert len(batch.weights) == 0 and len(batch.complementary_density) == 0  # uniform
+    assert len(batch.weights) == 0 and len(batch.extra_names) == len(batch.extra_values) == 0
 
     report = client.call(refit, RefitDensity.Request(epoch=0))
     assert report.success and report.stored_episodes == 1 and report.stored_transitions == T
@@ -191,7 +191,7 @@ def test_cdp_node_refits_publishes_density_stats_and_serves_complementary_densit
         assert not forged.success and reason in forged.message, forged.message
     publish_until_stored(client, pub, moving_episodes(60, seed=1), sample)
     before = client.call(sample, sample_request(64, RUN_HER))
-    assert len(before.complementary_density) == 0  # no model yet: uniform
+    assert list(before.extra_names) == [] and len(before.extra_values) == 0  # no model yet
     report = client.call(refit, RefitDensity.Request(epoch=3))
     assert report.success and report.fit_samples == 60 and report.fit_iterations > 0
     assert report.effective_components >= 1
@@ -203,7 +203,8 @@ def test_cdp_node_refits_publishes_density_stats_and_serves_complementary_densit
     counts, comp_of_slot = np.zeros(60), np.full(60, np.nan)
     for _ in range(5):
         after = client.call(sample, sample_request(1000, RUN_HER))
-        comp = np.frombuffer(after.complementary_density, np.float32)
+        assert list(after.extra_names) == ["complementary_density"]
+        comp = np.frombuffer(after.extra_values, np.float32)
         assert comp.shape == (1000,) and np.all((comp >= 0) & (comp <= 1))
         slots = np.frombuffer(after.trajectory_indices, np.uint32)
         counts += np.bincount(slots, minlength=60)

@@ -1,7 +1,6 @@
 """Tests for cdp_core.priorities: rank probabilities and the RankPrioritizer."""
 from __future__ import annotations
 
-import threading
 
 import numpy as np
 import pytest
@@ -123,46 +122,24 @@ def test_refresh_validates_and_snapshot_is_immutable() -> None:
         snap.cdf[0] = 1.0
 
 
-def test_concurrent_refresh_never_exposes_a_torn_snapshot() -> None:
+def test_a_snapshot_taken_earlier_stays_whole_while_the_prioritizer_changes() -> None:
+    # The prioritizer keeps no lock (its owner, the replay memory, serialises calls); what
+    # it promises is that a published snapshot is never changed by later writes.
     capacity = 4000
     prio = RankPrioritizer(capacity)
     prio.refresh(np.arange(10), np.linspace(0, 1, 10))
-    stop = threading.Event()
-    errors: list[BaseException] = []
-
-    def writer() -> None:
-        rng = np.random.default_rng(7)
-        try:
-            for _ in range(150):
-                size = int(rng.integers(2, capacity + 1))
-                prio.set_size(size)  # may also shrink
-                prio.refresh(np.arange(size), rng.random(size))
-                if rng.random() < 0.5:
-                    prio.assign(rng.choice(size, 3, replace=False), rng.random(3))
-        except BaseException as exc:  # surfaced by the main thread
-            errors.append(exc)
-        finally:
-            stop.set()
-
-    thread = threading.Thread(target=writer)
-    thread.start()
-    rng = np.random.default_rng(8)
-    checked = 0
-    try:
-        while not stop.is_set() or checked < 50:
-            snap = prio.snapshot
-            draws = snap.sample(256, rng)
-            assert draws.min() >= 0 and draws.max() < snap.size
-            assert snap.probs.shape == (snap.size,)
-            assert abs(snap.probs.sum() - 1.0) < 1e-9
-            assert snap.cdf.shape == snap.slots.shape and snap.slots.max() < snap.size
-            assert abs(snap.cdf[-1] - 1.0) < 1e-9
-            assert (snap.probs[draws] > 0).all()
-            slots = prio.sample(64, rng)  # the plain entry point, too
-            assert slots.min() >= 0 and slots.max() < capacity
-            checked += 1
-    finally:
-        stop.set()
-        thread.join()
-    assert not errors, errors
-    assert checked >= 50
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        snap = prio.snapshot
+        probs, cdf, size = snap.probs.copy(), snap.cdf.copy(), snap.size
+        new_size = int(rng.integers(2, capacity + 1))
+        prio.set_size(new_size)  # may also shrink
+        prio.refresh(np.arange(new_size), rng.random(new_size))
+        if rng.random() < 0.5:
+            prio.assign(rng.choice(new_size, 3, replace=False), rng.random(3))
+        np.testing.assert_array_equal(snap.probs, probs)
+        np.testing.assert_array_equal(snap.cdf, cdf)
+        draws = snap.sample(256, rng)
+        assert snap.size == size and draws.max() < size and (snap.probs[draws] > 0).all()
+        fresh = prio.snapshot
+        assert fresh.size == new_size and abs(fresh.probs.sum() - 1.0) < 1e-9

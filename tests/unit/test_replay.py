@@ -119,11 +119,11 @@ def test_sampling_during_refits_never_sees_a_torn_distribution():
         try:
             while not stop.is_set():
                 batch = memory.sample(512)
-                snapshot = memory.sampler.prioritizer.snapshot
-                if batch.slots.min() < 0 or batch.slots.max() >= memory.buffer.size:
+                probs = memory.probabilities()  # under the memory's lock, as a draw is
+                if batch.slots.min() < 0 or batch.slots.max() >= memory.occupancy().episodes:
                     errors.append("index outside the buffer")
-                if not np.isclose(snapshot.probs.sum(), 1.0):
-                    errors.append(f"probabilities sum to {snapshot.probs.sum()}")
+                if not np.isclose(probs.sum(), 1.0):
+                    errors.append(f"probabilities sum to {probs.sum()}")
                 memory.add_episode(trajectory(rng, bool(rng.random() < 0.2)))
                 draws.append(len(batch.slots))
         except Exception as err:  # an exception in the thread must fail the test

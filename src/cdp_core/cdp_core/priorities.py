@@ -8,7 +8,6 @@ cumulative distribution.
 """
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -121,7 +120,7 @@ def _frozen(a: np.ndarray) -> np.ndarray:
 
 
 class RankPrioritizer:
-    """Per-slot complementary densities and a lock-free sampling snapshot.
+    """Per-slot complementary densities and an immutable sampling snapshot.
 
     Filled slots are 0..size-1 (the replay buffer fills slots in order, then wraps).
     The size is known from `set_size` (call it when an episode is stored) and grows
@@ -140,10 +139,10 @@ class RankPrioritizer:
         but never assigned) gets the mean weight of the valued slots, i.e. is treated
         as average rather than starved or favoured.
 
-    Thread-safety: writers (set_size, refresh, assign, rebuilds) serialise on a lock and
-    publish a new `SamplingSnapshot` with one attribute assignment; samplers read that
-    attribute once and so see the old or the new distribution, never a mix. Each
-    sampling thread must use its own numpy Generator.
+    Not thread-safe on its own: its owner serialises every call (CdpSampler's are made
+    with the replay memory's lock held, cdp_core.samplers), so it keeps no lock of its own.
+    A rebuild publishes a new immutable `SamplingSnapshot` with one attribute assignment,
+    so a snapshot taken earlier stays valid while the prioritizer changes.
     """
 
     def __init__(self, capacity_episodes: int, exponent: float = 1.0) -> None:
@@ -157,7 +156,6 @@ class RankPrioritizer:
         self._size = 0
         self._prioritized = False
         self._dirty = False
-        self._lock = threading.Lock()
         self._snapshot = self._build()
 
     # ----------------------------------------------------------------- inspection
@@ -191,10 +189,9 @@ class RankPrioritizer:
         size = int(size)
         if not 0 <= size <= self.capacity:
             raise ValueError(f"size must be in [0, {self.capacity}], got {size}")
-        with self._lock:
-            if size != self._size:
-                self._size = size
-                self._dirty = True
+        if size != self._size:
+            self._size = size
+            self._dirty = True
 
     def refresh(
         self,
@@ -213,11 +210,10 @@ class RankPrioritizer:
         Returns the new snapshot, already published.
         """
         s, c, t = self._validate(slots, complementary, log_density)
-        with self._lock:
-            self._valued[:] = False
-            self._write(s, c, t)
-            self._prioritized = True
-            return self._rebuild_locked()
+        self._valued[:] = False
+        self._write(s, c, t)
+        self._prioritized = True
+        return self._rebuild()
 
     def assign(
         self,
@@ -233,18 +229,16 @@ class RankPrioritizer:
             RuntimeError: before the first `refresh` (there is no model to score with).
         """
         s, c, t = self._validate(slots, complementary, log_density)
-        with self._lock:
-            if not self._prioritized:
-                raise RuntimeError("assign called before the first refresh")
-            self._write(s, c, t)
-            self._dirty = True
+        if not self._prioritized:
+            raise RuntimeError("assign called before the first refresh")
+        self._write(s, c, t)
+        self._dirty = True
 
     def flush(self) -> SamplingSnapshot:
         """Rebuild now if assignments or size changes are pending; return the snapshot."""
-        with self._lock:
-            if self._dirty:
-                return self._rebuild_locked()
-            return self._snapshot
+        if self._dirty:
+            return self._rebuild()
+        return self._snapshot
 
     # ----------------------------------------------------------------- sampling
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -289,7 +283,7 @@ class RankPrioritizer:
         if s.size:
             self._size = max(self._size, int(s.max()) + 1)
 
-    def _rebuild_locked(self) -> SamplingSnapshot:
+    def _rebuild(self) -> SamplingSnapshot:
         snap = self._build()
         self._snapshot = snap  # single assignment: the publication point
         self._dirty = False

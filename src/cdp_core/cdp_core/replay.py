@@ -31,6 +31,16 @@ class CheckpointMismatch(ValueError):
 CHECKPOINT_FORMAT = 1
 
 
+@dataclass(frozen=True)
+class Occupancy:
+    """How full the memory is, read at one moment under its lock."""
+
+    episodes: int
+    transitions: int
+    capacity_episodes: int
+    batches_served: int
+
+
 @dataclass
 class Batch:
     o: np.ndarray
@@ -135,6 +145,19 @@ class ReplayMemory:
         self.batches_served = 0
         self.sampler = sampler(_MemoryView(self), method_settings)
         self.log: EpisodeLog | None = None
+
+    def occupancy(self) -> Occupancy:
+        """Stored episodes and transitions, capacity and batches served, consistent with
+        each other (taken under the lock, which storing and sampling hold)."""
+        with self.lock:
+            b = self.buffer
+            return Occupancy(b.size, b.transitions, b.capacity, self.batches_served)
+
+    @property
+    def fits_model(self) -> bool:
+        """Whether the replay method fits a model at a refit (CDP), which a restored buffer
+        needs again."""
+        return self.sampler.fits_model
 
     def attach_log(self, log: EpisodeLog) -> None:
         """Log every episode stored from now on (see cdp_core.episode_log)."""

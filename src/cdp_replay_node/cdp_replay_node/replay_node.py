@@ -116,7 +116,7 @@ class ReplayNode(Node):
         self.create_timer(node_config.stats_period_s, self.publish_stats)
         self.refitting_since: float | None = None
         self.get_logger().info(
-            f"{env_id}: capacity {self.memory.buffer.capacity} episodes "
+            f"{env_id}: capacity {self.memory.occupancy().capacity_episodes} episodes "
             f"({config.capacity_transitions} transitions), method {config.replay_method}"
             f"{f' ({method_settings})' if method_settings is not None else ''}, "
             f"strategy {config.replay_strategy}, replay_k {config.replay_k}")
@@ -152,8 +152,8 @@ class ReplayNode(Node):
                                    f"(saved at epoch {meta['epoch']})")
         self.get_logger().info(f"resume: {logged} episodes from the episode log stored after "
                                f"{'it' if meta is not None else 'the start'}; "
-                               f"{self.memory.buffer.size} in the buffer")
-        if self.memory.sampler.fits_model and self.memory.buffer.size:
+                               f"{self.memory.occupancy().episodes} in the buffer")
+        if self.memory.fits_model and self.memory.occupancy().episodes:
             epoch = int(meta["epoch"]) if meta is not None else 0
             threading.Thread(target=self.refit_restored, args=(epoch,), daemon=True).start()
 
@@ -197,9 +197,9 @@ class ReplayNode(Node):
             self.get_logger().error(f"preload: {problem}")
         for problem in report.cut:
             self.get_logger().warn(f"preload: {problem}")
-        self.get_logger().info(f"{report.summary(paths)}; {self.memory.buffer.size} in the "
+        self.get_logger().info(f"{report.summary(paths)}; {self.memory.occupancy().episodes} in the "
                                f"buffer ({time.monotonic() - started:.1f} s)")
-        if report.taken and self.memory.sampler.fits_model:  # CDP from the first batch on
+        if report.taken and self.memory.fits_model:  # CDP from the first batch on
             threading.Thread(target=self.refit_restored, args=(0, "preload"),
                              daemon=True).start()
 
@@ -322,7 +322,7 @@ class ReplayNode(Node):
             self.rejected_requests += 1
             self.reject("SampleBatch request", "the learner", reason, kind="settings differ")
             response.success, response.message, response.batch_size = False, reason, 0
-            response.episodes_stored = self.memory.buffer.size
+            response.episodes_stored = self.memory.occupancy().episodes
             return response
         try:
             batch = self.memory.sample(int(request.batch_size))
@@ -337,9 +337,9 @@ class ReplayNode(Node):
             self.reject("SampleBatch request", "the learner", str(err),
                         kind="invalid request")
             response.success, response.message, response.batch_size = False, str(err), 0
-            response.episodes_stored = self.memory.buffer.size
+            response.episodes_stored = self.memory.occupancy().episodes
             return response
-        return fill_sample_response(response, self.spec, batch, self.memory.buffer.size)
+        return fill_sample_response(response, self.spec, batch, self.memory.occupancy().episodes)
 
     def update_priorities(self, request, response):
         try:
@@ -363,18 +363,19 @@ class ReplayNode(Node):
         if self.memory is None:
             return ("ok", f"waiting for a TaskSpec of {self.tasks.task_id}",
                     {"refused_not_this_run": self.refusals.count})
-        b = self.memory.buffer
+        held = self.memory.occupancy()
         doing = (f"refitting the density model ({time.monotonic() - self.refitting_since:.0f} s)"
                  if self.refitting_since is not None else
-                 f"serving {b.size} episodes" if b.size else "waiting for episodes")
-        return ("ok", doing, {"stored_episodes": b.size, "stored_transitions": b.transitions,
+                 f"serving {held.episodes} episodes" if held.episodes else "waiting for episodes")
+        return ("ok", doing, {"stored_episodes": held.episodes,
+                              "stored_transitions": held.transitions,
                               "accepted_episodes": self.accepted,
                               "preloaded_episodes": self.preloaded,
                               "rejected_episodes": self.rejected,
                               "rejected_requests": self.rejected_requests,
                               "refused_not_this_run": self.refusals.count,
                               **self.admission.health.report(),
-                              "batches_served": self.memory.batches_served,
+                              "batches_served": held.batches_served,
                               "last_rejection": self.last_rejection,
                               "last_refusal": self.refusals.last})
 
@@ -394,8 +395,8 @@ class ReplayNode(Node):
             self.rejected_requests += 1
             self.reject("RefitDensity request", "the learner", problem, kind="invalid request")
             response.success, response.message = False, problem
-            response.stored_episodes = self.memory.buffer.size
-            response.stored_transitions = self.memory.buffer.transitions
+            held = self.memory.occupancy()
+            response.stored_episodes, response.stored_transitions = held.episodes, held.transitions
             return response
         self.save_checkpoint(epoch)
         self.refitting_since = time.monotonic()
@@ -405,8 +406,8 @@ class ReplayNode(Node):
             self.rejected_requests += 1
             self.reject("RefitDensity request", "the learner", str(err), kind="invalid request")
             response.success, response.message = False, str(err)
-            response.stored_episodes = self.memory.buffer.size
-            response.stored_transitions = self.memory.buffer.transitions
+            held = self.memory.occupancy()
+            response.stored_episodes, response.stored_transitions = held.episodes, held.transitions
             return response
         finally:
             self.refitting_since = None
@@ -435,15 +436,15 @@ class ReplayNode(Node):
         return response
 
     def publish_stats(self) -> None:
-        b = self.memory.buffer
+        held = self.memory.occupancy()
         self.stats_pub.publish(ReplayStats(
-            stored_episodes=b.size, stored_transitions=b.transitions,
-            capacity_transitions=b.capacity * self.spec.horizon,
+            stored_episodes=held.episodes, stored_transitions=held.transitions,
+            capacity_transitions=held.capacity_episodes * self.spec.horizon,
             accepted_episodes=self.accepted, preloaded_episodes=self.preloaded,
             rejected_episodes=self.rejected,
             rejected_requests=self.rejected_requests,
             refused_not_this_run=self.refusals.count,
-            batches_served=self.memory.batches_served,
+            batches_served=held.batches_served,
             replay_method=self.memory.config.replay_method,
             last_rejection=self.last_rejection, last_refusal=self.refusals.last))
 
