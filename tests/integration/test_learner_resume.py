@@ -51,6 +51,7 @@ def start_learner(ros_domain, ros_client):
         rclpy.init(args=args, domain_id=ros_domain)
         node = LearnerNode()
         nodes.append(node)
+        node.prepare()  # waits for the announced task, builds the trainer (resumed)
         return node
 
     yield start
@@ -91,7 +92,7 @@ def test_resume_restores_every_part_of_the_learner(start_learner, tmp_path):
             assert restored[key] == value, key
     # Not vacuous: a fresh agent differs from the checkpoint in every group (a fresh
     # optimizer has no moments at all).
-    fresh = flat_tensors(Agent(node.spec, AgentConfig(hidden_size=32, seed=7)).state_dict())
+    fresh = flat_tensors(Agent(node.trainer.spec, AgentConfig(hidden_size=32, seed=7)).state_dict())
     differing = {k.split(".")[0] for k, v in expected.items() if isinstance(v, torch.Tensor)
                  and (k not in fresh or not torch.equal(torch.as_tensor(fresh[k]), v))}
     assert {"actor", "critic", "actor_opt", "critic_opt", "obs_normalizer"} <= differing
@@ -133,7 +134,7 @@ def test_learner_writes_off_lost_episodes_only_when_every_env_node_waits(start_l
     worker = RolloutWorker(TASK, 2, seed=3)
     batch = worker.collect(None)
     for i in range(2):  # 2 of the cycle's 4 arrive; the other 2 were lost on the way
-        node.on_episode(fill_episode_msg(Episode(), worker.spec, batch.episode(i), "env_node_0",
+        node.inbox.on_episode(fill_episode_msg(Episode(), worker.spec, batch.episode(i), "env_node_0",
                                          i, -1, 99))
     worker.close()
     state = {"waiting": "true", "version": -1}  # waits, but for a policy it has not got yet
@@ -141,22 +142,22 @@ def test_learner_writes_off_lost_episodes_only_when_every_env_node_waits(start_l
     def report():
         values = [KeyValue(key="waiting_for_policy", value=state["waiting"]),
                   KeyValue(key="policy_version", value=str(state["version"]))]
-        node.on_diagnostics(DiagnosticArray(status=[DiagnosticStatus(name="/env_node_0",
-                                                                     values=values)]))
+        node.inbox.on_diagnostics(DiagnosticArray(status=[DiagnosticStatus(
+            name="/env_node_0", values=values)]), node.get_namespace())
 
     result = []
-    waiter = threading.Thread(target=lambda: result.append(node.wait_for(4)), daemon=True)
+    waiter = threading.Thread(target=lambda: result.append(node.inbox.wait_for(4)), daemon=True)
     waiter.start()
     for phase in ({"waiting": "true", "version": -1}, {"waiting": "false", "version": 0}):
         state.update(phase)
         for _ in range(8):  # 2.4 s, over twice lost_episode_wait_s
             report()
             time.sleep(0.3)
-        assert waiter.is_alive() and node.written_off == 0, phase
+        assert waiter.is_alive() and node.inbox.written_off == 0, phase
     state.update(waiting="true", version=node.trainer.version)
     deadline = time.monotonic() + 10
     while waiter.is_alive() and time.monotonic() < deadline:
         report()
         time.sleep(0.3)
     assert not waiter.is_alive(), "the learner still waits"
-    assert len(result[0]) == 2 and node.written_off == 2
+    assert len(result[0]) == 2 and node.inbox.written_off == 2
