@@ -22,6 +22,7 @@ import numpy as np
 
 from cdp_core.training import read_csv
 from cdp_tools.results import write_result
+from cdp_tools.runcmd import run_command
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -35,10 +36,8 @@ def commit_of(checkout: str) -> str:
 def one_run(checkout: str, run_dir: str, cycles: int, epochs: int, domain: int,
             extra: list[str] = ()) -> list[float]:
     """Epoch times (s) of epochs 1.. of one run of `checkout`'s stack."""
-    cmd = [os.path.join(checkout, "scripts", "run.sh"),
-           os.path.join(checkout, "config", "FetchPush-v4.yaml"), "--run-dir", run_dir,
-           "--set", f"learner_node.n_cycles={cycles}", "--set", f"learner_node.n_epochs={epochs}",
-           *extra]
+    cmd = run_command(checkout, ["config/FetchPush-v4.yaml"], run_dir,
+                      {"learner_node.n_cycles": cycles, "learner_node.n_epochs": epochs}, extra)
     # The checkout's own environment: no variable of this process's venv leaks into it.
     env = {k: v for k, v in os.environ.items()
            if not k.startswith(("AMENT", "COLCON", "CDP_", "_ROS_WHEELS"))

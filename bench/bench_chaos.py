@@ -33,6 +33,7 @@ import time
 
 from cdp_core.training import read_csv
 from cdp_tools.cpu_split import latest_pids
+from cdp_tools.runcmd import run_command
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -193,15 +194,13 @@ def one_run(label: str, run_dir: str, args, recorder: DiagnosticsRecorder,
     neighbour = None
     if strangers:  # a second run on the same domain, all along
         neighbour = subprocess.Popen(
-            [os.path.join(ROOT, "scripts", "run.sh"),
-             os.path.join(ROOT, "config", "FetchReach-v4.yaml"), "--run-dir",
-             run_dir + "-neighbour", "--set", "learner_node.n_epochs=1000"],
+            run_command(ROOT, ["config/FetchReach-v4.yaml"], run_dir + "-neighbour",
+                        {"learner_node.n_epochs": 1000}),
             stdout=open(run_dir + "-neighbour.out", "w"), stderr=subprocess.STDOUT,
             start_new_session=True)
-    cmd = [os.path.join(ROOT, "scripts", "run.sh"), CONFIG, "--run-dir", run_dir,
-           "--set", f"learner_node.n_epochs={args.epochs}",
-           "--set", f"learner_node.n_cycles={args.cycles}",
-           "--hang-timeout-s", str(args.hang_timeout_s), "--max-restarts", "20"]
+    cmd = run_command(ROOT, [CONFIG], run_dir, {"learner_node.n_epochs": args.epochs,
+                                                "learner_node.n_cycles": args.cycles},
+                      ["--hang-timeout-s", str(args.hang_timeout_s), "--max-restarts", "20"])
     out_path = run_dir + ".out"
     start = time.monotonic()
     proc = subprocess.Popen(cmd, stdout=open(out_path, "w"), stderr=subprocess.STDOUT,

@@ -25,6 +25,7 @@ import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 from cdp_tools.flood import KINDS  # noqa: E402
+from cdp_tools.runcmd import run_command
 
 
 def rss_mb(pid: int) -> float:
@@ -47,8 +48,7 @@ def one_run(label: str, run_dir: str, args, kinds: list[str] | None) -> dict:
     os.makedirs(run_dir, exist_ok=True)
     key = ensure_run_key(run_dir)
     ns = namespace_of(key)
-    cmd = [os.path.join(ROOT, "scripts", "run.sh"), args.config, "--run-dir", run_dir,
-           "--set", f"learner_node.n_epochs={args.epochs}"]
+    cmd = run_command(ROOT, [args.config], run_dir, {"learner_node.n_epochs": args.epochs})
     start = time.monotonic()
     proc = subprocess.Popen(cmd, stdout=open(run_dir + ".out", "w"), stderr=subprocess.STDOUT,
                             start_new_session=True)

@@ -31,10 +31,10 @@ from cdp_core.replay import read_held
 from cdp_core.training import read_csv
 from cdp_tools.netns import TwoHosts, episodes_published
 from cdp_tools.processes import stop_group
+from cdp_tools.runcmd import run_command
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-RUN = os.path.join(ROOT, "scripts", "run.sh")
 REACH = os.path.join(ROOT, "config", "FetchReach-v4.yaml")
 PUSH = os.path.join(ROOT, "config", "FetchPush-v4.yaml")
 SHIPPED = os.path.join(ROOT, "config", "fastdds.xml")
@@ -81,20 +81,19 @@ def split_run(tmp: str, name: str, profile: str, loss: float, delay_s: float, ar
     env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET",
            "FASTRTPS_DEFAULT_PROFILES_FILE": profile}
     dir_a, dir_b = os.path.join(tmp, name, "a"), os.path.join(tmp, name, "b")
-    sets = ["--set", f"learner_node.n_epochs={args.epochs}",
-            "--set", f"learner_node.n_cycles={args.cycles}"]
+    sets = {"learner_node.n_epochs": args.epochs, "learner_node.n_cycles": args.cycles}
     with TwoHosts(tag=f"h{subnet}", subnet=subnet, delay_s=delay_s) as hosts:
         hosts.set_loss(loss)
         os.makedirs(os.path.join(tmp, name))
         start = time.monotonic()
         part_a = subprocess.Popen(
-            hosts.exec("A") + [RUN, REACH, "--workers", "1", "--nodes", "replay_node,learner_node",
-                               "--run-dir", dir_a, *sets],
+            hosts.exec("A") + run_command(ROOT, [REACH], dir_a, sets,
+                                          ["--workers", "1", "--nodes", "replay_node,learner_node"]),
             env=env, stdout=open(dir_a + ".out", "w"), stderr=subprocess.STDOUT,
             start_new_session=True)
         part_b = subprocess.Popen(
-            hosts.exec("B") + [RUN, REACH, "--workers", "1", "--nodes", "env_node_0",
-                               "--run-dir", dir_b, *sets],
+            hosts.exec("B") + run_command(ROOT, [REACH], dir_b, sets,
+                                          ["--workers", "1", "--nodes", "env_node_0"]),
             env=env, stdout=open(dir_b + ".out", "w"), stderr=subprocess.STDOUT,
             start_new_session=True)
         finished = True
@@ -124,8 +123,8 @@ def split_run(tmp: str, name: str, profile: str, loss: float, delay_s: float, ar
 def one_host(tmp: str, name: str, profile: str, cycles: int) -> dict:
     run_dir = os.path.join(tmp, name)
     env = {**os.environ, "FASTRTPS_DEFAULT_PROFILES_FILE": profile}
-    out = subprocess.run([RUN, PUSH, "--run-dir", run_dir, "--set", "learner_node.n_epochs=3",
-                          "--set", f"learner_node.n_cycles={cycles}"],
+    out = subprocess.run(run_command(ROOT, [PUSH], run_dir, {"learner_node.n_epochs": 3,
+                                                             "learner_node.n_cycles": cycles}),
                          env=env, capture_output=True, text=True, timeout=3600)
     if out.returncode != 0:
         raise RuntimeError(out.stdout[-3000:] + out.stderr[-3000:])
@@ -149,9 +148,9 @@ def log_times(path: str, pattern: str) -> list[float]:
 def many_env_nodes(tmp: str, n: int, cycles: int) -> dict:
     run_dir = os.path.join(tmp, f"many{n}")
     start = time.time()
-    out = subprocess.run([RUN, REACH, "--run-dir", run_dir, "--workers", str(n),
-                          "--set", "env_node.n_envs=1", "--set", "learner_node.n_epochs=2",
-                          "--set", f"learner_node.n_cycles={cycles}"],
+    out = subprocess.run(run_command(ROOT, [REACH], run_dir,
+                                     {"env_node.n_envs": 1, "learner_node.n_epochs": 2,
+                                      "learner_node.n_cycles": cycles}, ["--workers", str(n)]),
                          capture_output=True, text=True, timeout=3600)
     if out.returncode != 0:
         raise RuntimeError(out.stdout[-3000:] + out.stderr[-3000:])

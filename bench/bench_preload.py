@@ -20,6 +20,7 @@ import sys
 from cdp_core.bag import read_metadata
 from cdp_core.training import read_csv
 from cdp_tools.results import write_result
+from cdp_tools.runcmd import run_command
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -29,10 +30,9 @@ def first_at(rows: list[dict], level: float) -> float | None:
 
 
 def run(run_dir: str, seed: int, epochs: int, extra: list[str]) -> list[dict]:
-    cmd = [os.path.join(ROOT, "scripts", "run.sh"), os.path.join(ROOT, "config", "FetchPush-v4.yaml"),
-           "--run-dir", run_dir, "--set", f"all.seed={seed}",
-           "--set", f"learner_node.n_epochs={epochs}", "--set", "learner_node.stop_success=0.9",
-           *extra]
+    cmd = run_command(ROOT, ["config/FetchPush-v4.yaml"], run_dir,
+                      {"all.seed": seed, "learner_node.n_epochs": epochs,
+                       "learner_node.stop_success": 0.9}, extra)
     out = subprocess.run(cmd, capture_output=True, text=True)
     if out.returncode != 0:
         raise RuntimeError(f"run failed:\n{out.stdout[-3000:]}\n{out.stderr[-3000:]}")

@@ -33,6 +33,7 @@ from cdp_core.episode import EpisodeArrays
 from cdp_core.replay import ReplayConfig, ReplayMemory
 from cdp_core.spec import EpisodeSpec
 from cdp_core.training import read_csv
+from cdp_tools.runcmd import run_command
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -83,9 +84,9 @@ def stack_epochs(tmp: str, variant: str, round_index: int, quick: bool,
         extra += ["--set", item]
     if method != "uniform":
         configs.append(os.path.join(ROOT, "config", "methods", f"{method}.yaml"))
-    cmd = [os.path.join(ROOT, "scripts", "run.sh"), *configs, "--run-dir", run_dir, *extra,
-           "--set", f"learner_node.n_cycles={4 if quick else 15}",
-           "--set", f"learner_node.n_epochs={3 if quick else 5}"]
+    cmd = run_command(ROOT, configs, run_dir, {"learner_node.n_cycles": 4 if quick else 15,
+                                               "learner_node.n_epochs": 3 if quick else 5},
+                      extra)
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
     if out.returncode != 0:
         raise RuntimeError(out.stdout + out.stderr)

@@ -38,6 +38,7 @@ from cdp_core.rollout import RolloutWorker
 from cdp_core.stack import StackConfig
 from cdp_core.training import read_csv
 from cdp_tools.cpu_split import CpuSplit, summarise
+from cdp_tools.runcmd import run_command
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -187,9 +188,7 @@ def stack_epochs(tmp: str, name: str = "stack", env: dict | None = None,
                  **shape) -> tuple[list[dict], dict]:
     """The stack's progress.csv rows and its per-node CPU split (cpu_split.summarise)."""
     run_dir = os.path.join(tmp, name)
-    cmd = [os.path.join(ROOT, "scripts", "run.sh"), CONFIG, "--run-dir", run_dir]
-    for item in shape_sets(**shape):
-        cmd += ["--set", item]
+    cmd = run_command(ROOT, [CONFIG], run_dir, shape_sets(**shape))
     with CpuSplit(run_dir) as split:
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=3600,
                              env={**os.environ, **(env or {})})

@@ -334,3 +334,14 @@ def test_learner_suite_layers_learner_and_method_and_borrows_archived_runs(suite
     assert started == [] and "archived in suite push-5seeds" in capsys.readouterr().out
     assert suite_module.run_suite(suite, ["td3-her"], 1) == 0
     assert len(started) == 1 and os.path.join(ROOT, "config/learners/td3.yaml") in started[0]
+
+
+def test_one_builder_makes_every_run_command_line():
+    from cdp_tools.runcmd import run_command
+
+    cmd = run_command("/repo", ["config/FetchPush-v4.yaml", "/abs/cdp.yaml"], "/runs/x",
+                      {"all.seed": 2, "learner_node.n_epochs": 3}, ["--workers", "1"])
+    assert cmd == ["/repo/scripts/run.sh", "/repo/config/FetchPush-v4.yaml", "/abs/cdp.yaml",
+                   "--run-dir", "/runs/x", "--workers", "1", "--set", "all.seed=2",
+                   "--set", "learner_node.n_epochs=3"]
+    assert run_command("/repo", [], "d", ["a.b=1"])[-2:] == ["--set", "a.b=1"]

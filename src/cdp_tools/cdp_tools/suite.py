@@ -37,6 +37,7 @@ from cdp_core.training import read_csv
 from cdp_tools.results import (LEVELS, comparison_lines, first_reach, fmt_mean_sd,
                                fmt_ratio, fmt_seed_steps, fmt_steps)
 from cdp_core.stack import StackConfig
+from cdp_tools import runcmd
 
 # The repository the suite runs in: scripts/env.sh exports CDP_ROOT; bench/suite.py passes it.
 ROOT = os.environ.get("CDP_ROOT") or os.getcwd()
@@ -226,10 +227,10 @@ def run_progress(suite: Suite, task: str, method: str, seed: int) -> tuple[list[
 
 def run_command(suite: Suite, task: str, method: str, seed: int, epochs: int,
                 resume: bool) -> list[str]:
-    cmd = [os.path.join(ROOT, "scripts", "run.sh"), *suite.config(task, method),
-           "--run-dir", run_dir(suite, task, method, seed), *suite.run_args,
-           "--set", f"all.seed={seed}", "--set", f"learner_node.n_epochs={epochs}"]
-    return cmd + (["--resume"] if resume else [])
+    return runcmd.run_command(ROOT, suite.config(task, method),
+                              run_dir(suite, task, method, seed),
+                              {"all.seed": seed, "learner_node.n_epochs": epochs},
+                              [*suite.run_args, *(["--resume"] if resume else [])])
 
 
 def run_suite(suite: Suite, only: list[str], max_runs: int | None) -> int:
