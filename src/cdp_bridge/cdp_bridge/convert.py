@@ -130,6 +130,15 @@ def snapshot_from_msg(msg) -> PolicySnapshot:
     return snapshot
 
 
+def fill_from_report(msg, report):
+    """msg (a RefitDensity answer, a DensityStats) with every field a refit's RefitReport
+    (cdp_core.samplers) has under the same name, except success and message."""
+    for name in msg.get_fields_and_field_types():
+        if name not in ("success", "message") and hasattr(report, name):
+            setattr(msg, name, getattr(report, name))
+    return msg
+
+
 def sample_request(batch_size: int, her: HerSettings):
     """A SampleBatch request for batch_size transitions from a learner with these HER
     settings (unsigned: MessageAuth.sign stamps and signs it)."""

@@ -148,9 +148,10 @@ SUITES = {
                             run_args=("--set", "learner_node.updates_per_step=0.5")),
     # Today's DDPG+HER at twice its updates (80 of 2048 per 800 env steps, 0.1 per env step,
     # 205 sample-gradients): whether compute buys env steps with the learner that learns
-    # here, beside push-5seeds' seed 0 at 40 (0.44M steps to 50%).
+    # here, beside push-5seeds' seed 0 at 40 (0.44M steps to 50%). Planned at 0.4M, at 0.27
+    # there (2026-12-22), so resumed to push-5seeds' 0.6M to see its steps to 50%.
     "push-ddpg-ratio-0.1": Suite("push-ddpg-ratio-0.1", ("FetchPush-v4",), ("her",), (0,),
-                                 400_000, run_args=("--set", "learner_node.n_batches=80")),
+                                 600_000, run_args=("--set", "learner_node.n_batches=80")),
     # The paper's scale (19 workers, 200 epochs, six tasks): for bigger machines / several hosts.
     "paper": Suite("paper", ("FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4",
                              "HandManipulateEgg-v1", "HandManipulateBlock-v1",

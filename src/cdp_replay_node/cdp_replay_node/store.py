@@ -1,0 +1,206 @@
+"""The replay node's episodes: admitted by the run's rules, stored in the replay memory with
+its episode log and epoch snapshots, recorded to a bag when asked, and counted across the
+node's restarts (the snapshot keeps the counts, the episode log what came after it)."""
+from __future__ import annotations
+
+import threading
+import time
+
+from cdp_core.config import ReplayConfig, ReplayNodeConfig
+from cdp_core.episode import EpisodeAdmission
+from cdp_core.episode_log import EpisodeLog
+from cdp_core.replay import ReplayMemory, RequestRefused, recover_with_filter
+from cdp_core.source_health import SourceHealth
+from cdp_msgs.msg import Episode
+from cdp_bridge.bag import (PRELOAD_SOURCE_PREFIX, EpisodeRecorder, preload_episodes,
+                            recorded_keys, run_bags)
+from cdp_bridge.convert import fill_episode_msg
+
+
+class EpisodeStore:
+    """log: the node's logger; beat(): its health beat (long loads are not hangs);
+    topics: the resolved (episodes, task_spec) topic names a recording files them under."""
+
+    def __init__(self, node_config: ReplayNodeConfig, config: ReplayConfig, method_settings,
+                 task, senders, auth, log, beat, topics: tuple[str, str]):
+        self.spec = task.episode
+        self.auth, self.log, self.beat = auth, log, beat
+        self.checkpoint_path = node_config.checkpoint_path
+        self.memory = ReplayMemory(self.spec, task.success, config, method_settings)
+        if self.checkpoint_path:
+            # A fresh run replays nothing of an earlier one.
+            self.memory.attach_log(EpisodeLog(self.checkpoint_path + ".episodes", self.spec,
+                                              fresh=not node_config.resume))
+        self.admission = EpisodeAdmission(
+            self.spec, senders, SourceHealth(self.spec, node_config.outlier_threshold, log.warn))
+        self.recorder = None
+        if node_config.record_path:
+            self.recorder = EpisodeRecorder(node_config.record_path,
+                                            node_config.record_split_mb << 20, topics[0], task,
+                                            topics[1])
+            log.info(f"recording accepted episodes to {self.recorder.path}")
+        # Counted over the whole run, across restarts: accepted + preloaded = every episode
+        # ever stored.
+        self.accepted = 0
+        self.preloaded = 0
+        self.rejected = 0
+        self.rejected_requests = 0
+        if node_config.resume:
+            self.restore()
+            if self.recorder is not None and self.memory.log is not None:
+                self.record_restored(node_config.record_path)
+
+    def store(self, msg: Episode, episode) -> None:
+        """An admitted episode into the memory (and its log and the recording)."""
+        try:
+            self.memory.add_episode(episode, (msg.source, msg.incarnation, msg.sequence),
+                                    on_stored=lambda: self.record(msg))
+        except OSError as err:  # stored and served; only its log record is missing
+            self.log.error(f"episode {msg.sequence} from {msg.source!r} stored, but its "
+                           f"episode-log record could not be written: {err}",
+                           throttle_duration_sec=30.0)
+        self.accepted += 1
+
+    def counts(self) -> dict:
+        """The store's figures, named as ReplayStats' fields (and the health report's)."""
+        held = self.memory.occupancy()
+        return {"stored_episodes": held.episodes, "stored_transitions": held.transitions,
+                "capacity_transitions": held.capacity_episodes * self.spec.horizon,
+                "accepted_episodes": self.accepted, "preloaded_episodes": self.preloaded,
+                "rejected_episodes": self.rejected, "rejected_requests": self.rejected_requests,
+                "batches_served": held.batches_served}
+
+    def close(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
+
+    def restore(self) -> None:
+        """Resume (a resumed run, or a restart after a crash): the last epoch snapshot and
+        the episode log's episodes stored after it, i.e. every episode accepted before.
+        CDP refits on the restored buffer in the background (sampling is uniform for those
+        seconds) since the fitted model is not saved."""
+        path = self.checkpoint_path
+        if not path:
+            self.log.warn("resume: no checkpoint_path; starting with an empty buffer")
+            return
+        # A mismatch (CheckpointMismatch) stops the node.
+        meta, logged = recover_with_filter(self.memory, self.admission, path)
+        counters = (meta or {}).get("extra", {}).get("counters", {})
+        self.accepted = int(counters.get("accepted", 0))
+        self.preloaded = int(counters.get("preloaded", 0))
+        self.rejected = int(counters.get("rejected", 0))
+        self.rejected_requests = int(counters.get("rejected_requests", 0))
+        after = int(meta["stored_total"]) if meta is not None else 0
+        # Stored by the node before this one, after its snapshot; each once (a recovery
+        # logs again what it replays, and the older segment stays until the next snapshot).
+        since_snapshot = {index: source for index, source, _, _ in self.memory.log.keys()
+                          if index >= after}
+        for source in since_snapshot.values():
+            if source.startswith(PRELOAD_SOURCE_PREFIX):
+                self.preloaded += 1
+            else:
+                self.accepted += 1
+        if meta is not None:
+            self.log.info(f"resume: {meta['size']} episodes from {path} "
+                                   f"(saved at epoch {meta['epoch']})")
+        self.log.info(f"resume: {logged} episodes from the episode log stored after "
+                               f"{'it' if meta is not None else 'the start'}; "
+                               f"{self.memory.occupancy().episodes} in the buffer")
+        if self.memory.fits_model and self.memory.occupancy().episodes:
+            epoch = int(meta["epoch"]) if meta is not None else 0
+            threading.Thread(target=self.refit_restored, args=(epoch,), daemon=True).start()
+
+    def record_restored(self, record_path: str) -> None:
+        """Record what this node holds and its earlier recordings lack: the episodes it
+        accepted in the seconds before a crash, in its episode log but after the killed
+        bag's last write. An episode leaves the log only once a bag holding it is written
+        out (save_checkpoint), so the log covers every held episode no bag has; each is
+        recorded once, keyed as it arrived (its policy_version, which the log does not keep,
+        is -1)."""
+        earlier = [p for p in run_bags(record_path) if p != self.recorder.path]
+        in_bags, notes = recorded_keys(earlier)
+        for note in notes:
+            self.log.warn(f"recording: {note}")
+        keys = {index: (source, incarnation, sequence)
+                for index, source, incarnation, sequence in self.memory.log.keys()}
+        missing = 0
+        for index, episode in self.memory.log.records():
+            key = keys.get(index)
+            if key is None or key[0].startswith(PRELOAD_SOURCE_PREFIX) or key in in_bags:
+                continue
+            msg = fill_episode_msg(Episode(), self.spec, episode, key[0], key[2], -1, key[1])
+            self.recorder.write(self.auth.sign(msg))
+            in_bags.add(key)
+            missing += 1
+        self.recorder.bag.flush()
+        self.log.info(
+            f"recording: {len(in_bags) - missing} episodes in the earlier bags "
+            f"({', '.join(earlier) or 'none'}); {missing} held episodes they lacked recorded "
+            f"into {self.recorder.path}")
+
+    def preload(self, paths: list[str]) -> None:
+        """The bags' episodes into the buffer (and its episode log, so a restart recovers
+        them and does not take them twice)."""
+        started = time.monotonic()
+        report = preload_episodes(paths, self.admission,
+                                  lambda episode, key: self.memory.add_episode(episode, key),
+                                  self.beat)
+        self.preloaded += report.taken
+        for problem in report.unreadable:
+            self.log.error(f"preload: {problem}")
+        for problem in report.cut:
+            self.log.warn(f"preload: {problem}")
+        self.log.info(f"{report.summary(paths)}; {self.memory.occupancy().episodes} in the "
+                               f"buffer ({time.monotonic() - started:.1f} s)")
+        if report.taken and self.memory.fits_model:  # CDP from the first batch on
+            threading.Thread(target=self.refit_restored, args=(0, "preload"),
+                             daemon=True).start()
+
+    def refit_restored(self, epoch: int, why: str = "resume") -> None:
+        """A refit in the background of a buffer that starts full (resumed or preloaded)."""
+        try:
+            self.log.info(f"{why}: {self.memory.refit(epoch).message}")
+        except (RequestRefused, ValueError) as err:
+            self.log.warn(f"{why}: refit of the buffer failed: {err}")
+
+    def counters(self) -> dict:
+        """The run's counts so far, kept in each snapshot."""
+        return {"accepted": self.accepted, "preloaded": self.preloaded,
+                "rejected": self.rejected, "rejected_requests": self.rejected_requests}
+
+    def flush_recording(self) -> None:
+        """Write the recording's chunk in progress and its metadata out; OSError when the
+        disk refuses (the episode log then keeps what the bag lacks)."""
+        if self.recorder is not None:
+            self.recorder.bag.flush()
+
+    def save_checkpoint(self, epoch: int) -> None:
+        if not self.checkpoint_path:
+            try:
+                self.flush_recording()  # a kill loses none of this epoch's episodes
+            except OSError as err:
+                self.log.error(f"could not write the recording out: {err}")
+            return
+        try:
+            # The recording is written out after the snapshot and before the episode-log
+            # segments the snapshot covers are deleted: every held episode is in a bag on
+            # disk or in the log (record_restored after a crash).
+            n = self.memory.save(self.checkpoint_path, epoch,
+                                 lambda: {"admission": self.admission.state(),
+                                          "counters": self.counters()},
+                                 before_drop=self.flush_recording)
+            self.log.info(f"epoch {epoch}: saved {n} episodes to {self.checkpoint_path}")
+        except OSError as err:  # a full disk must not stop training
+            self.log.error(f"could not save the replay checkpoint or write the "
+                                    f"recording out: {err}")
+
+    def record(self, msg: Episode) -> None:
+        """Into the recording, under the memory's lock (ReplayMemory.add_episode): no
+        snapshot holds an episode the recording has not been given."""
+        if self.recorder is not None:
+            try:
+                self.recorder.write(msg)
+            except OSError as err:  # a full disk stops the recording, not the training
+                self.log.error(f"recording stopped: {err}")
+                self.recorder = None
+
