@@ -119,7 +119,13 @@ def check_preload(preload: str, where: str) -> tuple[str, list[str]]:
 
 def env_seed(seed: int, index: int, restarts: int = 0) -> int:
     """The seed of env node `index` of a run seeded `seed`, after `restarts` restarts."""
-    return seed + ENV_SEED_STRIDE * (index + 1) + RESTART_SEED_STRIDE * restarts
+    return restarted_seed(seed + ENV_SEED_STRIDE * (index + 1), restarts)
+
+
+def restarted_seed(node_seed: int, restarts: int) -> int:
+    """An env node's seed after `restarts` restarts (a fresh stream each: a restarted node
+    does not repeat the episodes of its first life)."""
+    return node_seed + RESTART_SEED_STRIDE * restarts
 
 
 def seed_of_tester(node_seed: int) -> int:

@@ -23,7 +23,8 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from cdp_core.policy import NumpyActor, actor_for_task
-from cdp_core.config import TEST_SEED_OFFSET, EnvNodeConfig, RunIdentityConfig
+from cdp_core.config import EnvNodeConfig, RunIdentityConfig
+from cdp_core.stack import seed_of_tester
 from cdp_core.rollout import PolicyLag, RolloutWorker
 from cdp_msgs.msg import Episode, PolicyParams, TestResult
 from cdp_msgs.msg import TaskSpec as TaskSpecMsg
@@ -51,7 +52,7 @@ class EnvNode(Node):
         self.lag = PolicyLag(c.max_policy_lag)
         self.worker = RolloutWorker(c.env_id, c.n_envs, c.seed, c.noise_eps, c.random_eps,
                                     c.indexed_lookups, c.task)
-        self.test_worker = RolloutWorker(c.env_id, 1, c.seed + TEST_SEED_OFFSET, 0.0, 0.0,
+        self.test_worker = RolloutWorker(c.env_id, 1, seed_of_tester(c.seed), 0.0, 0.0,
                                          c.indexed_lookups, c.task)
         self.task, self.spec = self.worker.task, self.worker.spec
         if not self.task.bounded:

@@ -31,7 +31,7 @@ import subprocess
 import sys
 import time
 
-from cdp_core.stack import RESTART_SEED_STRIDE
+from cdp_core.stack import restarted_seed
 
 PACKAGES = {"replay_node": ("cdp_replay_node", "replay_node"),
             "learner_node": ("cdp_learner_node", "learner_node"),
@@ -209,7 +209,7 @@ class Supervisor:
             from cdp_tools.run_params import read_node_params
 
             seed = int(read_node_params(self.run_dir, node).get("seed", 0))
-            return ["-p", f"seed:={seed + RESTART_SEED_STRIDE * restarts}"]
+            return ["-p", f"seed:={restarted_seed(seed, restarts)}"]
         return ["-p", "resume:=true"]
 
     def start(self, node: str) -> None:
