@@ -34,16 +34,8 @@ class ReplayClient:
         self.episodes_stored = 0  # as the replay node's last answer said
 
     def wait_for_service(self) -> None:
-        w = self.w
-        w.log.info("waiting for the replay node's sample_batch service")
-        w.doing("waiting for the replay node's sample_batch service")
-        waited = 0
-        while not self.sample_client.wait_for_service(timeout_sec=1.0):
-            w.health.beat()
-            w.check_running()
-            waited += 1
-            if waited == 15:
-                w.log.warn("no sample_batch service after 15 s: " + discovery_hint())
+        self.w.log.info("waiting for the replay node's sample_batch service")
+        self.service_ready(self.sample_client, None, hint_after_s=15.0)
 
     # ---- BatchSource ------------------------------------------------------------------------
 
@@ -62,10 +54,7 @@ class ReplayClient:
                 w.log.warn(f"no SampleBatch answer within {self.timeout_s} s; asking again "
                            "once the replay node serves (restarting?)")
                 self.pending_batch = self.pending_refit = None
-                w.doing("waiting for the replay node's sample_batch service")
-                while not self.sample_client.wait_for_service(timeout_sec=1.0):
-                    w.health.beat()
-                    w.check_running()
+                self.service_ready(self.sample_client, None)
                 continue
             response = self.answer(future, "SampleBatch")
             if response is None:
@@ -134,20 +123,30 @@ class ReplayClient:
             self.w.log.warn(f"epoch {epoch}: the previous refit is still running; skipping "
                             "this one")
             return
-        if not self.service_ready(self.refit_client):
+        if not self.service_ready(self.refit_client, self.timeout_s):
             self.w.log.warn(f"epoch {epoch}: no refit_density service (replay node "
                             "restarting?); skipping this refit")
             return
         self.pending_refit = self.call(self.refit_client, RefitDensity.Request(epoch=epoch))
 
-    def service_ready(self, client) -> bool:
-        """client.wait_for_service in 1 s slices, beating meanwhile (a wait is not a hang)."""
-        deadline = time.monotonic() + self.timeout_s
-        while not client.wait_for_service(
-                timeout_sec=min(1.0, max(0.0, deadline - time.monotonic()))):
+    def service_ready(self, client, timeout_s: float | None,
+                      hint_after_s: float | None = None) -> bool:
+        """client.wait_for_service in 1 s slices, beating meanwhile (a wait is not a hang),
+        for at most timeout_s (None: until it serves); a discovery hint once after
+        hint_after_s."""
+        self.w.doing(f"waiting for the replay node's {client.srv_name} service")
+        start = time.monotonic()
+        deadline = None if timeout_s is None else start + timeout_s
+        hinted = hint_after_s is None
+        while not client.wait_for_service(timeout_sec=1.0 if deadline is None else
+                                          min(1.0, max(0.0, deadline - time.monotonic()))):
             self.w.health.beat()
             self.w.check_running()
-            if time.monotonic() >= deadline:
+            if not hinted and time.monotonic() - start >= hint_after_s:
+                self.w.log.warn(f"no {client.srv_name} service after {hint_after_s:.0f} s: "
+                                + discovery_hint())
+                hinted = True
+            if deadline is not None and time.monotonic() >= deadline:
                 return False
         return True
 
