@@ -169,16 +169,17 @@ def test_recorded_messages_sent_again_change_nothing_collected_tested_or_counted
         per_epoch = {e: runs.count(e) for e in set(runs)}
         assert per_epoch.get("0") == 1, (name, per_epoch)
         assert all(n <= 2 for n in per_epoch.values()), (name, per_epoch)
-    # Counted: each epoch's success is its request's two results, one per env node.
+    # Counted: each epoch's success is its test's two results, one per env node, to the
+    # learner that finished the epoch (asked once or, if a request was lost, again).
     rows = read_csv(csv)
     assert [r["epoch"] for r in rows] == [0, 1, 2, 3, 4]
     for row in rows:
         epoch = int(row["epoch"])
         answers = [r for r in results if r.epoch == epoch]
-        last = max((r.learner_incarnation, r.policy_sequence) for r in answers)
+        last = max(r.learner_incarnation for r in answers)
         first = {}
         for r in answers:
-            if (r.learner_incarnation, r.policy_sequence) == last:
+            if r.learner_incarnation == last:
                 first.setdefault(r.source, r)
         assert sorted(first) == ["env_node_0", "env_node_1"], (epoch, first)
         total = sum(r.episodes for r in first.values())

@@ -86,6 +86,24 @@ def test_a_test_result_counts_once_for_the_request_it_answers():
     assert "no test is open" in ledger.offer("env_node_1", 3, 40, 7, 44, 5, 0.4)
 
 
+def test_a_test_asked_again_keeps_its_results_and_counts_each_source_once():
+    ledger = TestLedger()
+    ledger.ask(TestRequest(epoch=3, version=40, incarnation=7, sequence=44))
+    assert ledger.offer("env_node_0", 3, 40, 7, 44, 5, 0.8) == ""
+    ledger.ask(TestRequest(epoch=3, version=40, incarnation=7, sequence=45))  # asked again
+    assert ledger.sources() == ["env_node_0"] and ledger.episodes() == 5
+    assert ledger.offer("env_node_0", 3, 40, 7, 45, 5, 0.8).startswith("duplicate:")
+    assert ledger.offer("env_node_1", 3, 40, 7, 46, 5, 1.0).startswith("stale:")  # not asked
+    assert ledger.offer("env_node_1", 3, 41, 7, 45, 5, 1.0).startswith("stale:")  # other policy
+    assert ledger.offer("env_node_1", 3, 40, 7, 45, 5, 0.4) == ""
+    assert ledger.close() == (pytest.approx(0.6), 10)
+    # The next epoch's test is a new test: nothing of the last one is kept or accepted.
+    ledger.ask(TestRequest(epoch=4, version=50, incarnation=7, sequence=56))
+    assert ledger.episodes() == 0
+    assert ledger.offer("env_node_1", 3, 40, 7, 45, 5, 0.4).startswith("stale:")
+    assert ledger.offer("env_node_1", 4, 50, 7, 45, 5, 0.4).startswith("stale:")
+
+
 def test_a_ledger_with_no_result_closes_as_nan():
     ledger = TestLedger()
     ledger.ask(TestRequest(0, 10, 1, 11))

@@ -413,6 +413,11 @@ class LearnerNodeConfig:
 
     test_timeout_s: float = 120.0
     """Longest wait for test results at an epoch end."""
+    test_ask_again_s: float = 15.0
+    """Wait for test results this long before asking again (a new publication of the tested
+    policy): a request can be lost on the way, for instance pushed out of an env node's queue
+    by a flood of recorded policies. An env node that answered already sends its result
+    again; the learner counts one per env node. 0: ask once."""
     service_timeout_s: float = 15.0
     """Longest wait for a SampleBatch answer (normally milliseconds) before asking again: a
     replay node that died and restarted answers only new requests."""
@@ -428,7 +433,8 @@ class LearnerNodeConfig:
     """Source-health screening of episodes (shared with the replay node: SharedConfig)."""
 
     def __post_init__(self) -> None:
-        require(self, test_timeout_s=0.0, service_timeout_s=0.1, lost_episode_wait_s=0.0)
+        require(self, test_timeout_s=0.0, test_ask_again_s=0.0, service_timeout_s=0.1,
+                lost_episode_wait_s=0.0)
 
 
 

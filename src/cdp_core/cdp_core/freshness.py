@@ -15,7 +15,9 @@ the domain can record the run's traffic. Each message type is therefore bound to
   it replaces, and no clock needs to be trusted or synchronised.
 - Test requests are policies, so each is taken once; a TestResult names the request it
   answers (learner incarnation, policy sequence) and the learner counts one per source for
-  its open request only (TestLedger).
+  its open test only (TestLedger). A request lost on the way (a flood of recorded policies
+  can push it out of a follower's queue) is asked again as a new publication; an env node
+  that answered already sends its result again instead of running the test twice.
 - Service requests carry a random nonce, refused when seen before.
 - TaskSpec repeats are harmless: the first spec of a sender is its spec, another is refused.
 """
@@ -132,29 +134,40 @@ class TestRequest:
 
 
 class TestLedger:
-    """Test results count once, for the request they answer: a result is counted only for
-    the learner's open request (same learner incarnation, policy sequence, epoch and
-    version), and one per source (a restarted env node that runs the test again, or a
-    recorded result sent again, is not counted twice)."""
+    """Test results count once, for the test they answer: a result is counted only for the
+    learner's open test (same learner incarnation, epoch and version, and the sequence of one
+    of the PolicyParams that asked for it: the first request or one asking again), and one per
+    source (a restarted env node that runs the test again, an env node that answers each time
+    it is asked, or a recorded result sent again, is not counted twice)."""
 
     __test__ = False
 
     def __init__(self):
         self.open: TestRequest | None = None
+        self.sequences: set[int] = set()  # of the PolicyParams that asked for the open test
         self.results: dict[str, tuple[int, float]] = {}
 
     def ask(self, request: TestRequest) -> None:
-        self.open, self.results = request, {}
+        """Opens the request's test; the same test asked again (a new publication of the same
+        epoch's policy by the same learner) keeps the results it has."""
+        r = self.open
+        if r is not None and (r.epoch, r.version, r.incarnation) == (
+                request.epoch, request.version, request.incarnation):
+            self.sequences.add(int(request.sequence))
+            return
+        self.open, self.sequences, self.results = request, {int(request.sequence)}, {}
 
     def offer(self, source: str, epoch: int, version: int, learner_incarnation: int,
               sequence: int, episodes: int, success_rate: float) -> str:
         """'' when counted, else why not."""
         r = self.open
-        asked = (epoch, version, learner_incarnation, sequence)
-        if r is None or asked != (r.epoch, r.version, r.incarnation, r.sequence):
+        if r is None or (epoch, version, learner_incarnation) != (
+                r.epoch, r.version, r.incarnation) or int(sequence) not in self.sequences:
             want = ("no test is open" if r is None else
                     f"the open request is epoch {r.epoch}, version {r.version}, "
-                    f"{describe((r.incarnation, r.sequence))}")
+                    f"{describe((r.incarnation, r.sequence))}"
+                    + (f" (asked again: publications {sorted(self.sequences)})"
+                       if len(self.sequences) > 1 else ""))
             return (f"stale: answers epoch {epoch}, version {version}, "
                     f"{describe((learner_incarnation, sequence))}, but {want}")
         if source in self.results:
@@ -163,6 +176,10 @@ class TestLedger:
         self.results[source] = (int(episodes), float(success_rate))
         return ""
 
+    def sources(self) -> list[str]:
+        """Who has answered the open test."""
+        return sorted(self.results)
+
     def episodes(self) -> int:
         return sum(n for n, _ in self.results.values())
 
@@ -170,7 +187,7 @@ class TestLedger:
         """(success rate, episodes) of the counted results; the request is closed."""
         total = self.episodes()
         rate = (sum(n * s for n, s in self.results.values()) / total) if total else float("nan")
-        self.open, self.results = None, {}
+        self.open, self.sequences, self.results = None, set(), {}
         return rate, total
 
 

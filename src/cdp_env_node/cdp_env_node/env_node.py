@@ -73,6 +73,10 @@ class EnvNode(Node):
         self.actor: NumpyActor | None = None
         self.version = -1
         self.pending_tests: list[tuple[PolicyParams, NumpyActor]] = []
+        # The last tests' results by (learner incarnation, epoch, version): a test asked
+        # again (its first request or this answer may have been lost) is answered again,
+        # not run again.
+        self.answered: collections.OrderedDict[tuple, TestResult] = collections.OrderedDict()
         self.sequence = 0
         self.recent: collections.deque[Episode] = collections.deque(
             maxlen=max(0, c.resend_batches) * c.n_envs)
@@ -229,6 +233,13 @@ class EnvNode(Node):
             epoch, version = policy.test_epoch, policy.version
             if self.config.test_rollouts <= 0:
                 continue
+            earlier = self.answered.get((policy.incarnation, epoch, version))
+            if earlier is not None:
+                earlier.policy_sequence = policy.sequence
+                self.test_pub.publish(self.auth.sign(earlier))
+                self.get_logger().info(f"epoch {epoch} test asked again (publication "
+                                       f"{policy.sequence}): its result sent again")
+                continue
             successes, returns = [], []
             self.doing = f"test rollouts of epoch {epoch}"
             for _ in range(self.config.test_rollouts):
@@ -243,6 +254,9 @@ class EnvNode(Node):
                                 episodes=len(successes),
                                 success_rate=float(np.mean(successes)),
                                 mean_return=float(np.mean(returns)))
+            self.answered[(policy.incarnation, epoch, version)] = result
+            while len(self.answered) > 4:
+                self.answered.popitem(last=False)
             self.test_pub.publish(self.auth.sign(result))
             self.get_logger().info(
                 f"epoch {epoch} test: success {result.success_rate:.3f} over {result.episodes}")

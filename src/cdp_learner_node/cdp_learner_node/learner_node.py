@@ -133,7 +133,7 @@ class LearnerNode(Node):
                                    self.node_config.service_timeout_s)
         self.outlet = PolicyOutlet(
             w, next_incarnation(os.path.join(run_dir, "learner.incarnation")),
-            self.node_config.test_timeout_s, config.n_epochs,
+            self.node_config.test_timeout_s, self.node_config.test_ask_again_s, config.n_epochs,
             lambda epoch: self.trainer.run_left_s(epoch))
         agent_config = dataclasses.replace(self.agent_config, max_action=spec.max_abs_action)
         self.trainer = Trainer(config, agent_config, spec, task.success, episodes=self.inbox,

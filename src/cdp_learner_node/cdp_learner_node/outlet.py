@@ -22,11 +22,13 @@ class PolicyOutlet:
     learner's (cdp_core.freshness.next_incarnation), above every earlier one of the run, so
     that its policies are newer than any of theirs. run_left_s(epoch): the run's ETA."""
 
-    def __init__(self, wiring, incarnation: int, test_timeout_s: float, n_epochs: int,
-                 run_left_s):
+    def __init__(self, wiring, incarnation: int, test_timeout_s: float,
+                 test_ask_again_s: float, n_epochs: int, run_left_s):
         self.w = wiring
         self.incarnation = incarnation
         self.test_timeout_s = test_timeout_s
+        self.test_ask_again_s = test_ask_again_s
+        self.tested: PolicySnapshot | None = None  # the policy of the open test
         self.n_epochs = n_epochs
         self.run_left_s = run_left_s
         self.lock = threading.Lock()
@@ -88,23 +90,43 @@ class PolicyOutlet:
             if test_epoch >= 0:  # open before any answer can come
                 self.tests.ask(TestRequest(test_epoch, msg.version, self.incarnation,
                                            self.sequence))
+                self.tested = snapshot
             self.newest_policy = (self.sequence, msg.version)
             self.sequence += 1
         self.policy_pub.publish(self.w.auth.sign(msg))
 
     def test_success(self, epoch: int, episodes: int) -> tuple[float, int]:
+        """The open test's (success rate, episodes) once `episodes` have been reported or
+        test_timeout_s has passed. Every test_ask_again_s without them, the test is asked
+        again (a new publication of the tested policy): a request can be lost on the way."""
         w = self.w
-        deadline = time.monotonic() + self.test_timeout_s
+        start = time.monotonic()
+        asked = start
+        while True:
+            with self.lock:
+                got = self.tests.episodes()
+                answered = self.tests.sources()
+            now = time.monotonic()
+            if got >= episodes:
+                break
+            if now - start > self.test_timeout_s:
+                w.log.warn(f"epoch {epoch}: test results incomplete after "
+                           f"{self.test_timeout_s} s ({got} of {episodes} episodes, from "
+                           f"{', '.join(answered) or 'no env node'})")
+                break
+            if self.test_ask_again_s > 0 and now - asked > self.test_ask_again_s:
+                w.log.warn(f"epoch {epoch}: {got} of {episodes} test episodes after "
+                           f"{now - start:.0f} s (from {', '.join(answered) or 'no env node'}):"
+                           f" asking again (publication {self.sequence})")
+                self.publish_policy(self.tested, epoch)
+                asked = now
+            w.check_running()
+            w.doing(f"waiting for epoch {epoch}'s test results")
+            w.health.beat()
+            with self.lock:
+                if self.tests.episodes() == got:
+                    self.arrived.wait(timeout=0.5)
         with self.lock:
-            while self.tests.episodes() < episodes:
-                w.check_running()
-                w.doing(f"waiting for epoch {epoch}'s test results")
-                w.health.beat()
-                if time.monotonic() > deadline:
-                    w.log.warn(f"epoch {epoch}: test results incomplete after "
-                               f"{self.test_timeout_s} s")
-                    break
-                self.arrived.wait(timeout=0.5)
             return self.tests.close()
 
     def report(self, record: EpochRecord) -> None:
