@@ -152,6 +152,10 @@ SUITES = {
     # there (2026-12-22), so resumed to push-5seeds' 0.6M to see its steps to 50%.
     "push-ddpg-ratio-0.1": Suite("push-ddpg-ratio-0.1", ("FetchPush-v4",), ("her",), (0,),
                                  600_000, run_args=("--set", "learner_node.n_batches=80")),
+    # And at half its updates (20 of 2048 per 800 env steps, 0.025 per env step, 51
+    # sample-gradients): the third point of that curve.
+    "push-ddpg-ratio-0.025": Suite("push-ddpg-ratio-0.025", ("FetchPush-v4",), ("her",), (0,),
+                                   600_000, run_args=("--set", "learner_node.n_batches=20")),
     # The paper's scale (19 workers, 200 epochs, six tasks): for bigger machines / several hosts.
     "paper": Suite("paper", ("FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4",
                              "HandManipulateEgg-v1", "HandManipulateBlock-v1",
