@@ -1,5 +1,6 @@
 """Experiment suites through the real stack: `scripts/bench.sh suite run|report|all|list`.
-The runner, the report and the statistics are cdp_tools.suite and cdp_tools.results."""
+The runner is cdp_tools.suite, the page cdp_tools.suite_report, the statistics
+cdp_tools.results."""
 import os
 import sys
 

@@ -13,12 +13,23 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 
 
 @pytest.fixture()
-def suite_module(tmp_path, monkeypatch):
+def suite_module():
     import cdp_tools.suite as module
 
-    monkeypatch.setattr(module, "ROOT", ROOT)
-    monkeypatch.setattr(module, "RUNS_ROOT", str(tmp_path / "runs"))
-    monkeypatch.setattr(module, "ARCHIVE", None)
+    return module
+
+
+@pytest.fixture()
+def places(tmp_path):
+    from cdp_tools.suite import Places
+
+    return Places(ROOT, str(tmp_path / "runs"))
+
+
+@pytest.fixture()
+def report_module():
+    import cdp_tools.suite_report as module
+
     return module
 
 
@@ -66,7 +77,7 @@ def test_paper_suite_has_a_config_for_every_task_and_method(suite_module):
         assert merged.replay.replay_method == {"her": "uniform"}.get(method, method)
 
 
-def test_paper_smoke_suite_runs_every_task_and_method_small(suite_module):
+def test_paper_smoke_suite_runs_every_task_and_method_small(places, suite_module):
     suite = suite_module.SUITES["paper-smoke"]
     runs = list(suite_module.planned_runs(suite))
     assert {(t, m) for t, m, _ in runs} == {(t, m) for t in suite_module.SUITES["paper"].tasks
@@ -74,7 +85,7 @@ def test_paper_smoke_suite_runs_every_task_and_method_small(suite_module):
     task, method, seed = "HandManipulateEgg-v1", "cdp", 0
     epochs = suite_module.planned_epochs(suite, suite.config(task, method))
     assert epochs == 2
-    cmd = suite_module.run_command(suite, task, method, seed, epochs, resume=False)
+    cmd = suite_module.run_command(places, suite, task, method, seed, epochs, resume=False)
     assert cmd[1].endswith("config/paper/HandManipulateEgg-v1.yaml")
     assert cmd[2].endswith("config/methods/cdp.yaml")
     assert cmd[cmd.index("--workers") + 1] == "1"
@@ -85,17 +96,17 @@ def test_paper_smoke_suite_runs_every_task_and_method_small(suite_module):
     assert merged.trainer.batch_size == 256 and merged.env.n_envs == 4
 
 
-def test_run_skips_finished_runs_and_resumes_stopped_ones(suite_module, monkeypatch):
+def test_run_skips_finished_runs_and_resumes_stopped_ones(places, suite_module, monkeypatch):
     suite = suite_module.Suite("t", ("FetchPush-v4",), ("her", "cdp"), (0,), 80_000)
-    finished = suite_module.run_dir(suite, "FetchPush-v4", "her", 0)
+    finished = places.run_dir(suite, "FetchPush-v4", "her", 0)
     write_run(finished, [0.1, 0.2])
-    stopped = suite_module.run_dir(suite, "FetchPush-v4", "cdp", 0)
+    stopped = places.run_dir(suite, "FetchPush-v4", "cdp", 0)
     write_run(stopped, [0.1])
     os.makedirs(os.path.join(stopped, "checkpoints"))
     open(os.path.join(stopped, "checkpoints", "latest.pt"), "w").close()
     calls = []
     monkeypatch.setattr(suite_module.subprocess, "call", lambda cmd: calls.append(cmd) or 0)
-    assert suite_module.run_suite(suite, [], None) == 0
+    assert suite_module.run_suite(places, suite, [], None) == 0
     assert len(calls) == 1  # the finished run is not started again
     cmd = calls[0]
     assert cmd[1].endswith("config/FetchPush-v4.yaml") and cmd[2].endswith("methods/cdp.yaml")
@@ -104,26 +115,26 @@ def test_run_skips_finished_runs_and_resumes_stopped_ones(suite_module, monkeypa
     assert "learner_node.n_epochs=2" in cmd and "all.seed=0" in cmd
 
 
-def test_run_stops_at_the_first_failure(suite_module, monkeypatch):
+def test_run_stops_at_the_first_failure(places, suite_module, monkeypatch):
     suite = suite_module.Suite("t", ("FetchPush-v4",), ("her", "cdp"), (0,), 80_000)
     calls = []
     monkeypatch.setattr(suite_module.subprocess, "call", lambda cmd: calls.append(cmd) or 3)
-    assert suite_module.run_suite(suite, [], None) == 3
+    assert suite_module.run_suite(places, suite, [], None) == 3
     assert len(calls) == 1 and "--resume" not in calls[0]
 
 
-def test_all_runs_what_is_left_then_reports_unless_a_run_fails(suite_module, tmp_path,
+def test_all_runs_what_is_left_then_reports_unless_a_run_fails(places, suite_module, tmp_path,
                                                                 monkeypatch):
     suite = suite_module.Suite("t", ("FetchPush-v4",), ("her",), (0, 1), 80_000)
     monkeypatch.setitem(suite_module.SUITES, "t", suite)
-    write_run(suite_module.run_dir(suite, "FetchPush-v4", "her", 0), [0.1, 0.2])
+    write_run(places.run_dir(suite, "FetchPush-v4", "her", 0), [0.1, 0.2])
 
     def train(cmd):  # what scripts/run.sh leaves behind: the run's CSV
         write_run(cmd[cmd.index("--run-dir") + 1], [0.3, 0.6])
         return 0
 
     monkeypatch.setattr(suite_module.subprocess, "call", train)
-    args = ["all", "--suite", "t", "--runs-root", suite_module.RUNS_ROOT, "--no-videos",
+    args = ["all", "--suite", "t", "--runs-root", places.runs_root, "--no-videos",
             "--eval-episodes", "0", "--out", str(tmp_path / "out")]
     assert suite_module.main(args) == 0
     assert "Runs finished: 2 of 2 planned." in (tmp_path / "out" / "results.md").read_text()
@@ -135,17 +146,17 @@ def test_all_runs_what_is_left_then_reports_unless_a_run_fails(suite_module, tmp
     assert not (tmp_path / "failed").exists()
 
 
-def test_report_tables_and_plots(suite_module, tmp_path):
+def test_report_tables_and_plots(places, report_module, suite_module, tmp_path):
     suite = suite_module.Suite("t", ("FetchPush-v4",), ("her", "cdp"), (0, 1), 160_000)
     task = "FetchPush-v4"
-    write_run(suite_module.run_dir(suite, task, "her", 0), [0.0, 0.4, 0.6, 0.9], epoch_s=100)
-    write_run(suite_module.run_dir(suite, task, "her", 1), [0.2, 0.4, 0.8, 0.7], epoch_s=110)
-    write_run(suite_module.run_dir(suite, task, "cdp", 0), [0.3, 0.9, 1.0, 1.0],
+    write_run(places.run_dir(suite, task, "her", 0), [0.0, 0.4, 0.6, 0.9], epoch_s=100)
+    write_run(places.run_dir(suite, task, "her", 1), [0.2, 0.4, 0.8, 0.7], epoch_s=110)
+    write_run(places.run_dir(suite, task, "cdp", 0), [0.3, 0.9, 1.0, 1.0],
               correlation=0.5, epoch_s=105)
-    write_run(suite_module.run_dir(suite, task, "cdp", 1), [0.5, 0.9, 0.9, 1.0],
+    write_run(places.run_dir(suite, task, "cdp", 1), [0.5, 0.9, 0.9, 1.0],
               correlation=0.7, epoch_s=105)
     out = tmp_path / "results"
-    assert suite_module.report(suite, str(out)) == 0
+    assert report_module.report(places, suite, str(out)) == 0
     # Each plot draws both methods' curves (matplotlib's first two line colours); the
     # correlation plot has a line per CDP seed.
     for name in ("FetchPush-v4_curves_steps.png", "FetchPush-v4_curves_epochs.png",
@@ -183,15 +194,15 @@ def test_report_tables_and_plots(suite_module, tmp_path):
     assert "CDP's advantage is not established at this scale" in page
     archived = out / "runs" / task / "cdp" / "seed1" / "progress.csv"
     assert archived.read_text() == open(os.path.join(
-        suite_module.run_dir(suite, task, "cdp", 1), "progress.csv")).read()
+        places.run_dir(suite, task, "cdp", 1), "progress.csv")).read()
 
 
-def test_report_says_what_has_not_run(suite_module, tmp_path):
+def test_report_says_what_has_not_run(places, report_module, suite_module, tmp_path):
     suite = suite_module.Suite("t", ("FetchPush-v4",), ("her", "cdp"), (0, 1), 160_000)
-    write_run(suite_module.run_dir(suite, "FetchPush-v4", "her", 0), [0.1, 0.2, 0.3, 0.4])
-    write_run(suite_module.run_dir(suite, "FetchPush-v4", "cdp", 0), [0.1, 0.2],
+    write_run(places.run_dir(suite, "FetchPush-v4", "her", 0), [0.1, 0.2, 0.3, 0.4])
+    write_run(places.run_dir(suite, "FetchPush-v4", "cdp", 0), [0.1, 0.2],
               commit="ba9876543210+uncommitted-changes", test_s=math.nan)
-    assert suite_module.report(suite, str(tmp_path / "out")) == 0
+    assert report_module.report(places, suite, str(tmp_path / "out")) == 0
     page = (tmp_path / "out" / "results.md").read_text()
     assert ("more than one code version" in page and "`0123456789ab` (FetchPush-v4 her seed 0)"
             in page and "`ba9876543210+uncommitted-changes` (FetchPush-v4 cdp seed 0)" in page)
@@ -207,20 +218,20 @@ def test_report_says_what_has_not_run(suite_module, tmp_path):
     assert not (archive / "cdp").exists()  # unfinished: not continuable from an archive
 
 
-def test_one_comparison_uses_the_seeds_every_method_finished(suite_module, tmp_path,
-                                                             monkeypatch):
+def test_one_comparison_uses_the_seeds_every_method_finished(places, report_module,
+                                                             suite_module, tmp_path, monkeypatch):
     import cdp_tools.plot
 
     suite = suite_module.Suite("t", ("FetchPush-v4",), ("her", "cdp"), (0, 1), 160_000)
     task = "FetchPush-v4"
-    write_run(suite_module.run_dir(suite, task, "her", 0), [0.0, 0.4, 0.6, 0.9])
-    write_run(suite_module.run_dir(suite, task, "her", 1), [0.2, 0.4, 0.8, 0.7])
-    write_run(suite_module.run_dir(suite, task, "cdp", 0), [0.3, 0.9, 1.0, 1.0])
-    write_run(suite_module.run_dir(suite, task, "cdp", 1), [0.1])  # stopped after one epoch
+    write_run(places.run_dir(suite, task, "her", 0), [0.0, 0.4, 0.6, 0.9])
+    write_run(places.run_dir(suite, task, "her", 1), [0.2, 0.4, 0.8, 0.7])
+    write_run(places.run_dir(suite, task, "cdp", 0), [0.3, 0.9, 1.0, 1.0])
+    write_run(places.run_dir(suite, task, "cdp", 1), [0.1])  # stopped after one epoch
     plotted = {}
     monkeypatch.setattr(cdp_tools.plot, "plot_groups",
                         lambda groups, prefix, title="": plotted.update(groups) or [])
-    assert suite_module.report(suite, str(tmp_path / "out")) == 0
+    assert report_module.report(places, suite, str(tmp_path / "out")) == 0
     # Averaged with it, CDP's curve would be cut to one epoch; HER's seed 1 waits until CDP
     # has finished seed 1 too, so that curves, tables and statistics compare the same seeds.
     assert [len(run) for run in plotted["DDPG+HER+CDP"]] == [4]
@@ -235,13 +246,14 @@ def test_one_comparison_uses_the_seeds_every_method_finished(suite_module, tmp_p
     assert "DDPG+HER+CDP seed 1 (1 of 4 epochs)" in page
 
 
-def test_report_without_results_says_so(suite_module, tmp_path, capsys):
+def test_report_without_results_says_so(places, report_module, suite_module, tmp_path,
+                                       capsys):
     suite = suite_module.Suite("t", ("FetchPush-v4",), ("her",), (0,), 1)
-    assert suite_module.report(suite, str(tmp_path / "out")) == 1
+    assert report_module.report(places, suite, str(tmp_path / "out")) == 1
     assert "no results" in capsys.readouterr().err
 
 
-def test_final_evaluation_is_parsed_and_cached(suite_module, tmp_path, monkeypatch):
+def test_final_evaluation_is_parsed_and_cached(report_module, tmp_path, monkeypatch):
     folder = tmp_path / "run"
     (folder / "checkpoints").mkdir(parents=True)
     (folder / "checkpoints" / "latest.pt").write_bytes(b"x")
@@ -252,26 +264,26 @@ def test_final_evaluation_is_parsed_and_cached(suite_module, tmp_path, monkeypat
         stdout = "FetchPush-v4: checkpoint epoch 14: success rate 0.930 over 100 episodes\n"
         stderr = ""
 
-    monkeypatch.setattr(suite_module.subprocess, "run",
+    monkeypatch.setattr(report_module.subprocess, "run",
                         lambda cmd, **kw: calls.append(cmd) or Done())
-    assert suite_module.evaluate_final(str(folder), 100) == pytest.approx(0.93)
-    assert suite_module.evaluate_final(str(folder), 100) == pytest.approx(0.93)
+    assert report_module.evaluate_final(str(folder), 100) == pytest.approx(0.93)
+    assert report_module.evaluate_final(str(folder), 100) == pytest.approx(0.93)
     assert len(calls) == 1 and calls[0][-2:] == ["--episodes", "100"]
-    assert math.isnan(suite_module.evaluate_final(str(tmp_path / "none"), 100))
+    assert math.isnan(report_module.evaluate_final(str(tmp_path / "none"), 100))
     # restored from an archive (no checkpoint): the cached figure stands, nothing is run
     (folder / "checkpoints" / "latest.pt").unlink()
-    assert suite_module.evaluate_final(str(folder), 100) == pytest.approx(0.93)
-    assert suite_module.evaluate_final(str(folder), 100, video=str(tmp_path / "v.mp4")) \
+    assert report_module.evaluate_final(str(folder), 100) == pytest.approx(0.93)
+    assert report_module.evaluate_final(str(folder), 100, video=str(tmp_path / "v.mp4")) \
         == pytest.approx(0.93)
     assert len(calls) == 1
 
 
-def test_video_comes_from_the_first_seed_that_has_one_or_a_checkpoint(suite_module, tmp_path):
+def test_video_comes_from_the_first_seed_that_has_one_or_a_checkpoint(report_module, tmp_path):
     out, runs = tmp_path / "out", [tmp_path / f"seed{k}" for k in range(3)]
     out.mkdir()
     for run in runs:
         (run / "checkpoints").mkdir(parents=True)
-    pick = lambda: suite_module.clip_for(str(out), "T", "cdp", [0, 1, 2], [str(r) for r in runs])
+    pick = lambda: report_module.clip_for(str(out), "T", "cdp", [0, 1, 2], [str(r) for r in runs])
     assert pick() is None  # no checkpoint and no video: nothing to show
     (runs[2] / "checkpoints" / "latest.pt").write_bytes(b"x")
     assert pick() == (2, str(out / "T_cdp_seed2.mp4"), True)  # archived seeds 0, 1 skipped
@@ -282,16 +294,17 @@ def test_video_comes_from_the_first_seed_that_has_one_or_a_checkpoint(suite_modu
     assert pick() == (1, str(out / "T_cdp_seed1.mp4"), True)
 
 
-def test_a_report_regenerates_from_its_archive(suite_module, tmp_path, monkeypatch):
+def test_a_report_regenerates_from_its_archive(places, report_module, suite_module, tmp_path,
+                                              monkeypatch):
     """The command at the top of a results page rebuilds it from the archived runs alone."""
     suite = suite_module.Suite("t", ("FetchPush-v4",), ("her", "cdp"), (0, 1), 160_000)
     task = "FetchPush-v4"
     for method, curves in (("her", ([0.0, 0.4, 0.6, 0.9], [0.2, 0.4, 0.8, 0.7])),
                            ("cdp", ([0.3, 0.9, 1.0, 1.0], [0.5, 0.9, 0.9, 1.0]))):
         for seed, curve in enumerate(curves):
-            write_run(suite_module.run_dir(suite, task, method, seed), curve)
+            write_run(places.run_dir(suite, task, method, seed), curve)
     out = tmp_path / "page"
-    assert suite_module.report(suite, str(out), videos=False) == 0
+    assert report_module.report(places, suite, str(out), videos=False) == 0
     first = (out / "results.md").read_text()
     (out / "results.md").unlink()
     monkeypatch.setitem(suite_module.SUITES, "t", suite)
@@ -308,7 +321,7 @@ def test_bench_suite_command_line_starts_from_anywhere(tmp_path):
     assert os.path.join(ROOT, "runs", "suite-smoke") in result.stdout
 
 
-def test_learner_suite_layers_learner_and_method_and_borrows_archived_runs(suite_module,
+def test_learner_suite_layers_learner_and_method_and_borrows_archived_runs(places, suite_module,
                                                                            monkeypatch, capsys):
     suite = suite_module.SUITES["push-learners"]
     config = suite.config("FetchPush-v4", "td3-cdp")
@@ -325,14 +338,14 @@ def test_learner_suite_layers_learner_and_method_and_borrows_archived_runs(suite
     assert suite_module.pair_labels("her", "cdp") == ("HER", "CDP")
     assert suite_module.pair_labels("her", "td3-her") == ("DDPG+HER", "TD3+HER")
     # DDPG+HER is push-5seeds' archive, at the same seeds; it is never run again.
-    borrowed = suite_module.run_dir(suite, "FetchPush-v4", "her", 1)
+    borrowed = places.run_dir(suite, "FetchPush-v4", "her", 1)
     assert borrowed == os.path.join(ROOT, "docs/results/push-5seeds/runs/FetchPush-v4/her/seed1")
     assert os.path.exists(os.path.join(borrowed, "progress.csv"))
     started = []
     monkeypatch.setattr(suite_module.subprocess, "call", lambda cmd: started.append(cmd) or 0)
-    assert suite_module.run_suite(suite, ["her"], None) == 0
+    assert suite_module.run_suite(places, suite, ["her"], None) == 0
     assert started == [] and "archived in suite push-5seeds" in capsys.readouterr().out
-    assert suite_module.run_suite(suite, ["td3-her"], 1) == 0
+    assert suite_module.run_suite(places, suite, ["td3-her"], 1) == 0
     assert len(started) == 1 and os.path.join(ROOT, "config/learners/td3.yaml") in started[0]
 
 

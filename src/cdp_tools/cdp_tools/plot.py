@@ -10,6 +10,7 @@ cdp_tools.results.mean_curve_band) and, dotted, the min-max range. Writes PREFIX
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from collections import OrderedDict
@@ -61,6 +62,29 @@ def plot_groups(groups: "OrderedDict[str, list[list[dict]]]", out_prefix: str,
         plt.close(fig)
         written.append(path)
     return written
+
+
+def plot_correlation(seeds: "OrderedDict[int, list[dict]]", path: str, title: str) -> str:
+    """Each seed's per-epoch Pearson r between complementary density and |TD error| of the
+    trajectories a CDP learner trained on (the paper's Figure 4)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    for seed, run in seeds.items():
+        ax.plot([r["epoch"] for r in run], [r.get("density_td_correlation", math.nan)
+                                            for r in run], marker=".", label=f"seed {seed}")
+    ax.axhline(0, color="grey", lw=0.5)
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("Pearson r (complementary density, |TD|)")
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def main(argv=None) -> int:
