@@ -117,6 +117,30 @@ def test_sample_batch_round_trip(weights, extras):
         np.testing.assert_array_equal(back.extras[name], batch.extras[name])
 
 
+def test_later_steps_travel_with_a_multi_step_batch_and_must_match_the_request():
+    rng = np.random.default_rng(5)
+    batch = sample_batch(rng)
+    batch.later_o = rng.normal(size=(32, 2, 25)).astype(np.float32)
+    batch.later_r = -(rng.random((32, 2)) < 0.5).astype(np.float32)
+    response = fill_sample_response(SampleBatch.Response(), SPEC, batch, episodes_stored=9)
+    back = batch_from_response(response, SPEC, n_step=3)
+    np.testing.assert_array_equal(back.later_o, batch.later_o)
+    np.testing.assert_array_equal(back.later_r, batch.later_r)
+    with pytest.raises(ValueError, match="later_o has 1600 values, expected 0"):
+        batch_from_response(response, SPEC)  # one-step request, multi-step answer
+    with pytest.raises(ValueError, match="later_o has 1600 values, expected 2400"):
+        batch_from_response(response, SPEC, n_step=4)
+    plain = fill_sample_response(SampleBatch.Response(), SPEC, sample_batch(rng), 9)
+    assert batch_from_response(plain, SPEC).later_o is None
+    with pytest.raises(ValueError, match="later_o has 0 values, expected 1600"):
+        batch_from_response(plain, SPEC, n_step=3)
+    values = list(response.later_r)
+    values[7] = float("nan")
+    response.later_r = values
+    with pytest.raises(ValueError, match="later_r contains NaN"):
+        batch_from_response(response, SPEC, n_step=3)
+
+
 @pytest.mark.parametrize("field,value,reason", [
     ("o", [0.0] * 10, "o has 10 values, expected 800"),
     ("r", [0.0] * 31, "r has 31 values"),

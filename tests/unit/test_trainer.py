@@ -160,6 +160,22 @@ def test_updates_per_step_is_exact_over_cycles_and_resumes(tmp_path, ratio, step
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_mher_learns_fetch_reach_in_process(tmp_path):
+    # MHER(lambda) over 3 steps on today's DDPG: FetchReach to 90% within 3 epochs, as the
+    # one-step target does.
+    trainer, stack = make(tmp_path, n_step=3, n_step_lambda=0.7, stop_success=0.9)
+    try:
+        assert trainer.agent.config.n_step == 3
+        trainer.run()
+    finally:
+        trainer.close()
+        stack.close()
+    rows = read_csv(tmp_path / "progress.csv")
+    assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("algorithm", ["td3", "sac"])
 def test_a_modern_learner_learns_fetch_reach_and_resumes_at_its_ratio(tmp_path, algorithm):
     # The recipe of config/learners (LayerNorm, per-update targets) at 0.5 updates per env

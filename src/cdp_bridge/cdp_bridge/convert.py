@@ -139,11 +139,12 @@ def fill_from_report(msg, report):
     return msg
 
 
-def sample_request(batch_size: int, her: HerSettings):
-    """A SampleBatch request for batch_size transitions from a learner with these HER
-    settings (unsigned: MessageAuth.sign stamps and signs it)."""
+def sample_request(batch_size: int, her: HerSettings, n_step: int = 1):
+    """A SampleBatch request for batch_size transitions (each with its next n_step - 1
+    steps) from a learner with these HER settings (unsigned: MessageAuth.sign stamps and
+    signs it)."""
     return SampleBatch.Request(batch_size=int(batch_size), replay_strategy=her.replay_strategy,
-                               replay_k=int(her.replay_k))
+                               replay_k=int(her.replay_k), n_step=int(n_step))
 
 
 def fill_sample_response(response, spec: EpisodeSpec, batch: Batch, episodes_stored: int):
@@ -158,6 +159,8 @@ def fill_sample_response(response, spec: EpisodeSpec, batch: Batch, episodes_sto
     response.trajectory_indices, response.time_indices = u32(batch.slots), u32(batch.t)
     if batch.weights is not None:
         response.weights = f32(batch.weights)
+    if batch.later_o is not None:
+        response.later_o, response.later_r = f32(batch.later_o), f32(batch.later_r)
     if batch.extras:
         response.extra_names = list(batch.extras)
         response.extra_values = f32(np.concatenate([np.asarray(v, np.float32).reshape(-1)
@@ -165,10 +168,10 @@ def fill_sample_response(response, spec: EpisodeSpec, batch: Batch, episodes_sto
     return response
 
 
-def batch_from_response(response, spec: EpisodeSpec) -> Batch:
-    """The core Batch of a successful SampleBatch answer (views, no copies), or ValueError
-    with the reason it cannot be trained on: wrong task dimensions, arrays of the wrong
-    length, NaN or Inf, negative importance weights."""
+def batch_from_response(response, spec: EpisodeSpec, n_step: int = 1) -> Batch:
+    """The core Batch of a successful SampleBatch answer to a request for n_step (views, no
+    copies), or ValueError with the reason it cannot be trained on: wrong task dimensions,
+    arrays of the wrong length, NaN or Inf, negative importance weights."""
     n = response.batch_size
     if n == 0:
         raise ValueError("empty batch")
@@ -176,8 +179,10 @@ def batch_from_response(response, spec: EpisodeSpec) -> Batch:
     if dims != (spec.obs_dim, spec.goal_dim, spec.action_dim):
         raise ValueError(f"dimensions {dims} are not the task's "
                          f"{(spec.obs_dim, spec.goal_dim, spec.action_dim)}")
+    k = n_step - 1
     expected = {"o": n * spec.obs_dim, "o2": n * spec.obs_dim, "g": n * spec.goal_dim,
-                "u": n * spec.action_dim, "r": n, "trajectory_indices": n, "time_indices": n}
+                "u": n * spec.action_dim, "r": n, "trajectory_indices": n, "time_indices": n,
+                "later_o": n * k * spec.obs_dim, "later_r": n * k}
     for name, length in expected.items():
         if len(getattr(response, name)) != length:
             raise ValueError(f"{name} has {len(getattr(response, name))} values, "
@@ -191,7 +196,8 @@ def batch_from_response(response, spec: EpisodeSpec) -> Batch:
         raise ValueError(f"extra_values has {len(response.extra_values)} values, expected "
                          f"{len(names)} x {n} for extra_names {names}")
     arrays = {name: read_f32(getattr(response, name))
-              for name in ("o", "o2", "g", "u", "r", "weights", "extra_values")}
+              for name in ("o", "o2", "g", "u", "r", "weights", "extra_values", "later_o",
+                           "later_r")}
     for name, values in arrays.items():
         if not np.isfinite(values).all():
             raise ValueError(f"{name} contains NaN or Inf")
@@ -203,4 +209,6 @@ def batch_from_response(response, spec: EpisodeSpec) -> Batch:
         r=arrays["r"], slots=np.frombuffer(response.trajectory_indices, np.uint32),
         t=np.frombuffer(response.time_indices, np.uint32),
         weights=arrays["weights"] if len(arrays["weights"]) else None,
-        extras={name: arrays["extra_values"][k * n:(k + 1) * n] for k, name in enumerate(names)})
+        extras={name: arrays["extra_values"][i * n:(i + 1) * n] for i, name in enumerate(names)},
+        later_o=arrays["later_o"].reshape(n, k, spec.obs_dim) if k else None,
+        later_r=arrays["later_r"].reshape(n, k) if k else None)

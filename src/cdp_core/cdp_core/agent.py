@@ -18,6 +18,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from cdp_core.her import LaterSteps
 from cdp_core.normalizer import RunningNormalizer
 from cdp_core.policy import LAYER_NORM_EPS, PolicySnapshot
 from cdp_core.config import AgentConfig
@@ -288,26 +289,48 @@ class Agent:
         """Normalized [o, g] as a float32 tensor on the device."""
         return self._move(self._normalized(o, g))[0]
 
-    def _targets(self, x2: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
-        """y = r + gamma * V_targ(x2), clipped to [-1/(1-gamma), 0]. V_targ: ddpg
-        Q_targ(x2, pi_targ(x2)); td3 the smaller target critic at pi_targ(x2) plus clipped
-        noise; sac the smaller target critic at a sampled action, minus alpha log pi."""
+    def _next_value(self, x2: torch.Tensor) -> torch.Tensor:
+        """V_targ(x2): ddpg Q_targ(x2, pi_targ(x2)); td3 the smaller target critic at
+        pi_targ(x2) plus clipped noise; sac the smaller target critic at a sampled action,
+        minus alpha log pi."""
+        if self.algorithm == "ddpg":
+            return self.critic_target(x2, self.actor_target(x2))
+        if self.algorithm == "td3":
+            c, m = self.config, self.config.max_action
+            a2 = self.actor_target(x2)
+            noise = torch.randn(a2.shape, generator=self.generator, device=a2.device)
+            noise = (noise * (c.target_noise * m)).clamp_(-c.target_noise_clip * m,
+                                                          c.target_noise_clip * m)
+            a2 = (a2 + noise).clamp_(-m, m)
+            return torch.minimum(*(t(x2, a2) for t in self.critic_targets))
+        # sac: the current actor samples the next action, as SAC does
+        a2, log_prob, _ = self.actor.sample(x2, self.generator)
+        return (torch.minimum(*(t(x2, a2) for t in self.critic_targets))
+                - self.log_temperature.exp() * log_prob)
+
+    def _targets(self, x2: torch.Tensor, r: torch.Tensor, later=None) -> torch.Tensor:
+        """y = r + gamma * V_targ(x2), clipped to [-1/(1-gamma), 0]. With `later` (the
+        normalized inputs after steps t+1..t+n-1 (B, n-1, in), their rewards and validity,
+        (B, n-1) each), MHER(lambda)'s target: the i-step returns y_i = sum_{k<i} gamma^k
+        r_{t+k} + gamma^i V_targ(x_{t+i}), i = 1..n, each cut at the episode's end (a step
+        past it repeats y of the last step inside), averaged with weights lambda^(i-1)."""
         with torch.no_grad():
-            if self.algorithm == "ddpg":
-                v = self.critic_target(x2, self.actor_target(x2))
-            elif self.algorithm == "td3":
-                c, m = self.config, self.config.max_action
-                a2 = self.actor_target(x2)
-                noise = torch.randn(a2.shape, generator=self.generator, device=a2.device)
-                noise = (noise * (c.target_noise * m)).clamp_(-c.target_noise_clip * m,
-                                                              c.target_noise_clip * m)
-                a2 = (a2 + noise).clamp_(-m, m)
-                v = torch.minimum(*(t(x2, a2) for t in self.critic_targets))
-            else:  # sac: the current actor samples the next action, as SAC does
-                a2, log_prob, _ = self.actor.sample(x2, self.generator)
-                v = (torch.minimum(*(t(x2, a2) for t in self.critic_targets))
-                     - self.log_temperature.exp() * log_prob)
-            y = r + self._gamma * v
+            y = r + self._gamma * self._next_value(x2)
+            if later is not None:
+                x_later, r_later, valid = later
+                b, k = r_later.shape
+                v_later = self._next_value(x_later.reshape(b * k, -1)).reshape(b, k)
+                lam = self.config.n_step_lambda
+                ret, discount, last = r.clone(), 1.0, y
+                total, weight = y.clone(), 1.0
+                for j in range(k):
+                    discount *= self._gamma
+                    ret = ret + discount * r_later[:, j] * valid[:, j]
+                    last = torch.where(valid[:, j] > 0,
+                                       ret + discount * self._gamma * v_later[:, j], last)
+                    weight *= lam
+                    total += weight * last
+                y = total / sum(lam ** i for i in range(k + 1))
             if self.config.clip_return:
                 y = y.clamp_(-self.clip_return_value, 0.0)
         return y
@@ -322,10 +345,13 @@ class Agent:
         o2: np.ndarray,
         r: np.ndarray,
         weights: np.ndarray | None = None,
+        later: LaterSteps | None = None,
     ) -> UpdateInfo:
         """One gradient step of the configured algorithm from a batch of n transitions.
 
         weights (n,) scale each transition's squared TD error (importance sampling for PER).
+        later: the next steps of each transition (cdp_core.her.LaterSteps) for MHER(lambda)'s
+        multi-step target (config.n_step > 1); None: the one-step target.
         ddpg, as in baselines: both gradients are taken at the same parameters before either
         step. td3 and sac: the critics step first and the actor's loss uses the new critics;
         td3 steps its actor once per policy_delay updates, sac also steps its temperature.
@@ -338,21 +364,37 @@ class Agent:
         if weights is not None and np.size(weights) != n:
             raise ValueError(f"weights must have {n} entries, got {np.shape(weights)}")
         host = [x_host, x2_host, u, np.reshape(r, -1)]
+        if later is not None:
+            k = self.config.n_step - 1
+            if (np.shape(later.o) != (n, k, self.spec.obs_dim)
+                    or np.shape(later.r) != (n, k) or np.shape(later.valid) != (n, k)):
+                raise ValueError(f"later steps must be ({n}, {k}, {self.spec.obs_dim}) and "
+                                 f"({n}, {k}) for n_step {self.config.n_step}; got "
+                                 f"{np.shape(later.o)}, {np.shape(later.r)}")
+            g_rep = np.repeat(g, k, axis=0)
+            # One row per transition (the mover packs columns of equal length).
+            host += [self._normalized(np.reshape(later.o, (n * k, -1)), g_rep).reshape(n, -1),
+                     np.asarray(later.r, np.float32),
+                     np.asarray(later.valid, np.float32)]
         if weights is not None:
             host.append(np.reshape(weights, -1))
-        x, x2, u_t, r_t, *w_t = self._move(*host)
+        x, x2, u_t, r_t, *rest = self._move(*host)
         r_t = r_t.reshape(-1)
-        w = w_t[0].reshape(-1) if w_t else None
+        later_t = None
+        if later is not None:
+            x_later, r_later, valid, *rest = rest
+            later_t = (x_later.reshape(n, k, -1), r_later.reshape(n, k), valid.reshape(n, k))
+        w = rest[0].reshape(-1) if rest else None
         self.updates += 1
         if self.algorithm == "ddpg":
-            return self._ddpg_step(x, x2, u_t, r_t, w)
-        return self._twin_step(x, x2, u_t, r_t, w)
+            return self._ddpg_step(x, x2, u_t, r_t, w, later_t)
+        return self._twin_step(x, x2, u_t, r_t, w, later_t)
 
     def _critic_loss(self, td: torch.Tensor, w: torch.Tensor | None) -> torch.Tensor:
         return td.square().mean() if w is None else (w * td.square()).mean()
 
-    def _ddpg_step(self, x, x2, u_t, r_t, w) -> UpdateInfo:
-        y = self._targets(x2, r_t)
+    def _ddpg_step(self, x, x2, u_t, r_t, w, later=None) -> UpdateInfo:
+        y = self._targets(x2, r_t, later)
         q = self.critic(x, u_t)
         td = y - q
         critic_loss = self._critic_loss(td, w)
@@ -381,8 +423,8 @@ class Agent:
             mean_weight=1.0 if w is None else float(w.mean()),
         )
 
-    def _twin_step(self, x, x2, u_t, r_t, w) -> UpdateInfo:
-        y = self._targets(x2, r_t)
+    def _twin_step(self, x, x2, u_t, r_t, w, later=None) -> UpdateInfo:
+        y = self._targets(x2, r_t, later)
         qs = [critic(x, u_t) for critic in self.critics]
         tds = [y - q for q in qs]
         critic_loss = sum(self._critic_loss(td, w) for td in tds)

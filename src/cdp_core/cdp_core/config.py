@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from .bag import SPLIT_BYTES
-from .her import HerSettings
+from .her import MAX_N_STEP, HerSettings
 
 
 YAML_FORM = "yaml_form"
@@ -501,6 +501,15 @@ class AgentConfig:
     """Actions lie in [-max_action, max_action]."""
     clip_return: bool = True
     """Clip critic targets to [-1/(1-gamma), 0], the range of returns for rewards in [-1, 0]."""
+    n_step: int = 1
+    """Steps of the relabelled returns in the critic's target: 1 is the one-step target
+    (baselines'); n > 1 is MHER(lambda) (arXiv 2102.12962): the 1..n-step returns under the
+    relabelled goal, each bootstrapped from the target networks and cut at the episode's
+    end, averaged with weights n_step_lambda^(i-1). Batches then carry each transition's
+    next n - 1 steps (SampleBatch n_step)."""
+    n_step_lambda: float = 0.7
+    """MHER(lambda)'s weight decay over the i-step returns (the paper's 0.7 for Fetch):
+    towards 0 the one-step target, 1 their plain mean."""
     seed: int = SharedConfig.seed
     """Seed of the network initialisation (the run's seed)."""
     device: str = "cpu"
@@ -534,6 +543,9 @@ class AgentConfig:
             raise ValueError("action_l2 must be >= 0 and clip_obs, norm_eps, max_action > 0")
         if self.norm_trim_episodes < 0:
             raise ValueError(f"norm_trim_episodes must be >= 0, not {self.norm_trim_episodes}")
+        if not 1 <= self.n_step <= MAX_N_STEP or not 0.0 < self.n_step_lambda <= 1.0:
+            raise ValueError(f"n_step must be in 1..{MAX_N_STEP} and n_step_lambda in (0, 1], "
+                             f"not {self.n_step}, {self.n_step_lambda}")
 
 
 @dataclass

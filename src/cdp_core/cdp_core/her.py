@@ -91,6 +91,52 @@ def sample_transitions(o: np.ndarray, ag: np.ndarray, g: np.ndarray, u: np.ndarr
     }
 
 
+MAX_N_STEP = 16
+"""Longest multi-step return a batch carries steps for (MHER's useful range is 2-5)."""
+
+
+def check_n_step(n_step: int, horizon: int) -> None:
+    """ValueError unless 1 <= n_step <= min(MAX_N_STEP, horizon)."""
+    if not 1 <= n_step <= min(MAX_N_STEP, horizon):
+        raise ValueError(f"n_step must be in 1..{min(MAX_N_STEP, horizon)} (the horizon "
+                         f"{horizon}, at most {MAX_N_STEP}), not {n_step}")
+
+
+def later_steps(o: np.ndarray, ag: np.ndarray, slots: np.ndarray, t: np.ndarray,
+                goals: np.ndarray, n_step: int,
+                reward_fn: RewardFn) -> tuple[np.ndarray, np.ndarray]:
+    """Steps t+1 .. t+n_step-1 of each transition, for multi-step relabelled returns
+    (MHER, arXiv 2102.12962): the observation after each step, o_{t+k+1}, and its reward
+    under the transition's (relabelled) goal, r(ag_{t+k+1}, g); shapes (B, n_step-1, obs)
+    and (B, n_step-1). A step past the episode's end repeats the last one (o_T, r(ag_T, g)):
+    LaterSteps.valid masks it out."""
+    T = o.shape[1] - 1
+    k = n_step - 1
+    after = np.minimum(t[:, None] + np.arange(1, n_step)[None, :], T - 1) + 1
+    rows = slots[:, None]
+    later_r = reward_fn(ag[rows, after].reshape(len(slots) * k, -1),
+                        np.repeat(goals, k, axis=0)).reshape(len(slots), k)
+    return o[rows, after], later_r.astype(np.float32)
+
+
+@dataclass(frozen=True)
+class LaterSteps:
+    """What a multi-step target needs beyond one transition: the observations after steps
+    t+1 .. t+n-1 (B, n-1, obs), their rewards (B, n-1) and whether each step lies inside
+    the episode (B, n-1)."""
+
+    o: np.ndarray
+    r: np.ndarray
+    valid: np.ndarray
+
+    @classmethod
+    def of(cls, later_o: np.ndarray, later_r: np.ndarray, t: np.ndarray,
+           horizon: int) -> "LaterSteps":
+        k = later_r.shape[1]
+        valid = (np.asarray(t)[:, None] + np.arange(1, k + 1)[None, :]) <= horizon - 1
+        return cls(later_o, later_r, valid)
+
+
 def sample_uniform(size: int, horizon: int, batch_size: int,
                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Slots uniform over the filled buffer and time steps uniform over 0..T-1."""

@@ -72,8 +72,8 @@ class LocalStack:
     def episodes_stored(self) -> int:
         return self.memory.buffer.size
 
-    def next_batch(self, batch_size: int) -> Batch:
-        return self.memory.sample(batch_size)
+    def next_batch(self, batch_size: int, n_step: int = 1) -> Batch:
+        return self.memory.sample(batch_size, n_step)
 
     def update_priorities(self, batch: Batch, td_errors: np.ndarray) -> None:
         self.memory.update_priorities(batch.slots, batch.t, td_errors)

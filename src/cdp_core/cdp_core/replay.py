@@ -20,7 +20,7 @@ from .buffer import EpisodeBuffer
 from .episode import EpisodeAdmission, EpisodeArrays
 from .episode_log import EpisodeLog
 from .config import ReplayConfig
-from .her import HerSettings, RewardFn, sample_transitions
+from .her import HerSettings, RewardFn, check_n_step, later_steps, sample_transitions
 from .samplers import NothingStoredYet, RefitReport, RequestRefused, sampler_class
 from .spec import EpisodeSpec
 
@@ -52,6 +52,10 @@ class Batch:
     t: np.ndarray
     weights: np.ndarray | None = None  # None: every importance weight is 1
     extras: dict[str, np.ndarray] = field(default_factory=dict)  # the method's (Draw.extras)
+    # Multi-step returns (n_step > 1; cdp_core.her.later_steps): o_{t+k+1} (B, n-1, obs) and
+    # r(ag_{t+k+1}, g) (B, n-1) for k = 1..n-1; None for one-step batches.
+    later_o: np.ndarray | None = None
+    later_r: np.ndarray | None = None
 
 
 class _MemoryView:
@@ -211,17 +215,25 @@ class ReplayMemory:
         if self.buffer.size == 0:
             raise NothingStoredYet("the replay buffer is empty: no episode stored yet")
 
-    def sample(self, batch_size: int) -> Batch:
-        """A batch of transitions; raises RequestRefused for bad sizes or an empty buffer."""
+    def sample(self, batch_size: int, n_step: int = 1) -> Batch:
+        """A batch of transitions, with their next n_step - 1 steps when n_step > 1 (for
+        multi-step returns); raises RequestRefused for bad sizes or an empty buffer."""
         with self.lock:
             self.check_batch_size(batch_size)
             b = self.buffer
+            try:
+                check_n_step(n_step, b.spec.horizon)
+            except ValueError as err:
+                raise RequestRefused(str(err)) from None
             draw = self.sampler.draw(batch_size, self.rng)
             tr = sample_transitions(b.o, b.ag, b.g, b.u, draw.slots, draw.t, self.future_p,
                                     self.reward_fn, self.rng)
+            later = ((None, None) if n_step == 1 else
+                     later_steps(b.o, b.ag, draw.slots, draw.t, tr["g"], n_step,
+                                 self.reward_fn))
             self.batches_served += 1
         return Batch(tr["o"], tr["g"], tr["u"], tr["o2"], tr["r"], draw.slots, draw.t,
-                     draw.weights, dict(draw.extras))
+                     draw.weights, dict(draw.extras), *later)
 
     def update_priorities(self, slots: np.ndarray, t: np.ndarray, td_errors: np.ndarray) -> int:
         """PER: new priorities from the learner's |TD errors|; refused whole on bad input

@@ -29,7 +29,7 @@ import torch
 from .config import AgentConfig, TrainerConfig
 from .agent import Agent
 from .episode import EpisodeArrays
-from .her import HerSettings, RewardFn, normalizer_blocks
+from .her import HerSettings, LaterSteps, RewardFn, normalizer_blocks
 from .policy import PolicySnapshot
 from .replay import Batch
 from .samplers import COMPLEMENTARY_DENSITY
@@ -50,7 +50,8 @@ class BatchSource(Protocol):
     episodes_stored: int
     """Episodes in the replay buffer at the newest batch."""
 
-    def next_batch(self, batch_size: int) -> Batch: ...
+    def next_batch(self, batch_size: int, n_step: int = 1) -> Batch:
+        """batch_size transitions, each with its next n_step - 1 steps when n_step > 1."""
 
     def update_priorities(self, batch: Batch, td_errors: np.ndarray) -> None: ...
 
@@ -161,15 +162,18 @@ class Trainer:
 
     def train_cycle(self, sums: dict, times: dict, correlation: DensityTdCorrelation) -> None:
         interval = self.config.target_update_interval
+        n_step = self.agent.config.n_step
         n_updates = self.updates_this_cycle()
         for i in range(n_updates):
             start = time.monotonic()
-            batch = self.batches.next_batch(self.config.batch_size)
+            batch = self.batches.next_batch(self.config.batch_size, n_step)
             times["wait_batches_s"] += time.monotonic() - start
             start = time.monotonic()
+            later = (None if n_step == 1 else
+                     LaterSteps.of(batch.later_o, batch.later_r, batch.t, self.spec.horizon))
             with self.compute.measure():
                 info = self.agent.update(batch.o, batch.g, batch.u, batch.o2, batch.r,
-                                         batch.weights)
+                                         batch.weights, later)
                 if interval and (self.totals["updates"] + i + 1) % interval == 0:
                     self.agent.update_target()
             sums["critic"] += info.critic_loss

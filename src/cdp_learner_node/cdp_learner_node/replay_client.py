@@ -39,14 +39,14 @@ class ReplayClient:
 
     # ---- BatchSource ------------------------------------------------------------------------
 
-    def next_batch(self, batch_size: int) -> Batch:
+    def next_batch(self, batch_size: int, n_step: int = 1) -> Batch:
         """The prefetched batch; the request for the following one goes out first."""
         w = self.w
         w.doing("training")
         w.health.beat()
         while True:
-            future = self.pending_batch or self.request_batch(batch_size)
-            self.pending_batch = self.request_batch(batch_size)
+            future = self.pending_batch or self.request_batch(batch_size, n_step)
+            self.pending_batch = self.request_batch(batch_size, n_step)
             if not wait_future(future, self.timeout_s, tick=w.health.beat):
                 # A replay node that died takes its pending answers along; its restart
                 # answers new requests. The refit asked of the dead one will never come.
@@ -62,7 +62,7 @@ class ReplayClient:
             try:
                 if not response.success:
                     raise ValueError(response.message)
-                batch = batch_from_response(response, self.spec)
+                batch = batch_from_response(response, self.spec, n_step)
                 self.episodes_stored = int(response.episodes_stored)
                 return batch
             except ValueError as err:
@@ -73,8 +73,8 @@ class ReplayClient:
             w.check_running()
             time.sleep(0.05)
 
-    def request_batch(self, batch_size: int):
-        return self.call(self.sample_client, sample_request(batch_size, self.her))
+    def request_batch(self, batch_size: int, n_step: int):
+        return self.call(self.sample_client, sample_request(batch_size, self.her, n_step))
 
     def call(self, client, request):
         """client.call_async of the signed request; the future keeps the request's tag,

@@ -181,7 +181,7 @@ class ReplayNode(Node):
             return self.refuse_request("SampleBatch request", reason, response,
                                        kind="settings differ")
         try:
-            batch = self.store.memory.sample(int(request.batch_size))
+            batch = self.store.memory.sample(int(request.batch_size), max(1, request.n_step))
         except NothingStoredYet as err:
             self.get_logger().info(f"SampleBatch answered 'not yet': {err}",
                                    throttle_duration_sec=5.0)

@@ -37,7 +37,7 @@ from cdp_tools import runcmd
 DEFAULT_ROOT = os.environ.get("CDP_ROOT") or os.getcwd()
 
 REPLAY_LABELS = {"her": "+HER", "cdp": "+HER+CDP", "per": "+HER+PER", "ddpg": ""}
-LEARNER_LABELS = {"": "DDPG", "td3": "TD3", "sac": "SAC"}
+LEARNER_LABELS = {"": "DDPG", "td3": "TD3", "sac": "SAC", "mher": "DDPG-MHER(λ)"}
 
 
 def split_method(method: str) -> tuple[str, str]:
@@ -150,6 +150,10 @@ SUITES = {
     # sample-gradients): the third point of that curve.
     "push-ddpg-ratio-0.025": Suite("push-ddpg-ratio-0.025", ("FetchPush-v4",), ("her",), (0,),
                                    600_000, run_args=("--set", "learner_node.n_batches=20")),
+    # MHER(lambda) over 2 steps (config/learners/mher.yaml) on today's DDPG+HER, at its
+    # updates: whether multi-step relabelled returns buy env steps for little compute, beside
+    # push-5seeds' seed 0 (0.44M steps to 50%, 0.52M to 90%).
+    "push-mher": Suite("push-mher", ("FetchPush-v4",), ("mher-her",), (0,), 600_000),
     # The paper's scale (19 workers, 200 epochs, six tasks): for bigger machines / several hosts.
     "paper": Suite("paper", ("FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4",
                              "HandManipulateEgg-v1", "HandManipulateBlock-v1",
