@@ -154,7 +154,11 @@ def test_per_goal_the_reach_goal_action_drives_the_sim_robot_with_feedback_and_c
         result = answer.result
         assert result.steps == 50 and result.outcome in ("reached", "step limit"), result
         assert result.success == (result.outcome == "reached")
-        assert [f.feedback.steps for f in feedback][-1] == 50 and len(feedback) >= 49
+        # Feedback and result travel on different topics: the last feedback may come after
+        # the result.
+        wait_until(lambda: feedback and feedback[-1].feedback.steps == 50, 30,
+                   what="the goal's last feedback")
+        assert len(feedback) >= 49
         successes.append(result.success)
     wins = sum(successes)
     expected = sum(plain_loop_successes(TASK, actor, 20, 12))
