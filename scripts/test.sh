@@ -18,4 +18,5 @@ if [[ "${1:-}" == "--fast" ]]; then
   exec python -m pytest tests/unit -m "not slow" \
     "tests/integration/test_stack.py::test_fetch_reach_trains_to_90_percent_and_resumes" "$@"
 fi
-exec python -m pytest "$@"
+# The slowest tests are listed at the end: where the suite's time goes.
+exec python -m pytest --durations=25 "$@"
