@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from cdp_core.agent import Agent, AgentConfig
+from cdp_core.her import LaterSteps
 from cdp_core.spec import EpisodeSpec
 from cdp_tools.results import write_result
 
@@ -30,6 +31,8 @@ TASKS = {"FetchPush-v4": (25, 3, 4), "FetchPickAndPlace-v4": (25, 3, 4),
 # (name, AgentConfig fields, batch size, updates per env step)
 RECIPES = [
     ("ddpg 3x256 (default)", {}, 2048, 40 / 800),
+    ("ddpg 3x256 MHER(λ) n=2", {"n_step": 2}, 2048, 40 / 800),
+    ("ddpg 3x256 MHER(λ) n=3", {"n_step": 3}, 2048, 40 / 800),
     ("ddpg 3x256 LN", {"layer_norm": True}, 512, 0.25),
     ("td3 3x256 LN", {"algorithm": "td3", "layer_norm": True}, 512, 0.25),
     ("sac 3x256 LN", {"algorithm": "sac", "layer_norm": True}, 512, 0.25),
@@ -58,8 +61,12 @@ def main() -> int:
         o = rng.normal(size=(size, obs)).astype(np.float32)
         g = rng.normal(size=(size, goal)).astype(np.float32)
         agent.update_normalizers(o, g)
+        k = agent.config.n_step - 1  # MHER: each transition's next k steps
+        later = None if not k else LaterSteps.of(
+            rng.normal(size=(size, k, obs)).astype(np.float32),
+            -(rng.random((size, k)) < 0.5).astype(np.float32), rng.integers(0, 50, size), 50)
         batches.append((o, g, rng.uniform(-1, 1, (size, act)).astype(np.float32),
-                        o + 0.01, -(rng.random(size) < 0.5).astype(np.float32)))
+                        o + 0.01, -(rng.random(size) < 0.5).astype(np.float32), None, later))
         agents.append(agent)
         for _ in range(5):  # warm-up: allocator, Adam state
             agent.update(*batches[-1])
