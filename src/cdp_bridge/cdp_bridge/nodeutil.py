@@ -149,3 +149,38 @@ def shutdown_quietly():
             rclpy.shutdown()
     except Exception:  # already shut down by a signal
         pass
+
+
+def run_node(args, build, run, close, stop_quietly: tuple[type, ...] = (),
+             failure: str = "") -> int:
+    """A node process's main(): rclpy up (BLAS on one thread), node = build(), run(node);
+    then, however it ended (Ctrl-C, SIGTERM, ros2's shutdown, a failure), close(node) once,
+    with further interrupts ignored so the clean-up is not cut short, and rclpy down.
+    stop_quietly: exceptions that mean a requested stop, like Ctrl-C. A failure propagates
+    (a non-zero exit tells the run script), logged first as fatal with the text `failure`
+    when one is given; without it, one that raced a shutdown (rclpy no longer ok: a publish
+    into a context a signal invalidated) is no failure."""
+    limit_blas_threads(1)
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = build()
+        run(node)
+    except (KeyboardInterrupt, ExternalShutdownException, *stop_quietly):
+        pass
+    except Exception as err:
+        if failure:
+            if node is not None:
+                node.get_logger().fatal(f"{failure}: {err!r}")
+            raise
+        if rclpy.ok():
+            raise
+    finally:
+        try:
+            ignore_further_interrupts()
+        except KeyboardInterrupt:  # the second Ctrl-C landed as the clean-up began
+            ignore_further_interrupts()
+        if node is not None:
+            close(node)
+        shutdown_quietly()
+    return 0

@@ -19,7 +19,6 @@ import time
 
 import numpy as np
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from cdp_core.policy import NumpyActor, actor_for_task
@@ -31,8 +30,7 @@ from cdp_msgs.msg import TaskSpec as TaskSpecMsg
 from cdp_bridge.convert import (EPISODE_QOS, REPORT_QOS, fill_episode_msg,
                                snapshot_from_msg)
 from cdp_bridge.nodeutil import (BackgroundSpin, check_params_files, declare_config,
-                                 discovery_hint, ignore_further_interrupts, limit_blas_threads,
-                                 shutdown_quietly)
+                                 discovery_hint, run_node)
 from cdp_bridge.auth import Refusals, node_auth
 from cdp_bridge.follow import LivePolicy
 from cdp_bridge.health import WAITING_FOR_POLICY_KEY, Health
@@ -87,6 +85,7 @@ class EnvNode(Node):
         # name, whose sequence numbers this one repeats.
         self.incarnation = time.time_ns()
         self.doing = "starting"
+        self.spin: BackgroundSpin | None = None
         self.waiting_for_policy = False
         self.policies_refused = 0
         self.tests_run = 0
@@ -115,6 +114,15 @@ class EnvNode(Node):
             self.pending_tests.append((msg, actor))
         self.policy_changed.notify_all()
 
+    def close(self) -> None:
+        if self.spin is not None:
+            self.spin.stop()
+        # The count a run over several hosts compares with what the replay node holds.
+        rclpy.logging.get_logger(self.get_name()).info(
+            f"stopping: published {self.sequence} episodes (incarnation {self.incarnation})")
+        self.worker.close()
+        self.destroy_node()
+
     def health_report(self):
         self.refusals.tick()
         self.rejections.tick()
@@ -130,6 +138,9 @@ class EnvNode(Node):
                                    "test_rollouts_run": self.tests_run})
 
     def run(self) -> None:
+        """Collect episodes (and run the tests asked for) until shutdown, the node spun in
+        the background."""
+        self.spin = BackgroundSpin(self)
         while rclpy.ok():
             self.health.beat()
             self.live.ask_current()
@@ -263,33 +274,7 @@ class EnvNode(Node):
 
 
 def main(args=None):
-    limit_blas_threads(1)
-    rclpy.init(args=args)
-    node = None
-    spin = None
-    try:
-        node = EnvNode()
-        spin = BackgroundSpin(node)
-        node.run()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():  # a real failure; errors from a publish racing shutdown are not
-            raise
-    finally:
-        try:
-            ignore_further_interrupts()
-        except KeyboardInterrupt:  # the second Ctrl-C landed as the clean-up began
-            ignore_further_interrupts()
-        if spin is not None:
-            spin.stop()
-        if node is not None:
-            # The count a run over several hosts compares with what the replay node holds.
-            rclpy.logging.get_logger(node.get_name()).info(
-                f"stopping: published {node.sequence} episodes (incarnation {node.incarnation})")
-            node.worker.close()
-            node.destroy_node()
-        shutdown_quietly()
+    return run_node(args, EnvNode, EnvNode.run, EnvNode.close)
 
 
 if __name__ == "__main__":

@@ -22,14 +22,11 @@ import time
 
 import numpy as np
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from cdp_bridge.control import COMMAND_TOPIC, CONTROL_QOS, OBSERVATION_TOPIC
-from cdp_bridge.nodeutil import (BackgroundSpin, check_params_files, declare_config,
-                                 ignore_further_interrupts, limit_blas_threads,
-                                 shutdown_quietly)
+from cdp_bridge.nodeutil import BackgroundSpin, check_params_files, declare_config, run_node
 from cdp_core.config import SimRobotConfig
 from cdp_core.envs import make_env
 from cdp_msgs.msg import GoalObservation, PolicyCommand
@@ -51,6 +48,7 @@ class SimRobot(Node):
         self.waiting_for = -1
         self.sequence = 0
         self.reset_asked = False
+        self.spin: BackgroundSpin | None = None
         self.obs_pub = self.create_publisher(GoalObservation, OBSERVATION_TOPIC, CONTROL_QOS)
         self.create_subscription(PolicyCommand, COMMAND_TOPIC, self.on_command, CONTROL_QOS)
         if c.episodes == 0:
@@ -103,6 +101,12 @@ class SimRobot(Node):
             return self.hold_action, "refused"
         return action, "held" if answer.hold else ""
 
+    def close(self) -> None:
+        if self.spin is not None:
+            self.spin.stop()
+        self.env.close()
+        self.destroy_node()
+
     def wait_for_policy(self) -> None:
         """Until a policy node subscribes and publishes (DDS matching, not a sleep)."""
         while rclpy.ok() and (self.obs_pub.get_subscription_count() == 0
@@ -111,6 +115,7 @@ class SimRobot(Node):
 
     def run(self) -> None:
         c = self.config
+        self.spin = BackgroundSpin(self)
         self.wait_for_policy()
         self.get_logger().info("a policy node is there: stepping")
         episode, steps, tally = 0, 0, {"missed": 0, "refused": 0, "held": 0}
@@ -146,26 +151,7 @@ class SimRobot(Node):
 
 
 def main(args=None):
-    limit_blas_threads(1)
-    rclpy.init(args=args)
-    node = spin = None
-    try:
-        node = SimRobot()
-        spin = BackgroundSpin(node)
-        node.run()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        try:
-            ignore_further_interrupts()
-        except KeyboardInterrupt:  # the second Ctrl-C landed as the clean-up began
-            ignore_further_interrupts()
-        if spin is not None:
-            spin.stop()
-        if node is not None:
-            node.env.close()
-            node.destroy_node()
-        shutdown_quietly()
+    return run_node(args, SimRobot, SimRobot.run, SimRobot.close)
 
 
 if __name__ == "__main__":

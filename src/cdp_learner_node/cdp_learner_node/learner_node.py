@@ -24,7 +24,6 @@ from dataclasses import dataclass
 from typing import Callable
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from cdp_core.config import (AgentConfig, LearnerNodeConfig, RunIdentityConfig, TrainerConfig,
@@ -40,9 +39,7 @@ from cdp_bridge.bag import preload_episodes
 from cdp_bridge.convert import EPISODE_SUBSCRIPTION_QOS
 from cdp_bridge.health import DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, Health
 from cdp_bridge.names import EPISODES_TOPIC
-from cdp_bridge.nodeutil import (BackgroundSpin, check_params_files, declare_config,
-                                 ignore_further_interrupts, limit_blas_threads,
-                                 shutdown_quietly)
+from cdp_bridge.nodeutil import BackgroundSpin, check_params_files, declare_config, run_node
 from cdp_bridge.task import TaskListener
 
 from .inbox import ADMISSION_FILE, EpisodeInbox
@@ -184,35 +181,17 @@ class LearnerNode(Node):
         self.replay.wait_for_service()
         self.trainer.run()
 
+    def close(self) -> None:
+        if self.spin is not None:
+            self.spin.stop()
+        if self.trainer is not None:
+            self.trainer.close()
+        self.destroy_node()
+
 
 def main(args=None):
-    limit_blas_threads(1)
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = LearnerNode()
-        node.run()
-    except (KeyboardInterrupt, ExternalShutdownException, Stopped):
-        pass
-    except Exception as err:  # reported, then a non-zero exit tells the run script
-        if node is not None:
-            node.get_logger().fatal(f"learner failed: {err!r}")
-        code = 1
-        raise
-    finally:
-        try:
-            ignore_further_interrupts()
-        except KeyboardInterrupt:  # the second Ctrl-C landed as the clean-up began
-            ignore_further_interrupts()
-        if node is not None:
-            if node.spin is not None:
-                node.spin.stop()
-            if node.trainer is not None:
-                node.trainer.close()
-            node.destroy_node()
-        shutdown_quietly()
-    return code
+    return run_node(args, LearnerNode, LearnerNode.run, LearnerNode.close,
+                    stop_quietly=(Stopped,), failure="learner failed")
 
 
 if __name__ == "__main__":

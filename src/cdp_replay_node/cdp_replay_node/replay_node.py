@@ -16,9 +16,8 @@ import threading
 import time
 
 import numpy as np
-import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 
 from cdp_core.episode import EpisodeRejected
@@ -32,8 +31,7 @@ from cdp_msgs.msg import DensityStats, Episode, ReplayStats
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
 from cdp_bridge.convert import (EPISODE_SUBSCRIPTION_QOS, REPORT_QOS, admit_episode_msg,
                                fill_from_report, fill_sample_response, read_f32)
-from cdp_bridge.nodeutil import (check_params_files, declare_config, ignore_further_interrupts,
-                                 limit_blas_threads, shutdown_quietly)
+from cdp_bridge.nodeutil import check_params_files, declare_config, run_node
 from cdp_bridge.auth import Refusals, episode_refusal_kind, node_auth, tag_of
 from cdp_bridge.health import Health
 from cdp_bridge.names import (DENSITY_STATS_TOPIC, EPISODES_TOPIC, REFIT_DENSITY_SERVICE,
@@ -205,6 +203,11 @@ class ReplayNode(Node):
             return self.refuse_request("UpdatePriorities request", str(err), response)
         return response
 
+    def close(self) -> None:
+        if self.store is not None:
+            self.store.close()
+        self.destroy_node()
+
     def health_report(self):
         self.health.beat()  # the executor runs: this node's loop is its executor
         self.refusals.tick()
@@ -261,35 +264,19 @@ class ReplayNode(Node):
             last_refusal=self.refusals.last))
 
 
-def main(args=None):
-    limit_blas_threads(1)
-    rclpy.init(args=args)
-    node = None
+def serve(node: ReplayNode) -> None:
     try:
-        node = ReplayNode()
-        try:
-            node.prepare()
-        except CheckpointMismatch as err:  # resume with a buffer of another run: say why
-            node.get_logger().fatal(str(err))
-            raise SystemExit(1) from None
-        executor = MultiThreadedExecutor(num_threads=4)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():  # not the context invalidated by a signal's shutdown mid-wait
-            raise
-    finally:
-        try:
-            ignore_further_interrupts()
-        except KeyboardInterrupt:  # the second Ctrl-C landed as the clean-up began
-            ignore_further_interrupts()
-        if node is not None:
-            if node.store is not None:
-                node.store.close()
-            node.destroy_node()
-        shutdown_quietly()
+        node.prepare()
+    except CheckpointMismatch as err:  # resume with a buffer of another run: say why
+        node.get_logger().fatal(str(err))
+        raise SystemExit(1) from None
+    executor = MultiThreadedExecutor(num_threads=4)
+    executor.add_node(node)
+    executor.spin()
+
+
+def main(args=None):
+    return run_node(args, ReplayNode, serve, ReplayNode.close)
 
 
 if __name__ == "__main__":
