@@ -297,24 +297,33 @@ def pixels_of_color(path, rgb, tol=0.02) -> int:
     return int((abs(image - np.array(rgb) / 255.0).max(axis=-1) < tol).sum())
 
 
+def reach_stack(run_dir, method: str = "uniform", **learner):
+    """A LocalStack of FetchReach in the FetchReach configs' shape (1 env node x 2 envs, 10
+    cycles x 40 updates of 256, 10 test episodes, 3 epochs) writing to run_dir; `learner`
+    overrides learner_node settings."""
+    from cdp_core.local import LocalStack
+    from cdp_core.stack import StackConfig
+
+    config = StackConfig.from_sections(
+        {"/**": {"env_id": "FetchReach-v4"}, "env_node": {"n_envs": 2},
+         "replay_node": {"replay_method": method},
+         "learner_node": {"n_epochs": 3, "n_cycles": 10, "n_batches": 40, "batch_size": 256,
+                          "test_episodes": 10, "tensorboard": False, **learner}},
+        run_dir=str(run_dir))
+    assert config.trainer.episodes_per_cycle == 2  # derived: 1 worker x 2 envs
+    return LocalStack(config)
+
+
 @pytest.fixture(scope="session")
 def trained_reach(tmp_path_factory):
     """A run folder of FetchReach trained to 90% test success in one process (about a
-    minute; the FetchReach configs' shape, as tests/unit/test_trainer.py): its
-    checkpoints/best.pt serves the export and policy node tests."""
+    minute): its checkpoints/best.pt serves the export and policy node tests."""
     import logging
 
-    from cdp_core.local import LocalStack
-    from cdp_core.stack import StackConfig
     from cdp_core.training import read_csv
 
     run_dir = tmp_path_factory.mktemp("trained_reach")
-    config = StackConfig.from_sections(
-        {"/**": {"env_id": "FetchReach-v4"}, "env_node": {"n_envs": 2},
-         "learner_node": {"n_epochs": 4, "n_cycles": 10, "n_batches": 40, "batch_size": 256,
-                          "test_episodes": 10, "tensorboard": False, "stop_success": 0.9}},
-        run_dir=str(run_dir))
-    stack = LocalStack(config)
+    stack = reach_stack(run_dir, n_epochs=4, stop_success=0.9)
     trainer = stack.trainer(logging.getLogger("trained_reach"))
     try:
         trainer.run()

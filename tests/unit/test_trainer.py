@@ -10,6 +10,7 @@ import pytest
 from cdp_core.local import LocalStack
 from cdp_core.stack import StackConfig
 from cdp_core.training import DensityTdCorrelation, read_csv
+from conftest import reach_stack
 
 TASK = "FetchReach-v4"
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -17,15 +18,7 @@ LOG = logging.getLogger("test_trainer")
 
 
 def make(tmp_path, method="uniform", **overrides):
-    # The FetchReach configs' shape: 1 env node x 2 envs, 10 cycles x 40 updates of 256.
-    learner = {"n_epochs": 3, "n_cycles": 10, "n_batches": 40, "batch_size": 256,
-               "test_episodes": 10, "tensorboard": False, **overrides}
-    config = StackConfig.from_sections(
-        {"/**": {"env_id": TASK}, "env_node": {"n_envs": 2},
-         "replay_node": {"replay_method": method}, "learner_node": learner},
-        run_dir=str(tmp_path))
-    assert config.trainer.episodes_per_cycle == 2  # derived: 1 worker x 2 envs
-    stack = LocalStack(config)
+    stack = reach_stack(tmp_path, method, **overrides)
     return stack.trainer(LOG), stack
 
 
