@@ -408,15 +408,14 @@ class StackConfig:
                                   "package is written package.module:Class")
             try:
                 sampler = sampler_class(method)
-                defaults = ({} if sampler.settings is None else
-                            {f.name: f for f in fields(sampler.settings)})
+                valid = ({} if sampler.settings is None else
+                         {f.name: Param.of(f, METHOD_SETTINGS_PREFIX + f.name, sampler.settings)
+                          for f in fields(sampler.settings)})
                 for name, value in given_settings.items():
-                    if name in defaults:
-                        f = defaults[name]
-                        default = (f.default if f.default is not dataclasses.MISSING
-                                   else f.default_factory())
+                    if name in valid:  # an unknown one: method_settings names it
                         given_settings[name] = _coerce(
-                            where("replay_node", METHOD_SETTINGS_PREFIX + name), value, default)
+                            where("replay_node", valid[name].name), value, valid[name].default,
+                            valid[name].yaml_form)
                 settings = method_settings(sampler, given_settings)
             except ValueError as err:
                 raise ConfigError(f"{where('replay_node', 'replay_method')}: {err}") from None
