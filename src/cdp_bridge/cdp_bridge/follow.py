@@ -4,6 +4,7 @@ current over a signed challenge (cdp_core.freshness.PolicyFollower), so that a r
 sent again is never acted on. The env nodes and the policy node follow a run this way."""
 from __future__ import annotations
 
+import threading
 import time
 from typing import Callable
 
@@ -15,21 +16,37 @@ from cdp_msgs.msg import PolicyParams
 from cdp_msgs.srv import CurrentPolicy
 
 
+class NoCurrentPolicy(RuntimeError):
+    """The learner's CurrentPolicy service is there but has not answered for give_up_s."""
+
+
 class LivePolicy:
     """Subscribes to the run's `policy` topic and calls take(msg) for each policy to act with, with
     `lock` held. refusals: for messages that are not the run's; rejections: for the run's own
     that are stale. Call ask_current() regularly (a health beat) until it is confirmed."""
 
     ASK_EVERY_S = 2.0
+    ANSWER_WITHIN_S = 30.0
+    """An answer to any of this process's challenges of the last ANSWER_WITHIN_S counts, each
+    verified against its own request's tag: on a loaded machine a round trip can take longer
+    than ASK_EVERY_S, and taking only the newest would then never confirm."""
 
     def __init__(self, node, auth, lock, take: Callable[[PolicyParams], None], refusals,
-                 rejections, callback_group=None) -> None:
+                 rejections, callback_group=None, give_up_s: float = 0.0) -> None:
+        """give_up_s > 0: ask_current raises NoCurrentPolicy once the learner's service has
+        been there this long without answering (a supervised node is then restarted, with a
+        fresh DDS participant); 0: ask for ever."""
         self.node, self.auth, self.lock, self.take = node, auth, lock, take
         self.refusals, self.rejections = refusals, rejections
         self.follower = PolicyFollower()
         if not auth.enabled:  # nothing can be confirmed without a key: order alone
             self.follower.confirm((0, 0))
-        self.asked = None  # (future, request tag, when) of the challenge in flight
+        self.asked: dict = {}  # future -> (request tag, when) of the challenges in flight
+        # Asked from the caller's thread, answered in the executor's.
+        self.asked_lock = threading.Lock()
+        self.last_ask = None
+        self.give_up_s = give_up_s
+        self.unanswered_s = 0.0  # while the service was there
         self.stale = 0
         node.create_subscription(PolicyParams, POLICY_TOPIC, self.on_policy, POLICY_QOS,
                                  callback_group=callback_group)
@@ -72,21 +89,35 @@ class LivePolicy:
         if self.follower.confirmed:
             return
         now = time.monotonic()
-        if self.asked is not None and now - self.asked[2] < self.ASK_EVERY_S:
+        if self.last_ask is not None and now - self.last_ask < self.ASK_EVERY_S:
             return
-        if self.asked is not None:
-            self.client.remove_pending_request(self.asked[0])
+        if self.last_ask is not None and self.client.service_is_ready():
+            self.unanswered_s += now - self.last_ask
+            if self.give_up_s and self.unanswered_s > self.give_up_s:
+                message = (f"the learner's {CURRENT_POLICY_SERVICE} service has been there "
+                           f"for {self.unanswered_s:.0f} s without answering this node's "
+                           "challenge: stopping, for a restart to try again")
+                self.node.get_logger().error(message)
+                raise NoCurrentPolicy(message)
+        with self.asked_lock:
+            for future, (_, when) in list(self.asked.items()):
+                if now - when > self.ANSWER_WITHIN_S:
+                    self.client.remove_pending_request(future)
+                    del self.asked[future]
         request = self.auth.sign(CurrentPolicy.Request())
         future = self.client.call_async(request)
-        self.asked = (future, tag_of(request), now)
+        with self.asked_lock:
+            self.asked[future] = (tag_of(request), now)
+        self.last_ask = now
         future.add_done_callback(self.on_current)
 
     def on_current(self, future) -> None:
-        asked = self.asked
+        with self.asked_lock:
+            asked = self.asked.pop(future, None)
         response = future.result()
-        if asked is None or future is not asked[0] or response is None:
+        if asked is None or response is None:
             return
-        problem = self.auth.problem(response, asked[1])
+        problem = self.auth.problem(response, asked[0])
         if problem or not response.success:
             self.refusals.refuse("a CurrentPolicy answer", response.run_id or "unsigned",
                                  problem or response.message, response.run_id)

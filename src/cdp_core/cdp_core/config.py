@@ -209,6 +209,12 @@ class EnvNodeConfig:
     """Deterministic test episodes run when a policy asks for a test."""
     max_policy_lag: int = 1
     """Batches this node may run ahead of the newest policy version (-1: no limit)."""
+    confirm_timeout_s: float = 120.0
+    """A started node acts with a policy only once the learner has confirmed its current one
+    (a signed challenge on `current_policy`). When the learner's service is there but has
+    not answered for this long, the node stops with the reason, and the run script restarts
+    it with a fresh DDS participant (a restarted node's discovery can go wrong on a loaded
+    host). 0: ask for ever."""
     max_batches: int = 0
     """Stop after this many batches of n_envs episodes (0: never)."""
     episode_subscribers: list[str] = field(
@@ -232,6 +238,7 @@ class EnvNodeConfig:
         if self.n_envs < 1 or self.test_rollouts < 0 or self.max_batches < 0:
             raise ValueError(f"n_envs must be >= 1 and test_rollouts, max_batches >= 0, not "
                              f"{self.n_envs}, {self.test_rollouts}, {self.max_batches}")
+        require(self, confirm_timeout_s=0.0)
         if self.max_policy_lag < -1 or self.resend_batches < 0:
             raise ValueError("max_policy_lag must be >= -1 and resend_batches >= 0")
         if not (self.noise_eps >= 0 and 0.0 <= self.random_eps <= 1.0):

@@ -66,7 +66,7 @@ class EnvNode(Node):
         self.test_pub = self.create_publisher(TestResult, TEST_RESULTS_TOPIC, REPORT_QOS)
         self.lock = threading.Lock()
         self.live = LivePolicy(self, self.auth, self.lock, self.take_policy, self.refusals,
-                               self.rejections)
+                               self.rejections, give_up_s=c.confirm_timeout_s)
         self.policy_changed = threading.Condition(self.lock)
         self.actor: NumpyActor | None = None
         self.version = -1
