@@ -575,16 +575,14 @@ def test_every_node_reports_on_diagnostics_and_a_stopped_env_node_is_restarted(
     assert_all_stopped(run_dir, names)
 
 
-def test_a_hand_cdp_smoke_run_refits_on_707_dim_trajectories_and_finishes(processes, tmp_path,
-                                                                           monkeypatch):
+def test_a_hand_cdp_smoke_run_refits_on_707_dim_trajectories_and_finishes(processes, tmp_path):
     """The paper's HandManipulateEgg config with CDP at the paper-smoke suite's sizes."""
     from cdp_tools import suite
 
-    monkeypatch.setattr(suite, "ROOT", ROOT)
     smoke = suite.SUITES["paper-smoke"]
     run_dir = tmp_path / "hand"
     result = run_script(processes, run_dir, *smoke.run_args, "--set", "learner_node.n_epochs=2",
-                        configs=smoke.config("HandManipulateEgg-v1", "cdp"), timeout=600)
+                        configs=smoke.config("HandManipulateEgg-v1", "cdp", ROOT), timeout=600)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
     rows = read_csv(run_dir / "progress.csv")
     assert [r["epoch"] for r in rows] == [0, 1]
@@ -598,17 +596,15 @@ def test_a_hand_cdp_smoke_run_refits_on_707_dim_trajectories_and_finishes(proces
 
 
 @pytest.mark.parametrize("task", ["HandReach-v3", "PointMaze_UMaze-v3", "AntMaze_UMaze-v5"])
-def test_a_task_beyond_the_paper_trains_with_cdp_at_smoke_sizes(task, processes, tmp_path,
-                                                                monkeypatch):
+def test_a_task_beyond_the_paper_trains_with_cdp_at_smoke_sizes(task, processes, tmp_path):
     """The tasks-smoke suite's runs (2 tiny epochs, CDP refits on the task's trajectories)."""
     from cdp_tools import suite
 
-    monkeypatch.setattr(suite, "ROOT", ROOT)
     smoke = suite.SUITES["tasks-smoke"]
     assert task in smoke.tasks
     run_dir = tmp_path / task
     result = run_script(processes, run_dir, *smoke.run_args, "--set", "learner_node.n_epochs=2",
-                        configs=smoke.config(task, "cdp"), timeout=600)
+                        configs=smoke.config(task, "cdp", ROOT), timeout=600)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
     rows = read_csv(run_dir / "progress.csv")
     assert [r["epoch"] for r in rows] == [0, 1]
