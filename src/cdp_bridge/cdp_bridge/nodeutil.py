@@ -135,12 +135,14 @@ def discovery_hint() -> str:
 
 def ignore_further_interrupts() -> None:
     """Call when a node starts shutting down: a second SIGINT (Ctrl-C of the run's group and
-    the run script's own stop both send one) must not cut the clean-up short. A second one
-    that lands as this is called raises its KeyboardInterrupt at the call: callers catch it
-    and call again."""
+    the run script's own stop both send one) must not cut the clean-up short. One that lands
+    as this runs is taken here, and SIGINT is ignored all the same."""
     import signal
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except KeyboardInterrupt:  # the second Ctrl-C landed as the clean-up began
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def shutdown_quietly():
@@ -176,10 +178,7 @@ def run_node(args, build, run, close, stop_quietly: tuple[type, ...] = (),
         if rclpy.ok():
             raise
     finally:
-        try:
-            ignore_further_interrupts()
-        except KeyboardInterrupt:  # the second Ctrl-C landed as the clean-up began
-            ignore_further_interrupts()
+        ignore_further_interrupts()
         if node is not None:
             close(node)
         shutdown_quietly()

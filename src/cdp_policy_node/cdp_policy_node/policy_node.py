@@ -399,10 +399,7 @@ def main(args=None):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        try:
-            ignore_further_interrupts()
-        except KeyboardInterrupt:  # the second Ctrl-C landed as the clean-up began
-            ignore_further_interrupts()
+        ignore_further_interrupts()
         if node is not None:
             if node.active:
                 node.stop_acting("shutting down")
