@@ -297,6 +297,28 @@ def pixels_of_color(path, rgb, tol=0.02) -> int:
     return int((abs(image - np.array(rgb) / 255.0).max(axis=-1) < tol).sum())
 
 
+def reach_nodes_by_hand(processes, tmp_path, learner_params=(), env_args=()):
+    """A replay node, a learner and one env node of 2 envs for FetchReach, started with
+    `ros2 run` and no run key (as a person would), logging to tmp_path/{replay,learner,env}.log:
+    the learner's 2 epochs (10 test episodes each) go to tmp_path/run, learner_params
+    ('name:=value', ...) on top; env_args are the env node's extra --ros-args. Returns
+    (the learner's process, the log paths)."""
+    logs = {name: tmp_path / f"{name}.log" for name in ("replay", "learner", "env")}
+    common = ["-p", "env_id:=FetchReach-v4"]
+    processes.popen(["ros2", "run", "cdp_replay_node", "replay_node", "--ros-args", *common],
+                    stdout=open(logs["replay"], "w"), stderr=-2, cwd=ROOT)
+    params = ["n_epochs:=2", "episodes_per_cycle:=2", "test_episodes:=10",
+              "tensorboard:=false", f"run_dir:={tmp_path / 'run'}", *learner_params]
+    learner = processes.popen(
+        ["ros2", "run", "cdp_learner_node", "learner_node", "--ros-args", *common,
+         *[arg for p in params for arg in ("-p", p)]],
+        stdout=open(logs["learner"], "w"), stderr=-2, cwd=ROOT)
+    processes.popen(["ros2", "run", "cdp_env_node", "env_node", "--ros-args", *common,
+                     "-p", "n_envs:=2", "-p", "test_rollouts:=10", *env_args],
+                    stdout=open(logs["env"], "w"), stderr=-2, cwd=ROOT)
+    return learner, logs
+
+
 def reach_stack(run_dir, method: str = "uniform", **learner):
     """A LocalStack of FetchReach in the FetchReach configs' shape (1 env node x 2 envs, 10
     cycles x 40 updates of 256, 10 test episodes, 3 epochs) writing to run_dir; `learner`

@@ -8,7 +8,7 @@ import re
 import pytest
 
 from cdp_core.training import read_csv
-from conftest import ROOT
+from conftest import reach_nodes_by_hand
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(400)]
 
@@ -41,21 +41,10 @@ def test_a_lost_test_request_and_a_lost_result_are_asked_for_again(
     node.create_subscription(TestResult, "test_results_relay", relay_result,
                              REPORT_SUBSCRIPTION_QOS)
 
-    logs = {name: tmp_path / f"{name}.log" for name in ("replay", "learner", "env")}
-    common = ["-p", "env_id:=FetchReach-v4"]
-    processes.popen(["ros2", "run", "cdp_replay_node", "replay_node", "--ros-args", *common],
-                    stdout=open(logs["replay"], "w"), stderr=-2, cwd=ROOT)
-    learner = processes.popen(
-        ["ros2", "run", "cdp_learner_node", "learner_node", "--ros-args", *common,
-         "-p", "n_epochs:=2", "-p", "n_cycles:=5", "-p", "n_batches:=10",
-         "-p", "batch_size:=64", "-p", "episodes_per_cycle:=2", "-p", "test_episodes:=10",
-         "-p", "test_ask_again_s:=3.0", "-p", "tensorboard:=false",
-         "-p", f"run_dir:={tmp_path / 'run'}"],
-        stdout=open(logs["learner"], "w"), stderr=-2, cwd=ROOT)
-    processes.popen(["ros2", "run", "cdp_env_node", "env_node", "--ros-args", *common,
-                     "-p", "n_envs:=2", "-p", "test_rollouts:=10",
-                     "-r", "policy:=policy_relay", "-r", "test_results:=test_results_relay"],
-                    stdout=open(logs["env"], "w"), stderr=-2, cwd=ROOT)
+    learner, logs = reach_nodes_by_hand(
+        processes, tmp_path, ("n_cycles:=5", "n_batches:=10", "batch_size:=64",
+                              "test_ask_again_s:=3.0"),
+        ("-r", "policy:=policy_relay", "-r", "test_results:=test_results_relay"))
     assert learner.wait(timeout=300) == 0, logs["learner"].read_text()[-3000:]
 
     learner_log, env_log = logs["learner"].read_text(), logs["env"].read_text()

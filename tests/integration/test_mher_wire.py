@@ -7,7 +7,7 @@ import pytest
 from cdp_core.her import HerSettings
 from cdp_core.training import read_csv
 from cdp_bridge.convert import batch_from_response, sample_request
-from conftest import ROOT, task_spec_of
+from conftest import reach_nodes_by_hand, task_spec_of
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(400)]
 
@@ -16,20 +16,9 @@ def test_a_multi_step_learner_trains_on_later_steps_served_by_the_replay_node(
         processes, ros_client, tmp_path):
     from cdp_msgs.srv import SampleBatch
 
-    logs = {name: tmp_path / f"{name}.log" for name in ("replay", "learner", "env")}
-    common = ["-p", "env_id:=FetchReach-v4"]
-    processes.popen(["ros2", "run", "cdp_replay_node", "replay_node", "--ros-args", *common],
-                    stdout=open(logs["replay"], "w"), stderr=-2, cwd=ROOT)
-    learner = processes.popen(
-        ["ros2", "run", "cdp_learner_node", "learner_node", "--ros-args", *common,
-         "-p", "n_epochs:=2", "-p", "n_cycles:=10", "-p", "n_batches:=20",
-         "-p", "batch_size:=128", "-p", "episodes_per_cycle:=2", "-p", "test_episodes:=10",
-         "-p", "n_step:=3", "-p", "n_step_lambda:=0.7", "-p", "tensorboard:=false",
-         "-p", f"run_dir:={tmp_path / 'run'}"],
-        stdout=open(logs["learner"], "w"), stderr=-2, cwd=ROOT)
-    processes.popen(["ros2", "run", "cdp_env_node", "env_node", "--ros-args", *common,
-                     "-p", "n_envs:=2", "-p", "test_rollouts:=10"],
-                    stdout=open(logs["env"], "w"), stderr=-2, cwd=ROOT)
+    learner, logs = reach_nodes_by_hand(
+        processes, tmp_path, ("n_cycles:=10", "n_batches:=20", "batch_size:=128",
+                              "n_step:=3", "n_step_lambda:=0.7"))
     assert learner.wait(timeout=300) == 0, logs["learner"].read_text()[-3000:]
     rows = read_csv(tmp_path / "run" / "progress.csv")
     assert [r["epoch"] for r in rows] == [0, 1] and rows[-1]["updates"] == 400, rows
