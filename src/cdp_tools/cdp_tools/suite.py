@@ -152,8 +152,11 @@ SUITES = {
                                    600_000, run_args=("--set", "learner_node.n_batches=20")),
     # MHER(lambda) over 2 steps (config/learners/mher.yaml) on today's DDPG+HER, at its
     # updates: whether multi-step relabelled returns buy env steps for little compute, beside
-    # push-5seeds' seed 0 (0.44M steps to 50%, 0.52M to 90%).
-    "push-mher": Suite("push-mher", ("FetchPush-v4",), ("mher-her",), (0,), 600_000),
+    # push-5seeds' DDPG+HER (0.44M steps to 50%, 0.52M to 90% on seed 0), and whether CDP
+    # still helps on top of it. Seed 0 of mher-her first (2026-12-22), then the rest.
+    "push-mher": Suite("push-mher", ("FetchPush-v4",), ("her", "mher-her", "mher-cdp"), (0, 1, 2),
+                       600_000, borrowed=(("her", "push-5seeds"),),
+                       comparisons=(("her", "mher-her"), ("mher-her", "mher-cdp"))),
     # The paper's scale (19 workers, 200 epochs, six tasks): for bigger machines / several hosts.
     "paper": Suite("paper", ("FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4",
                              "HandManipulateEgg-v1", "HandManipulateBlock-v1",
