@@ -187,6 +187,29 @@ def test_per_goal_the_reach_goal_action_drives_the_sim_robot_with_feedback_and_c
     assert robot.wait(timeout=30) == 0
 
 
+def test_a_sim_robot_started_before_the_policy_node_acts_waits_for_its_first_command(
+        processes, reach_policy, ros_client, tmp_path):
+    """Matching on the robot's side says nothing of the node's lifecycle: observations sent
+    before activation get no command. The counted episodes start at the first answer."""
+    onnx, actor = reach_policy
+    log = tmp_path / "policy.log"
+    policy_node(processes, onnx, log)  # unconfigured until told
+    robot = sim_robot(processes, "episodes:=2", "seed:=11", "realtime:=false",
+                      "command_timeout_s:=5.0", background=True, log=tmp_path / "robot.log")
+    wait_until(lambda: "observations are coming in; not active" in log.read_text(), 120,
+               what="the robot's observations reaching the inactive node")
+    change = ros_client.node.create_client(ChangeState, "/policy_node/change_state")
+    for tid in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
+        assert ros_client.call(change, ChangeState.Request(transition=Transition(id=tid))).success
+    assert robot.wait(timeout=120) == 0
+    out = (tmp_path / "robot.log").read_text()
+    episodes = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
+    assert [e["seed"] for e in episodes] == [11, 12], out
+    assert all(e["steps"] == 50 and e["missed"] == e["refused"] == e["held"] == 0
+               for e in episodes), episodes
+    assert [e["success"] for e in episodes] == plain_loop_successes(TASK, actor, 2, 11)
+
+
 def test_bad_observations_the_watchdog_and_the_lifecycle(processes, reach_policy, ros_client,
                                                          tmp_path):
     onnx, _ = reach_policy

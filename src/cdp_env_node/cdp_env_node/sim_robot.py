@@ -8,8 +8,9 @@ for the PolicyCommand answering it on `command` (at most command_timeout_s: one 
 period by default) and steps the env with its action; a step without a timely, finite,
 in-bound answer applies the hold (zero) action, as a robot whose controller missed a cycle
 does, and is counted. At the env's control rate (25 Hz for Fetch) with realtime, or as fast as
-the answers come. With episodes > 0 it runs that many episodes (episode i from
-env.reset(seed=seed + i)), prints one JSON line per episode (success at the last step, steps,
+the answers come. With episodes > 0 it first sends its first observation until a
+command answers it (start-up costs no episode a step), then runs that many episodes (episode i
+from env.reset(seed=seed + i)), prints one JSON line per episode (success at the last step, steps,
 missed commands) and exits; with episodes 0 it steps until stopped and starts a new episode
 when its `~/reset` service (std_srvs/Trigger) is called.
 """
@@ -113,13 +114,26 @@ class SimRobot(Node):
                               or self.count_publishers(COMMAND_TOPIC) == 0):
             time.sleep(0.05)
 
+    def wait_for_answer(self, obs: dict) -> None:
+        """Sends the first observation again (its sequence unchanged) until a command answers
+        it. Matching on our side says nothing of the policy node's side or of its lifecycle:
+        an observation it takes before it is active, or before its subscription knows our
+        publisher, gets no answer, and the first step of the first episode would be a hold."""
+        while rclpy.ok():
+            self.observe(obs)
+            with self.lock:
+                if self.lock.wait_for(lambda: self.answer is not None, timeout=0.5):
+                    return
+
     def run(self) -> None:
         c = self.config
         self.spin = BackgroundSpin(self)
         self.wait_for_policy()
-        self.get_logger().info("a policy node is there: stepping")
         episode, steps, tally = 0, 0, {"missed": 0, "refused": 0, "held": 0}
         obs, _ = self.env.reset(seed=c.seed)
+        if c.episodes:  # counted episodes start with a policy node that answers
+            self.wait_for_answer(obs)
+        self.get_logger().info("a policy node is there: stepping")
         horizon = self.task.episode.horizon
         next_tick = time.monotonic()
         while rclpy.ok():

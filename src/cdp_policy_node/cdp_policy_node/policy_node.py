@@ -90,6 +90,7 @@ class PolicyNode(LifecycleNode):
                                       refusals, callback_group=MutuallyExclusiveCallbackGroup())
             self.pending_policy = None  # a policy that came before the task
         self.active = False
+        self.told_inactive = False  # logged that observations come while inactive
         self.run: GoalRun | None = None
         self.run_handle = None
         self.run_done = threading.Event()
@@ -199,6 +200,7 @@ class PolicyNode(LifecycleNode):
 
     def on_deactivate(self, state) -> TransitionCallbackReturn:
         self.stop_acting("deactivated")
+        self.told_inactive = False
         self.get_logger().info(f"inactive: {self.summary()}")
         return super().on_deactivate(state)
 
@@ -231,6 +233,10 @@ class PolicyNode(LifecycleNode):
         c = self.config
         with self.lock:
             if not self.active or self.guard is None:
+                if not self.told_inactive:  # the first since the last activation: say why
+                    self.told_inactive = True
+                    self.get_logger().info("observations are coming in; not active, so no "
+                                           "commands (activate the node to act)")
                 return
             self.last_observation = time.monotonic()
             if self.stopped:
