@@ -19,7 +19,7 @@ def trained_checkpoint(run_dir, env_id=TASK, hidden_size=32, epoch=4, version=12
     env = make_env(env_id)
     spec = spec_of(env, env_id)
     env.close()
-    agent = Agent(spec, AgentConfig(hidden_size=hidden_size, seed=7))
+    agent = Agent(spec, AgentConfig(hidden_size=hidden_size), seed=7)
     rng = np.random.default_rng(0)
     n = 64
     agent.update_normalizers(rng.normal(2, 3, (500, spec.obs_dim)),
@@ -92,7 +92,7 @@ def test_resume_restores_every_part_of_the_learner(start_learner, tmp_path):
             assert restored[key] == value, key
     # Not vacuous: a fresh agent differs from the checkpoint in every group (a fresh
     # optimizer has no moments at all).
-    fresh = flat_tensors(Agent(node.trainer.spec, AgentConfig(hidden_size=32, seed=7)).state_dict())
+    fresh = flat_tensors(Agent(node.trainer.spec, AgentConfig(hidden_size=32), seed=7).state_dict())
     differing = {k.split(".")[0] for k, v in expected.items() if isinstance(v, torch.Tensor)
                  and (k not in fresh or not torch.equal(torch.as_tensor(fresh[k]), v))}
     assert {"actor", "critic", "actor_opt", "critic_opt", "obs_normalizer"} <= differing

@@ -19,7 +19,7 @@ SPEC = EpisodeSpec(env_id="FetchPush-v4", horizon=50, obs_dim=25, goal_dim=3, ac
 
 
 def small_config(**kw) -> AgentConfig:
-    base = dict(hidden_size=32, hidden_layers=2, seed=0)
+    base = dict(hidden_size=32, hidden_layers=2)
     base.update(kw)
     return AgentConfig(**base)
 
@@ -33,10 +33,11 @@ def batch(rng: np.random.Generator, n: int, spec: EpisodeSpec = SPEC, max_action
     return o, g, u, o2, r
 
 
-def fitted_agent(config: AgentConfig, steps: int = 3) -> tuple[Agent, np.random.Generator]:
+def fitted_agent(config: AgentConfig, steps: int = 3,
+                 seed: int = 0) -> tuple[Agent, np.random.Generator]:
     """An agent with non-trivial normalizer stats and a few updates applied."""
     rng = np.random.default_rng(0)
-    agent = Agent(SPEC, config)
+    agent = Agent(SPEC, config, seed=seed)
     o, g, u, o2, r = batch(rng, 64, max_action=config.max_action)
     agent.update_normalizers(o * 3 + 2, g * 5 - 1)
     for _ in range(steps):
@@ -51,14 +52,14 @@ def test_gamma_default_and_override() -> None:
 
 
 def test_same_seed_same_init() -> None:
-    a, b = Agent(SPEC, small_config(seed=3)), Agent(SPEC, small_config(seed=3))
-    c = Agent(SPEC, small_config(seed=4))
+    a, b = Agent(SPEC, small_config(), seed=3), Agent(SPEC, small_config(), seed=3)
+    c = Agent(SPEC, small_config(), seed=4)
     np.testing.assert_array_equal(a.snapshot(0).weights, b.snapshot(0).weights)
     assert not np.array_equal(a.snapshot(0).weights, c.snapshot(0).weights)
 
 
 def test_snapshot_matches_torch_actor() -> None:
-    agent, rng = fitted_agent(AgentConfig(seed=1, max_action=2.0))  # full-size actor
+    agent, rng = fitted_agent(AgentConfig(max_action=2.0), seed=1)  # full-size actor
     snap = agent.snapshot(7)
     snap.validate()
     assert snap.version == 7 and snap.env_id == SPEC.env_id
@@ -190,7 +191,7 @@ def test_checkpoint_round_trip_weights_only() -> None:
     torch.save(agent.state_dict(), buf)
     buf.seek(0)
     state = torch.load(buf, weights_only=True)
-    fresh = Agent(SPEC, small_config(seed=123))
+    fresh = Agent(SPEC, small_config(), seed=123)
     o, g, u, o2, r = batch(rng, 50)
     assert not np.allclose(fresh.act(o, g), agent.act(o, g))
     fresh.load_state_dict(state)
@@ -385,7 +386,7 @@ def test_modern_checkpoint_round_trip_resumes_exactly(shape) -> None:
     buf = io.BytesIO()
     torch.save(agent.state_dict(), buf)
     buf.seek(0)
-    fresh = Agent(SPEC, small_config(seed=9, **shape))
+    fresh = Agent(SPEC, small_config(**shape), seed=9)
     fresh.load_state_dict(torch.load(buf, weights_only=True))
     assert fresh.updates == agent.updates == 5 and fresh.temperature == agent.temperature
     o, g, u, o2, r = batch(rng, 50)

@@ -37,7 +37,7 @@ LEARNERS = {
 
 def trained_agent(config: AgentConfig, spec: EpisodeSpec = SPEC, seed: int = 0) -> Agent:
     """An agent with non-trivial normalizers and weights moved off their initial values."""
-    agent = Agent(spec, dataclasses.replace(config, seed=seed))
+    agent = Agent(spec, config, seed=seed)
     rng = np.random.default_rng(seed)
     agent.update_normalizers(rng.normal(3.0, 2.0, (4, 51, spec.obs_dim)).astype(np.float32),
                              rng.normal(-1.0, 0.5, (4, 50, spec.goal_dim)).astype(np.float32))

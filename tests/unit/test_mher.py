@@ -80,7 +80,7 @@ def test_the_replay_memory_serves_later_steps_from_its_own_episodes():
 
 
 def agent(n_step: int, lam: float) -> Agent:
-    a = Agent(SPEC, AgentConfig(n_step=n_step, n_step_lambda=lam, gamma=0.9, seed=3))
+    a = Agent(SPEC, AgentConfig(n_step=n_step, n_step_lambda=lam, gamma=0.9), seed=3)
     rng = np.random.default_rng(1)
     a.update_normalizers(rng.normal(size=(1, 20, 2)), rng.normal(size=(1, 20, 1)))
     return a
@@ -129,7 +129,7 @@ def test_the_target_is_the_lambda_weighted_mean_of_the_n_step_returns_cut_at_the
 
 @pytest.mark.parametrize("algorithm", ["ddpg", "td3", "sac"])
 def test_every_learner_updates_with_later_steps_and_checks_their_shapes(algorithm):
-    a = Agent(SPEC, AgentConfig(algorithm=algorithm, n_step=3, seed=0))
+    a = Agent(SPEC, AgentConfig(algorithm=algorithm, n_step=3), seed=0)
     rng = np.random.default_rng(0)
     n = 16
     o, g, o2 = rng.normal(size=(n, 2)), rng.normal(size=(n, 1)), rng.normal(size=(n, 2))

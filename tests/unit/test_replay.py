@@ -4,6 +4,7 @@ import threading
 import numpy as np
 import pytest
 
+from cdp_core.config import SharedConfig
 from cdp_core.episode import EpisodeArrays
 from cdp_core.replay import CheckpointMismatch, ReplayConfig, ReplayMemory, RequestRefused
 from cdp_core.spec import EpisodeSpec
@@ -26,9 +27,10 @@ def trajectory(rng, rare: bool) -> EpisodeArrays:
                          np.zeros(T, bool))
 
 
-def filled(method, n_common=500, n_rare=100, seed=0, **config):
+def filled(method, n_common=500, n_rare=100, seed=0, shared=None, **config):
     rng = np.random.default_rng(seed)
-    memory = ReplayMemory(SPEC, reward_fn, ReplayConfig(replay_method=method, **config))
+    memory = ReplayMemory(SPEC, reward_fn, ReplayConfig(replay_method=method, **config),
+                          shared=shared)
     rare = rng.permutation(np.r_[np.zeros(n_common, bool), np.ones(n_rare, bool)])
     for is_rare in rare:
         memory.add_episode(trajectory(rng, is_rare))
@@ -197,7 +199,8 @@ def test_uniform_memory_refuses_priority_updates():
 
 
 def test_no_her_strategy_keeps_the_desired_goals():
-    memory, _ = filled("uniform", n_common=5, n_rare=0, replay_strategy="none")
+    memory, _ = filled("uniform", n_common=5, n_rare=0,
+                       shared=SharedConfig(replay_strategy="none"))
     batch = memory.sample(500)
     assert np.all(batch.g == 0)
 

@@ -12,7 +12,7 @@ TASK = "FetchReach-v4"
 @pytest.fixture(scope="module")
 def actor():
     worker = RolloutWorker(TASK, 1, seed=0)
-    agent = Agent(worker.spec, AgentConfig(hidden_size=16, seed=1))
+    agent = Agent(worker.spec, AgentConfig(hidden_size=16), seed=1)
     worker.close()
     return NumpyActor(agent.snapshot(4))
 

@@ -5,7 +5,7 @@ import os
 import pytest
 import yaml
 
-from cdp_core.config import AgentConfig, EnvNodeConfig, ReplayConfig, TrainerConfig
+from cdp_core.config import EnvNodeConfig
 from cdp_core.local import LocalStack
 from cdp_core.stack import ConfigError, StackConfig, env_seed, section_params, seed_of_tester
 from cdp_tools.run_params import main, read_node_params
@@ -44,7 +44,7 @@ def test_a_shared_value_set_once_reaches_every_node_and_the_local_stack(tmp_path
     assert params_of(tmp_path, "replay_node")["replay_k"] == 8
     assert params_of(tmp_path, "learner_node")["replay_k"] == 8
     cfg = StackConfig.load([REACH], ["all.replay_k=8"], run_dir=str(tmp_path / "local"))
-    assert cfg.replay.replay_k == cfg.trainer.replay_k == 8
+    assert cfg.shared.replay_k == 8
     stack = LocalStack(cfg)
     try:
         trainer = stack.trainer(__import__("logging").getLogger("t"))
@@ -133,7 +133,7 @@ def test_seeds_derive_in_one_place():
     assert seed_of_tester(1000) == 1000 + 1_000_003
     cfg = StackConfig.load(PUSH, ["all.seed=3"])
     assert [cfg.env_seed(i) for i in range(cfg.workers)] == [1003, 2003]
-    assert cfg.agent.seed == cfg.replay.seed == 3
+    assert cfg.shared.seed == 3
 
 
 def test_configs_layer_the_later_wins(tmp_path):
@@ -150,13 +150,26 @@ def test_configs_layer_the_later_wins(tmp_path):
     assert merged["/**"]["ros__parameters"]["env_id"] == "FetchPush-v4"
 
 
-def test_shared_defaults_are_defined_once():
-    from cdp_core.config import SharedConfig
+def test_a_shared_value_is_a_field_of_shared_config_alone(tmp_path):
+    """No node's config holds a copy of a shared value (the env node's seed is its own, derived
+    from the run's); each node's parameters take them from the /** values."""
+    from dataclasses import fields
 
-    for cls in (TrainerConfig, ReplayConfig, EnvNodeConfig, AgentConfig):
-        for name in ("env_id", "seed", "replay_k", "replay_strategy"):
-            if hasattr(cls, name):
-                assert getattr(cls(), name) == getattr(SharedConfig(), name), (cls, name)
+    from cdp_core.config import ENV_NODE_SHARED, SharedConfig
+    from cdp_core.stack import SECTIONS
+
+    shared = {f.name for f in fields(SharedConfig)}
+    for classes in SECTIONS.values():
+        for cls in classes:
+            copies = {f.name for f in fields(cls)} & shared
+            assert copies == ({"seed"} if cls is EnvNodeConfig else set()), (cls, copies)
+    params = StackConfig.load([PUSH], ["all.seed=3"]).node_params()
+    for node in ("replay_node", "learner_node"):
+        assert {k: params[node][k] for k in shared} == {
+            "env_id": "FetchPush-v4", "seed": 3, "replay_strategy": "future", "replay_k": 4,
+            "outlier_threshold": 6.0, "preload": ""}, node
+    assert set(params["env_node_0"]) & shared == {*ENV_NODE_SHARED, "seed"}
+    assert params["env_node_0"]["seed"] == 1003
 
 
 TASK_CONFIGS = sorted(

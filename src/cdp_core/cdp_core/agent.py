@@ -201,7 +201,9 @@ class Agent:
     the entropy temperature. One update() is one gradient step of the configured algorithm."""
 
     def __init__(self, spec: EpisodeSpec, config: AgentConfig | None = None,
-                 log: Callable[[str], None] | None = None) -> None:
+                 log: Callable[[str], None] | None = None, seed: int = 0) -> None:
+        """seed: of the networks' initialisation and the agent's noise (the run's seed,
+        SharedConfig.seed)."""
         self.spec = spec
         self.config = config = config if config is not None else AgentConfig()
         self.algorithm = config.algorithm
@@ -220,7 +222,7 @@ class Agent:
         # Seeded locally so that building an agent leaves the global torch RNG alone; the
         # actor first, then the critics, so DDPG's initial weights are as they always were.
         with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(config.seed)
+            torch.manual_seed(seed)
             self.actor = Actor(self.actor_sizes, config.max_action,
                                stochastic=self.algorithm == "sac", **shape)
             self.critics = [Critic([in_dim + spec.action_dim, *hidden, 1], config.max_action,
@@ -242,7 +244,7 @@ class Agent:
         # The noise of TD3's target smoothing and SAC's sampling: its own seeded stream,
         # saved in checkpoints, so a resumed run draws what the uninterrupted one would.
         self.generator = torch.Generator(device=self.device)
-        self.generator.manual_seed(config.seed + 1)
+        self.generator.manual_seed(seed + 1)
         self.updates = 0  # gradient steps taken: TD3's actor delay counts them
         if self.algorithm == "sac":
             self.log_temperature = torch.tensor(math.log(config.initial_temperature),

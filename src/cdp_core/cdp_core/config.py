@@ -3,8 +3,10 @@ dataclasses the nodes declare their ROS parameters from (cdp_bridge.nodeutil.dec
 and cdp_core.stack composes into one run. Plain dataclasses, no ROS, torch, sklearn or
 gymnasium at import, so that a run's config is checked in a fraction of a second.
 
-SharedConfig holds the values every node of a run must agree on; a run's config sets them
-once, in its `/**` section, and the node dataclasses take their defaults from it.
+SharedConfig holds the values every node of a run must agree on: each is a field there and
+nowhere else. A run's config sets them once, in its `/**` section; every node declares them
+from SharedConfig (cdp_bridge.nodeutil.declare_config) and the core classes that need one take
+the SharedConfig as an argument.
 """
 from __future__ import annotations
 
@@ -76,10 +78,9 @@ class SharedConfig:
                              f"{self.outlier_threshold}")
 
 
-def shared_field(name: str):
-    """A node config's copy of a SharedConfig field: its default and metadata, kept once."""
-    shared = SharedConfig.__dataclass_fields__[name]
-    return field(default=shared.default, metadata=shared.metadata)
+ENV_NODE_SHARED = ("env_id",)
+"""The shared values an env node declares (it has a seed of its own, EnvNodeConfig.seed, and
+no part in HER, preloads or screening); the replay node and the learner declare them all."""
 
 
 @dataclass
@@ -188,13 +189,12 @@ class TaskConfig:
 class EnvNodeConfig:
     """An env node's parameters."""
 
-    env_id: str = SharedConfig.env_id
-    """The run's task (shared by every node: SharedConfig)."""
     n_envs: int = 2
     """Environments stepped in lockstep; episodes per batch."""
-    seed: int = SharedConfig.seed
-    """Seed of this node's envs (env i gets seed + i) and noise; a run gives env node i its
-    own (cdp_core.stack.env_seed)."""
+    seed: int = 0
+    """This node's own seed, not the run's: its envs' (env i gets seed + i) and its noise.
+    A run derives env node i's from the run's seed (cdp_core.stack.env_seed: seed + 1000
+    (i + 1))."""
     noise_eps: float = 0.2
     """Std of Gaussian exploration noise, as a fraction of max action."""
     random_eps: float = 0.3
@@ -268,16 +268,10 @@ class ReplayConfig:
     replay_method: str = "uniform"
     """Which trajectories are replayed: uniform (DDPG+HER), cdp (+ Curiosity-Driven
     Prioritization) or per (+ PER)."""
-    replay_strategy: str = SharedConfig.replay_strategy
-    """HER goal relabelling (shared by every node: SharedConfig)."""
-    replay_k: int = SharedConfig.replay_k
-    """HER ratio (shared by every node: SharedConfig)."""
     capacity_transitions: int = 1_000_000
     """Buffer capacity in transitions (whole episodes kept)."""
     max_batch_size: int = 65_536
     """Largest SampleBatch request served; larger ones are refused."""
-    seed: int = SharedConfig.seed
-    """Seed of the sampler (the run's seed)."""
     density: DensityConfig = field(default_factory=DensityConfig)
     """CDP: the V-GMM settings (parameters density.*)."""
     rank_exponent: float = 1.0
@@ -304,7 +298,6 @@ class ReplayConfig:
     def __post_init__(self) -> None:
         if isinstance(self.density, dict):  # from a flat parameter group (density.*)
             self.density = DensityConfig(**self.density)
-        HerSettings.of(self)  # raises with the reason
         if self.capacity_transitions < 1 or self.max_batch_size < 1 or self.per_beta_steps < 1:
             raise ValueError("capacity_transitions, max_batch_size and per_beta_steps must be "
                              f">= 1, not {self.capacity_transitions}, {self.max_batch_size}, "
@@ -320,10 +313,9 @@ class ReplayConfig:
 
 @dataclass
 class ReplayNodeConfig:
-    """The replay node's own parameters (the replay's are ReplayConfig's)."""
+    """The replay node's own parameters (the replay's are ReplayConfig's, the run's shared
+    ones SharedConfig's)."""
 
-    env_id: str = SharedConfig.env_id
-    """The run's task (shared by every node: SharedConfig)."""
     stats_period_s: float = 5.0
     """Period of ReplayStats messages."""
     checkpoint_path: str = ""
@@ -340,10 +332,6 @@ class ReplayNodeConfig:
     `<record_path>_<k>`. Empty: no recording (scripts/run.sh --record sets RUN_DIR/bag)."""
     record_split_mb: int = SPLIT_BYTES >> 20
     """Start a new .mcap file of the bag once the current one holds this many MB."""
-    preload: str = shared_field("preload")
-    """Bags whose episodes start the buffer (shared with the learner: SharedConfig)."""
-    outlier_threshold: float = shared_field("outlier_threshold")
-    """Source-health screening of episodes (shared with the learner: SharedConfig)."""
     request_window_s: float = 60.0
     """A service request is taken only within this many seconds of being made (its sent_ns)
     and once (its nonce): a recorded request sent again is refused."""
@@ -367,8 +355,6 @@ class TrainerConfig:
     """The learner's loop. With W env nodes of n_envs each, episodes_per_cycle = W x n_envs
     (the run script derives it)."""
 
-    env_id: str = SharedConfig.env_id
-    """The run's task (shared by every node: SharedConfig)."""
     n_epochs: int = 50
     """Epochs to train (a resumed run counts the epochs already done)."""
     n_cycles: int = 50
@@ -388,10 +374,6 @@ class TrainerConfig:
     its updates (baselines'); 1 after every update (TD3's and SAC's way, with polyak near 1)."""
     episodes_per_cycle: int = 2
     """New episodes each cycle waits for: (env nodes) x (n_envs each)."""
-    replay_k: int = SharedConfig.replay_k
-    """HER ratio of the transitions that update the normalizers (shared: SharedConfig)."""
-    replay_strategy: str = SharedConfig.replay_strategy
-    """HER relabelling (shared: SharedConfig)."""
     test_episodes: int = 10
     """Test episodes (summed over env nodes) behind each epoch's test success."""
     stop_success: float = -1.0
@@ -416,7 +398,7 @@ class TrainerConfig:
 @dataclass
 class LearnerNodeConfig:
     """The learner node's own parameters (the training loop's are TrainerConfig's, the
-    networks' AgentConfig's)."""
+    networks' AgentConfig's, the run's shared ones SharedConfig's)."""
 
     test_timeout_s: float = 120.0
     """Longest wait for test results at an epoch end."""
@@ -433,11 +415,6 @@ class LearnerNodeConfig:
     /diagnostics) that it holds the newest policy and waits for a newer one, the episodes
     still missing for the cycle were lost in transit: they are written off (logged, counted
     in the learner's diagnostics) and training goes on. 0: wait for ever."""
-    preload: str = shared_field("preload")
-    """Bags whose episodes the normalizers start from (shared with the replay node:
-    SharedConfig)."""
-    outlier_threshold: float = shared_field("outlier_threshold")
-    """Source-health screening of episodes (shared with the replay node: SharedConfig)."""
 
     def __post_init__(self) -> None:
         require(self, test_timeout_s=0.0, test_ask_again_s=0.0, service_timeout_s=0.1,
@@ -517,8 +494,6 @@ class AgentConfig:
     n_step_lambda: float = 0.7
     """MHER(lambda)'s weight decay over the i-step returns (the paper's 0.7 for Fetch):
     towards 0 the one-step target, 1 their plain mean."""
-    seed: int = SharedConfig.seed
-    """Seed of the network initialisation (the run's seed)."""
     device: str = "cpu"
     """Where the networks and optimizers live: cpu, cuda (or cuda:N), or auto (cuda when one
     is available, else cpu, with a log line). Normalizers stay on the host; each batch goes

@@ -41,7 +41,7 @@ class LocalStack:
         self.reward_fn = self.workers[0].task.success
         self.memory = ReplayMemory(self.spec, self.reward_fn, stack.replay,
                                    settings_from_params(stack.replay.replay_method,
-                                                        stack.method_settings))
+                                                        stack.method_settings), stack.shared)
         self.actor: NumpyActor | None = None
         self.arrived = 0
         self.refit_time_s = 0.0
@@ -53,7 +53,8 @@ class LocalStack:
 
         agent = dataclasses.replace(self.stack.agent, max_action=self.spec.max_abs_action)
         return Trainer(self.stack.trainer, agent, self.spec, self.reward_fn,
-                       episodes=self, batches=self, outlet=self, log=log)
+                       episodes=self, batches=self, outlet=self, log=log,
+                       shared=self.stack.shared)
 
     # EpisodeSource
     def wait_for(self, total: int) -> list[EpisodeArrays]:

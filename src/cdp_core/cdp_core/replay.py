@@ -19,7 +19,7 @@ import numpy as np
 from .buffer import EpisodeBuffer
 from .episode import EpisodeAdmission, EpisodeArrays
 from .episode_log import EpisodeLog
-from .config import ReplayConfig
+from .config import ReplayConfig, SharedConfig
 from .her import HerSettings, RewardFn, check_n_step, later_steps, sample_transitions
 from .samplers import NothingStoredYet, RefitReport, RequestRefused, sampler_class
 from .spec import EpisodeSpec
@@ -132,18 +132,21 @@ class ReplayMemory:
     """
 
     def __init__(self, spec: EpisodeSpec, reward_fn: RewardFn, config: ReplayConfig,
-                 method_settings=None):
+                 method_settings=None, shared: SharedConfig | None = None):
         """method_settings: the replay method's own settings (its class's `settings`
-        dataclass, cdp_core.samplers), None for a method without any."""
+        dataclass, cdp_core.samplers), None for a method without any. shared: the run's HER
+        settings and seed (the sampler's); None: SharedConfig's defaults."""
         sampler = sampler_class(config.replay_method)
-        self.future_p = HerSettings.of(config).relabel_probability
+        shared = shared if shared is not None else SharedConfig()
+        self.her = HerSettings.of(shared)
+        self.future_p = self.her.relabel_probability
         self.spec = spec
         self.config = config
         self.method = config.replay_method
         self.reward_fn = reward_fn
         self.buffer = EpisodeBuffer(spec, config.capacity_transitions)
         self._worker: LowPriorityWorker | None = None  # made at the first refit
-        self.rng = np.random.default_rng(config.seed)
+        self.rng = np.random.default_rng(shared.seed)
         self.lock = threading.Lock()
         self.refit_lock = threading.Lock()  # one refit at a time
         self.batches_served = 0

@@ -39,8 +39,8 @@ import yaml
 
 from .training import updates_due
 from .auth import KEY_FILE
-from .config import (BUILTIN_REPLAY_METHODS, METHOD_SETTINGS_PREFIX, TEST_SEED_OFFSET,
-                     AgentConfig, EnvNodeConfig, LearnerNodeConfig, ReplayConfig,
+from .config import (BUILTIN_REPLAY_METHODS, ENV_NODE_SHARED, METHOD_SETTINGS_PREFIX,
+                     TEST_SEED_OFFSET, AgentConfig, EnvNodeConfig, LearnerNodeConfig, ReplayConfig,
                      ReplayNodeConfig, RunIdentityConfig, SharedConfig, TrainerConfig,
                      YAML_FORM)
 
@@ -156,7 +156,8 @@ class Param:
 
 def section_params(section: str) -> dict[str, Param]:
     """{parameter name: Param} of a node section: every field of its dataclasses, nested
-    dataclass fields as `field.subfield` (density.n_components)."""
+    dataclass fields as `field.subfield` (density.n_components), and the shared values the
+    node declares (set in /** only)."""
     out: dict[str, Param] = {}
 
     def add(cls, owner, prefix=""):
@@ -169,6 +170,10 @@ def section_params(section: str) -> dict[str, Param]:
 
     for cls in SECTIONS[section]:
         add(cls, cls)
+    declared = ENV_NODE_SHARED if section == "env_node" else SHARED
+    for f in fields(SharedConfig):  # every node declares these from SharedConfig
+        if f.name in declared:
+            out.setdefault(f.name, Param.of(f, f.name, SharedConfig))
     return out
 
 
@@ -483,14 +488,18 @@ class StackConfig:
     def node_params(self) -> dict[str, dict]:
         """{node name: its parameters}: every parameter each node declares, derived values
         included, in the order the run starts them (replay node, learner, env nodes)."""
+        shared = _flatten(self.shared)
         replay = {**_flatten(self.replay_node), **_flatten(self.replay), **self.method_settings}
         agent = _flatten(self.agent)
         agent.pop("max_action")
         learner = {**_flatten(self.trainer), **agent, **_flatten(self.learner_node)}
         identity = _flatten(self.identity)
-        out = {"replay_node": {**replay, **identity}, "learner_node": {**learner, **identity}}
+        out = {"replay_node": {**shared, **replay, **identity},
+               "learner_node": {**shared, **learner, **identity}}
+        env_shared = {k: shared[k] for k in ENV_NODE_SHARED}
         for i, name in enumerate(self.env_node_names()):
-            out[name] = {**_flatten(self.env), "seed": self.env_seed(i), **identity}
+            out[name] = {**env_shared, **_flatten(self.env), "seed": self.env_seed(i),
+                         **identity}
         return out
 
     def as_yaml(self) -> dict:

@@ -26,7 +26,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from .config import AgentConfig, TrainerConfig
+from .config import AgentConfig, SharedConfig, TrainerConfig
 from .agent import Agent
 from .episode import EpisodeArrays
 from .her import HerSettings, LaterSteps, RewardFn, normalizer_blocks
@@ -81,15 +81,16 @@ class Trainer:
 
     def __init__(self, config: TrainerConfig, agent: AgentConfig, spec: EpisodeSpec,
                  reward_fn: RewardFn, *, episodes: EpisodeSource, batches: BatchSource,
-                 outlet: Outlet, log):
-        self.future_p = HerSettings.of(config).relabel_probability
+                 outlet: Outlet, log, shared: SharedConfig):
+        self.future_p = HerSettings.of(shared).relabel_probability
         torch.set_num_threads(config.torch_threads)
         self.config = config
+        self.shared = shared
         self.spec = spec
         self.reward_fn = reward_fn
         self.episodes, self.batches, self.outlet, self.log = episodes, batches, outlet, log
-        self.rng = np.random.default_rng(agent.seed)
-        self.agent = Agent(spec, agent, log=log.info)
+        self.rng = np.random.default_rng(shared.seed)
+        self.agent = Agent(spec, agent, log=log.info, seed=shared.seed)
         self.compute = ComputeMeter(self.agent.device)
         log.info(f"learner: {agent.algorithm}, {agent.hidden_layers}x{agent.hidden_size}"
                  f"{' LayerNorm' if agent.layer_norm else ''} {agent.activation}, on "
@@ -123,7 +124,7 @@ class Trainer:
         c = self.config
         updates = (f"{c.updates_per_step:g} updates per env step" if c.updates_per_step > 0
                    else f"{c.n_batches} batches")
-        return (f"{c.env_id}: {c.n_epochs} epochs x {c.n_cycles} cycles x {updates} "
+        return (f"{self.shared.env_id}: {c.n_epochs} epochs x {c.n_cycles} cycles x {updates} "
                 f"of {c.batch_size}, {c.episodes_per_cycle} episodes per cycle, "
                 f"gamma {self.agent.gamma:.4f}; results in {self.run_dir}")
 
@@ -306,7 +307,7 @@ class Trainer:
         improved = not math.isnan(success) and success > self.best_success
         if improved:
             self.best_success = success
-        state = checkpoint_state(self.agent.state_dict(), env_id=self.config.env_id,
+        state = checkpoint_state(self.agent.state_dict(), env_id=self.shared.env_id,
                                  epoch=epoch, version=self.version,
                                  best_success=self.best_success, totals=self.totals,
                                  task=self.task_dict())
@@ -375,9 +376,9 @@ class Trainer:
             self.log.info(f"resume: no checkpoint at {path}; starting fresh")
             return
         state = torch.load(path, weights_only=True)
-        if state["env_id"] != self.config.env_id:
+        if state["env_id"] != self.shared.env_id:
             raise ValueError(f"checkpoint {path} is for {state['env_id']}, "
-                             f"not {self.config.env_id}")
+                             f"not {self.shared.env_id}")
         try:
             self.agent.load_state_dict(state["agent"])
         except ValueError as err:

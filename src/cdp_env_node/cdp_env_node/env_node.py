@@ -14,6 +14,7 @@ episodes are never collected with an arbitrarily stale policy.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import threading
 import time
 
@@ -22,7 +23,7 @@ import rclpy
 from rclpy.node import Node
 
 from cdp_core.policy import NumpyActor, actor_for_task
-from cdp_core.config import EnvNodeConfig, RunIdentityConfig
+from cdp_core.config import ENV_NODE_SHARED, EnvNodeConfig, RunIdentityConfig, SharedConfig
 from cdp_core.stack import seed_of_tester
 from cdp_core.rollout import PolicyLag, RolloutWorker
 from cdp_msgs.msg import Episode, PolicyParams, TestResult
@@ -42,22 +43,24 @@ class EnvNode(Node):
     def __init__(self):
         super().__init__("env_node")
         check_params_files(self)
+        shared = declare_config(self, SharedConfig, skip=tuple(
+            f.name for f in dataclasses.fields(SharedConfig) if f.name not in ENV_NODE_SHARED))
         c = self.config = declare_config(self, EnvNodeConfig)
         self.auth = node_auth(self, declare_config(self, RunIdentityConfig).run_key_file)
         self.refusals = Refusals(self.get_logger())
         self.rejections = Refusals(self.get_logger())  # the run's own, but not acted on
-        self.env_id = c.env_id
+        self.env_id = shared.env_id
         self.lag = PolicyLag(c.max_policy_lag)
-        self.worker = RolloutWorker(c.env_id, c.n_envs, c.seed, c.noise_eps, c.random_eps,
+        self.worker = RolloutWorker(self.env_id, c.n_envs, c.seed, c.noise_eps, c.random_eps,
                                     c.indexed_lookups, c.task)
-        self.test_worker = RolloutWorker(c.env_id, 1, seed_of_tester(c.seed), 0.0, 0.0,
+        self.test_worker = RolloutWorker(self.env_id, 1, seed_of_tester(c.seed), 0.0, 0.0,
                                          c.indexed_lookups, c.task)
         self.task, self.spec = self.worker.task, self.worker.spec
         if not self.task.bounded:
             self.get_logger().warn(
-                f"{c.env_id} has no plausible-value bounds (task.max_abs_observation, "
+                f"{self.env_id} has no plausible-value bounds (task.max_abs_observation, "
                 "task.max_abs_goal): only finiteness is checked; `python -m cdp_core.calibrate "
-                f"{c.env_id}` measures them")
+                f"{self.env_id}` measures them")
         # Latched: the replay node and the learner take the task from it, whenever they start.
         self.task_pub = self.create_publisher(TaskSpecMsg, TASK_TOPIC, TASK_QOS)
         self.task_pub.publish(self.auth.sign(fill_task_msg(TaskSpecMsg(), self.task,
@@ -91,7 +94,7 @@ class EnvNode(Node):
         self.tests_run = 0
         self.health = Health(self, self.health_report)
         self.get_logger().info(
-            f"{c.env_id}: {c.n_envs} envs, T={self.spec.horizon}, publishing on "
+            f"{self.env_id}: {c.n_envs} envs, T={self.spec.horizon}, publishing on "
             f"'{self.episode_pub.topic_name}', policy from "
             f"'{self.resolve_topic_name(POLICY_TOPIC)}'")
 

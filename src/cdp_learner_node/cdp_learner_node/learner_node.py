@@ -26,8 +26,8 @@ from typing import Callable
 import rclpy
 from rclpy.node import Node
 
-from cdp_core.config import (AgentConfig, LearnerNodeConfig, RunIdentityConfig, TrainerConfig,
-                             bag_paths)
+from cdp_core.config import (AgentConfig, LearnerNodeConfig, RunIdentityConfig, SharedConfig,
+                             TrainerConfig, bag_paths)
 from cdp_core.episode import EpisodeArrays
 from cdp_core.freshness import next_incarnation
 from cdp_core.her import HerSettings
@@ -81,18 +81,19 @@ class LearnerNode(Node):
     def __init__(self):
         super().__init__("learner_node")
         check_params_files(self)
+        self.shared = declare_config(self, SharedConfig)
         self.config = declare_config(self, TrainerConfig)
         # max_action is the task's (its TaskSpec's max_abs_action), not a knob.
         self.agent_config = declare_config(self, AgentConfig, skip=("max_action",))
         self.node_config = declare_config(self, LearnerNodeConfig)
         self.identity = declare_config(self, RunIdentityConfig)
-        self.doing = f"waiting for a TaskSpec of {self.config.env_id}"
+        self.doing = f"waiting for a TaskSpec of {self.shared.env_id}"
         self.trainer = self.inbox = self.replay = self.outlet = self.spin = None
         auth = node_auth(self, self.identity.run_key_file)
         refusals = Refusals(self.get_logger())
         health = Health(self, self.health_report)
         self.wiring = Wiring(self, auth, refusals, Refusals(self.get_logger()),
-                             TaskListener(self, self.config.env_id, self.identity.senders(),
+                             TaskListener(self, self.shared.env_id, self.identity.senders(),
                                           auth, refusals),
                              health, self.set_doing)
 
@@ -123,10 +124,10 @@ class LearnerNode(Node):
         w, config, spec = self.wiring, self.config, task.episode
         run_dir = os.path.abspath(config.run_dir)
         self.inbox = EpisodeInbox(
-            w, spec, self.identity.senders(), self.node_config.outlier_threshold,
+            w, spec, self.identity.senders(), self.shared.outlier_threshold,
             self.node_config.lost_episode_wait_s,
             os.path.join(run_dir, "checkpoints", ADMISSION_FILE), lambda: self.trainer.version)
-        self.replay = ReplayClient(w, spec, HerSettings.of(config),
+        self.replay = ReplayClient(w, spec, HerSettings.of(self.shared),
                                    self.node_config.service_timeout_s)
         self.outlet = PolicyOutlet(
             w, next_incarnation(os.path.join(run_dir, "learner.incarnation")),
@@ -134,7 +135,8 @@ class LearnerNode(Node):
             lambda epoch: self.trainer.run_left_s(epoch))
         agent_config = dataclasses.replace(self.agent_config, max_action=spec.max_abs_action)
         self.trainer = Trainer(config, agent_config, spec, task.success, episodes=self.inbox,
-                               batches=self.replay, outlet=self.outlet, log=self.get_logger())
+                               batches=self.replay, outlet=self.outlet, log=self.get_logger(),
+                               shared=self.shared)
         if config.resume:
             self.inbox.restore_admission()
         self.create_subscription(Episode, EPISODES_TOPIC, self.inbox.on_episode,
@@ -171,8 +173,8 @@ class LearnerNode(Node):
         """Wait for the task (spinning this node alone), then build and preload."""
         self.build(self.wiring.tasks.wait(self.wiring.health.beat))
         self.doing = "starting"
-        if bag_paths(self.node_config.preload):
-            self.preload(bag_paths(self.node_config.preload))
+        if bag_paths(self.shared.preload):
+            self.preload(bag_paths(self.shared.preload))
 
     def run(self) -> None:
         """prepare(), then train with the node spun in the background."""

@@ -24,7 +24,7 @@ from cdp_core.episode import EpisodeRejected
 from cdp_core.freshness import RequestWindow
 from cdp_core.her import HerSettings
 from cdp_core.config import (METHOD_SETTINGS_PREFIX, ReplayConfig, ReplayNodeConfig,
-                             RunIdentityConfig, bag_paths)
+                             RunIdentityConfig, SharedConfig, bag_paths)
 from cdp_core.samplers import sampler_class
 from cdp_core.replay import CheckpointMismatch, NothingStoredYet, RequestRefused
 from cdp_msgs.msg import DensityStats, Episode, ReplayStats
@@ -46,6 +46,7 @@ class ReplayNode(Node):
     def __init__(self):
         super().__init__("replay_node")
         check_params_files(self)
+        self.shared = declare_config(self, SharedConfig)
         self.node_config = declare_config(self, ReplayNodeConfig)
         self.config = declare_config(self, ReplayConfig)
         self.identity = declare_config(self, RunIdentityConfig)
@@ -60,13 +61,13 @@ class ReplayNode(Node):
                                       self.node_config.max_clock_skew_s)
         self.nonce_lock = threading.Lock()
         self.max_epoch = self.node_config.max_epoch
-        self.her = HerSettings.of(self.config)
+        self.her = HerSettings.of(self.shared)
         self.store: EpisodeStore | None = None
         self.last_rejection = ""
         self.refitting_since: float | None = None
         # In the episode callback's group: a stuck episode callback silences it too.
         self.health = Health(self, self.health_report)
-        self.tasks = TaskListener(self, self.node_config.env_id, self.identity.senders(),
+        self.tasks = TaskListener(self, self.shared.env_id, self.identity.senders(),
                                   self.auth, self.refusals)
 
     def prepare(self) -> None:
@@ -75,12 +76,12 @@ class ReplayNode(Node):
         task = self.tasks.wait(self.health.beat)
         self.spec = task.episode
         c = self.node_config
-        self.store = EpisodeStore(c, self.config, self.method_settings, task,
+        self.store = EpisodeStore(c, self.config, self.shared, self.method_settings, task,
                                   self.identity.senders(), self.auth, self.get_logger(),
                                   self.health.beat, (self.resolve_topic_name(EPISODES_TOPIC),
                                                      self.resolve_topic_name(TASK_TOPIC)))
-        if bag_paths(c.preload):
-            self.store.preload(bag_paths(c.preload))
+        if bag_paths(self.shared.preload):
+            self.store.preload(bag_paths(self.shared.preload))
         # Sampling and the epoch refit in separate groups: a long refit never blocks sampling.
         self.create_subscription(Episode, EPISODES_TOPIC, self.on_episode,
                                  EPISODE_SUBSCRIPTION_QOS)
@@ -95,10 +96,10 @@ class ReplayNode(Node):
         self.create_timer(c.stats_period_s, self.publish_stats)
         cfg = self.config
         self.get_logger().info(
-            f"{c.env_id}: capacity {self.store.memory.occupancy().capacity_episodes} episodes "
+            f"{self.shared.env_id}: capacity {self.store.memory.occupancy().capacity_episodes} episodes "
             f"({cfg.capacity_transitions} transitions), method {cfg.replay_method}"
             f"{f' ({self.method_settings})' if self.method_settings is not None else ''}, "
-            f"strategy {cfg.replay_strategy}, replay_k {cfg.replay_k}")
+            f"strategy {self.her.replay_strategy}, replay_k {self.her.replay_k}")
 
     def reject(self, what: str, sender: str, reason: str, kind: str = "") -> None:
         self.last_rejection = f"{what} from {sender!r}: {reason}"

@@ -6,7 +6,7 @@ from __future__ import annotations
 import threading
 import time
 
-from cdp_core.config import ReplayConfig, ReplayNodeConfig
+from cdp_core.config import ReplayConfig, ReplayNodeConfig, SharedConfig
 from cdp_core.episode import EpisodeAdmission
 from cdp_core.episode_log import EpisodeLog
 from cdp_core.replay import ReplayMemory, RequestRefused, recover_with_filter
@@ -21,18 +21,19 @@ class EpisodeStore:
     """log: the node's logger; beat(): its health beat (long loads are not hangs);
     topics: the resolved (episodes, task_spec) topic names a recording files them under."""
 
-    def __init__(self, node_config: ReplayNodeConfig, config: ReplayConfig, method_settings,
-                 task, senders, auth, log, beat, topics: tuple[str, str]):
+    def __init__(self, node_config: ReplayNodeConfig, config: ReplayConfig,
+                 shared: SharedConfig, method_settings, task, senders, auth, log, beat,
+                 topics: tuple[str, str]):
         self.spec = task.episode
         self.auth, self.log, self.beat = auth, log, beat
         self.checkpoint_path = node_config.checkpoint_path
-        self.memory = ReplayMemory(self.spec, task.success, config, method_settings)
+        self.memory = ReplayMemory(self.spec, task.success, config, method_settings, shared)
         if self.checkpoint_path:
             # A fresh run replays nothing of an earlier one.
             self.memory.attach_log(EpisodeLog(self.checkpoint_path + ".episodes", self.spec,
                                               fresh=not node_config.resume))
         self.admission = EpisodeAdmission(
-            self.spec, senders, SourceHealth(self.spec, node_config.outlier_threshold, log.warn))
+            self.spec, senders, SourceHealth(self.spec, shared.outlier_threshold, log.warn))
         self.recorder = None
         if node_config.record_path:
             self.recorder = EpisodeRecorder(node_config.record_path,
