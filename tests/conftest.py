@@ -297,22 +297,32 @@ def pixels_of_color(path, rgb, tol=0.02) -> int:
     return int((abs(image - np.array(rgb) / 255.0).max(axis=-1) < tol).sum())
 
 
-def reach_nodes_by_hand(processes, tmp_path, learner_params=(), env_args=()):
+def reach_nodes_by_hand(processes, tmp_path, learner_params=(), env_args=(), replay_params=(),
+                        learning_env=None, before_env=None):
     """A replay node, a learner and one env node of 2 envs for FetchReach, started with
     `ros2 run` and no run key (as a person would), logging to tmp_path/{replay,learner,env}.log:
-    the learner's 2 epochs (10 test episodes each) go to tmp_path/run, learner_params
-    ('name:=value', ...) on top; env_args are the env node's extra --ros-args. Returns
-    (the learner's process, the log paths)."""
+    the learner's 2 epochs (10 test episodes each) go to tmp_path/run. learner_params and
+    replay_params ('name:=value', ...) come on top of those (the last of a name wins);
+    env_args are the env node's extra --ros-args; learning_env, extra environment variables
+    of the replay node and the learner; before_env(logs), what to wait for before the env
+    node starts. Returns (the learner's process, the log paths)."""
     logs = {name: tmp_path / f"{name}.log" for name in ("replay", "learner", "env")}
     common = ["-p", "env_id:=FetchReach-v4"]
-    processes.popen(["ros2", "run", "cdp_replay_node", "replay_node", "--ros-args", *common],
+
+    def args(params):
+        return [arg for p in params for arg in ("-p", p)]
+
+    processes.popen(["ros2", "run", "cdp_replay_node", "replay_node", "--ros-args", *common,
+                     *args(replay_params)], env=learning_env,
                     stdout=open(logs["replay"], "w"), stderr=-2, cwd=ROOT)
     params = ["n_epochs:=2", "episodes_per_cycle:=2", "test_episodes:=10",
               "tensorboard:=false", f"run_dir:={tmp_path / 'run'}", *learner_params]
     learner = processes.popen(
         ["ros2", "run", "cdp_learner_node", "learner_node", "--ros-args", *common,
-         *[arg for p in params for arg in ("-p", p)]],
+         *args(params)], env=learning_env,
         stdout=open(logs["learner"], "w"), stderr=-2, cwd=ROOT)
+    if before_env is not None:
+        before_env(logs)
     processes.popen(["ros2", "run", "cdp_env_node", "env_node", "--ros-args", *common,
                      "-p", "n_envs:=2", "-p", "test_rollouts:=10", *env_args],
                     stdout=open(logs["env"], "w"), stderr=-2, cwd=ROOT)

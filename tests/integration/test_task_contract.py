@@ -6,7 +6,7 @@ import pytest
 from cdp_msgs.msg import Episode, ReplayStats
 
 from cdp_core.training import read_csv
-from conftest import ROOT, announce_task, task_spec_of, wait_until
+from conftest import announce_task, reach_nodes_by_hand, task_spec_of, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -28,22 +28,12 @@ def test_replay_and_learner_without_the_simulator_serve_the_announced_task(
     import os
 
     blocked_env = {"PYTHONPATH": simulator_blocker(tmp_path) + ":" + os.environ["PYTHONPATH"]}
-    logs = {name: tmp_path / f"{name}.log" for name in ("replay", "learner", "env")}
-    common = ["-p", "env_id:=FetchReach-v4"]
-    processes.popen(["ros2", "run", "cdp_replay_node", "replay_node", "--ros-args", *common,
-                     "-p", "stats_period_s:=0.5"], env=blocked_env,
-                    stdout=open(logs["replay"], "w"), stderr=-2, cwd=ROOT)
-    learner = processes.popen(
-        ["ros2", "run", "cdp_learner_node", "learner_node", "--ros-args", *common,
-         "-p", "n_epochs:=3", "-p", "n_cycles:=10", "-p", "n_batches:=40",
-         "-p", "batch_size:=256", "-p", "episodes_per_cycle:=2", "-p", "test_episodes:=10",
-         "-p", "tensorboard:=false", "-p", f"run_dir:={tmp_path / 'run'}"],
-        env=blocked_env, stdout=open(logs["learner"], "w"), stderr=-2, cwd=ROOT)
-    wait_until(lambda: "waiting for a TaskSpec" in logs["learner"].read_text(), 60,
-               what="the learner waiting for its task")
-    processes.popen(["ros2", "run", "cdp_env_node", "env_node", "--ros-args", *common,
-                     "-p", "n_envs:=2", "-p", "test_rollouts:=10"],
-                    stdout=open(logs["env"], "w"), stderr=-2, cwd=ROOT)
+    learner, logs = reach_nodes_by_hand(
+        processes, tmp_path, replay_params=["stats_period_s:=0.5"], learning_env=blocked_env,
+        learner_params=["n_epochs:=3", "n_cycles:=10", "n_batches:=40", "batch_size:=256"],
+        before_env=lambda logs: wait_until(
+            lambda: "waiting for a TaskSpec" in logs["learner"].read_text(), 60,
+            what="the learner waiting for its task"))
 
     stats = ros_client.subscribe(ReplayStats, "replay_stats")
     wait_until(lambda: (tmp_path / "run" / "progress.csv").exists(), 180,
@@ -93,20 +83,11 @@ def test_learner_with_other_her_settings_is_refused_batches_with_the_reason(
         processes, ros_client, tmp_path):
     """Nodes started by hand, the learner with replay_k 8 against the replay node's 4: the
     replay node serves it no batch, and both logs name the field with both values."""
-    logs = {name: tmp_path / f"{name}.log" for name in ("replay", "learner", "env")}
-    common = ["-p", "env_id:=FetchReach-v4"]
-    processes.popen(["ros2", "run", "cdp_replay_node", "replay_node", "--ros-args", *common,
-                     "-p", "stats_period_s:=0.5"],
-                    stdout=open(logs["replay"], "w"), stderr=-2, cwd=ROOT)
-    learner = processes.popen(
-        ["ros2", "run", "cdp_learner_node", "learner_node", "--ros-args", *common,
-         "-p", "replay_k:=8", "-p", "n_epochs:=1", "-p", "n_cycles:=2", "-p", "n_batches:=4",
-         "-p", "batch_size:=64", "-p", "episodes_per_cycle:=2", "-p", "test_episodes:=2",
-         "-p", "tensorboard:=false", "-p", f"run_dir:={tmp_path / 'run'}"],
-        stdout=open(logs["learner"], "w"), stderr=-2, cwd=ROOT)
-    processes.popen(["ros2", "run", "cdp_env_node", "env_node", "--ros-args", *common,
-                     "-p", "n_envs:=2", "-p", "test_rollouts:=2"],
-                    stdout=open(logs["env"], "w"), stderr=-2, cwd=ROOT)
+    learner, logs = reach_nodes_by_hand(
+        processes, tmp_path, replay_params=["stats_period_s:=0.5"],
+        learner_params=["replay_k:=8", "n_epochs:=1", "n_cycles:=2", "n_batches:=4",
+                        "batch_size:=64", "test_episodes:=2"],
+        env_args=["-p", "test_rollouts:=2"])
     stats = ros_client.subscribe(ReplayStats, "replay_stats")
     reason = "replay_k: 4 here, 8 the learner's"
     wait_until(lambda: reason in logs["learner"].read_text(), 180,
