@@ -1,5 +1,6 @@
 """The Trainer, the one training loop, run in one process (no ROS) on FetchReach-v4: it
 learns as the nodes do, resumes, and runs each replay method's feedback path."""
+import contextlib
 import logging
 import math
 import os
@@ -17,20 +18,32 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 LOG = logging.getLogger("test_trainer")
 
 
-def make(tmp_path, method="uniform", **overrides):
+@contextlib.contextmanager
+def trainer_of(tmp_path, method="uniform", **overrides):
+    """(the Trainer of reach_stack(tmp_path, method, **overrides), its LocalStack), both
+    closed on leaving."""
     stack = reach_stack(tmp_path, method, **overrides)
-    return stack.trainer(LOG), stack
+    try:
+        trainer = stack.trainer(LOG)
+        try:
+            yield trainer, stack
+        finally:
+            trainer.close()
+    finally:
+        stack.close()
+
+
+def train(tmp_path, method="uniform", **overrides):
+    """trainer_of's pair after a whole run."""
+    with trainer_of(tmp_path, method, **overrides) as (trainer, stack):
+        trainer.run()
+    return trainer, stack
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_trainer_learns_fetch_reach_in_process_and_resumes(tmp_path):
-    trainer, stack = make(tmp_path, stop_success=0.9)
-    try:
-        trainer.run()
-    finally:
-        trainer.close()
-        stack.close()
+    trainer, stack = train(tmp_path, stop_success=0.9)
     rows = read_csv(tmp_path / "progress.csv")
     # As through the nodes (tests/integration/test_stack.py): >= 90% within 3 epochs.
     assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]
@@ -41,13 +54,9 @@ def test_trainer_learns_fetch_reach_in_process_and_resumes(tmp_path):
     assert all(0 < r["test_s"] < r["epoch_time_s"] - r["train_s"] for r in rows), rows
     assert (tmp_path / "checkpoints" / "latest.pt").exists()
 
-    resumed, stack = make(tmp_path, resume=True, n_epochs=len(rows) + 1)
-    try:
+    with trainer_of(tmp_path, resume=True, n_epochs=len(rows) + 1) as (resumed, stack):
         assert resumed.start_epoch == len(rows) and resumed.version == 10 * len(rows)
         resumed.run()
-    finally:
-        resumed.close()
-        stack.close()
     after = read_csv(tmp_path / "progress.csv")
     assert [r["epoch"] for r in after] == list(range(len(rows) + 1))
     assert after[-1]["episodes"] == rows[-1]["episodes"] + 20
@@ -60,12 +69,7 @@ def test_trainer_runs_each_methods_feedback(tmp_path, method, monkeypatch):
     add = DensityTdCorrelation.add
     monkeypatch.setattr(DensityTdCorrelation, "add", lambda self, slots, td, comp: (
         drawn.append(np.asarray(comp).copy()), add(self, slots, td, comp)))
-    trainer, stack = make(tmp_path, method, n_epochs=2, n_cycles=4, n_batches=10)
-    try:
-        trainer.run()
-    finally:
-        trainer.close()
-        stack.close()
+    trainer, stack = train(tmp_path, method, n_epochs=2, n_cycles=4, n_batches=10)
     rows = read_csv(tmp_path / "progress.csv")
     if method == "cdp":
         # Refit at the end of epoch 0; epoch 1 trains on complementary densities.
@@ -87,13 +91,9 @@ def test_trainer_runs_each_methods_feedback(tmp_path, method, monkeypatch):
 
 def test_a_failed_checkpoint_write_is_logged_and_training_goes_on(tmp_path, caplog):
     (tmp_path / "checkpoints").write_text("a file where the folder should be")
-    trainer, stack = make(tmp_path, n_epochs=2, n_cycles=2, n_batches=5)
-    try:
+    with trainer_of(tmp_path, n_epochs=2, n_cycles=2, n_batches=5) as (trainer, stack):
         with caplog.at_level(logging.ERROR, logger="test_trainer"):
             trainer.run()
-    finally:
-        trainer.close()
-        stack.close()
     assert [r["epoch"] for r in read_csv(tmp_path / "progress.csv")] == [0, 1]
     failures = [r.getMessage() for r in caplog.records if "could not write" in r.getMessage()]
     assert len(failures) == 2 and "next epoch tries again" in failures[0]
@@ -107,14 +107,9 @@ def test_a_failed_checkpoint_write_is_logged_and_training_goes_on(tmp_path, capl
 def test_each_replay_method_trains_each_learner_at_an_exact_ratio(tmp_path, method, algorithm):
     # 0.3 updates per env step: 30 after each cycle's 100 steps, so 90 in epoch 0's three
     # cycles; PER's weights and CDP's densities reach the modern learners' losses too.
-    trainer, stack = make(tmp_path, method, n_epochs=2, n_cycles=3, algorithm=algorithm,
-                          layer_norm=True, updates_per_step=0.3, batch_size=64,
-                          target_update_interval=1, polyak=0.995)
-    try:
-        trainer.run()
-    finally:
-        trainer.close()
-        stack.close()
+    trainer, stack = train(tmp_path, method, n_epochs=2, n_cycles=3, algorithm=algorithm,
+                           layer_norm=True, updates_per_step=0.3, batch_size=64,
+                           target_update_interval=1, polyak=0.995)
     rows = read_csv(tmp_path / "progress.csv")
     assert [r["updates"] for r in rows] == [90, 180]
     assert all(r["sample_gradients_per_step"] == pytest.approx(0.3 * 64) for r in rows)
@@ -137,17 +132,13 @@ def test_each_replay_method_trains_each_learner_at_an_exact_ratio(tmp_path, meth
 ])
 def test_updates_per_step_is_exact_over_cycles_and_resumes(tmp_path, ratio, steps_per_cycle,
                                                            expected):
-    trainer, stack = make(tmp_path, n_epochs=1, n_cycles=2, updates_per_step=ratio)
     done = []
-    try:
+    with trainer_of(tmp_path, n_epochs=1, n_cycles=2, updates_per_step=ratio) as (trainer, _):
         for _ in range(4):
             trainer.totals["env_steps"] += steps_per_cycle
             n = trainer.updates_this_cycle()
             trainer.totals["updates"] += n
             done.append(n)
-    finally:
-        trainer.close()
-        stack.close()
     assert done == expected
     assert sum(done) == math.floor(ratio * 4 * steps_per_cycle + 1e-9)
 
@@ -157,13 +148,9 @@ def test_updates_per_step_is_exact_over_cycles_and_resumes(tmp_path, ratio, step
 def test_mher_learns_fetch_reach_in_process(tmp_path):
     # MHER(lambda) over 3 steps on today's DDPG: FetchReach to 90% within 3 epochs, as the
     # one-step target does.
-    trainer, stack = make(tmp_path, n_step=3, n_step_lambda=0.7, stop_success=0.9)
-    try:
+    with trainer_of(tmp_path, n_step=3, n_step_lambda=0.7, stop_success=0.9) as (trainer, stack):
         assert trainer.agent.config.n_step == 3
         trainer.run()
-    finally:
-        trainer.close()
-        stack.close()
     rows = read_csv(tmp_path / "progress.csv")
     assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]
 
@@ -174,25 +161,16 @@ def test_a_modern_learner_learns_fetch_reach_and_resumes_at_its_ratio(tmp_path, 
     # The recipe of config/learners (LayerNorm, per-update targets) at 0.5 updates per env
     # step, batches of 256: FetchReach to 90% within 3 epochs of 2000 steps, then a resume
     # continues the ratio and the learner's state.
-    trainer, stack = make(tmp_path, algorithm=algorithm, layer_norm=True, updates_per_step=0.5,
-                          target_update_interval=1, polyak=0.995, stop_success=0.9)
-    try:
-        trainer.run()
-    finally:
-        trainer.close()
-        stack.close()
+    trainer, stack = train(tmp_path, algorithm=algorithm, layer_norm=True, updates_per_step=0.5,
+                           target_update_interval=1, polyak=0.995, stop_success=0.9)
     rows = read_csv(tmp_path / "progress.csv")
     assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]
     assert rows[-1]["updates"] == 0.5 * rows[-1]["env_steps"]
-    resumed, stack = make(tmp_path, algorithm=algorithm, layer_norm=True, updates_per_step=0.5,
-                          target_update_interval=1, polyak=0.995, resume=True,
-                          n_epochs=len(rows) + 1)
-    try:
+    with trainer_of(tmp_path, algorithm=algorithm, layer_norm=True, updates_per_step=0.5,
+                    target_update_interval=1, polyak=0.995, resume=True,
+                    n_epochs=len(rows) + 1) as (resumed, stack):
         assert resumed.agent.updates == rows[-1]["updates"]
         resumed.run()
-    finally:
-        resumed.close()
-        stack.close()
     after = read_csv(tmp_path / "progress.csv")
     assert after[-1]["updates"] == 0.5 * after[-1]["env_steps"]
     assert after[-1]["test_success_rate"] >= 0.7
@@ -265,27 +243,23 @@ def test_a_full_disk_is_named_and_the_epoch_a_resume_would_start_from(tmp_path, 
     if done.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs: {done.stderr.strip()}")
     try:
-        trainer, stack = make(tmp_path, n_epochs=4, n_cycles=2, n_batches=5)
         reports = {}  # epoch -> checkpoint_report() after its write
-        save = trainer.save_checkpoint
+        with trainer_of(tmp_path, n_epochs=4, n_cycles=2, n_batches=5) as (trainer, _):
+            save = trainer.save_checkpoint
 
-        def save_on_a_full_disk(epoch, success):
-            if epoch in (0, 2):
-                fill(disk)
-            try:
-                save(epoch, success)
-            finally:
-                if (disk / "filler").exists():
-                    (disk / "filler").unlink()  # space again
-            reports[epoch] = trainer.checkpoint_report()
+            def save_on_a_full_disk(epoch, success):
+                if epoch in (0, 2):
+                    fill(disk)
+                try:
+                    save(epoch, success)
+                finally:
+                    if (disk / "filler").exists():
+                        (disk / "filler").unlink()  # space again
+                reports[epoch] = trainer.checkpoint_report()
 
-        trainer.save_checkpoint = save_on_a_full_disk
-        try:
+            trainer.save_checkpoint = save_on_a_full_disk
             with caplog.at_level(logging.INFO, logger="test_trainer"):
                 trainer.run()
-        finally:
-            trainer.close()
-            stack.close()
         errors = [r.getMessage() for r in caplog.records if r.levelno == logging.ERROR]
         assert len(errors) == 2, errors
         for message in errors:
