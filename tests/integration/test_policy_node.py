@@ -317,7 +317,10 @@ def test_following_a_live_run_it_acts_with_the_runs_newest_signed_policy(process
     assert all(e["missed"] == e["held"] == e["refused"] == 0 for e in episodes), episodes
     text = log.read_text()
     assert "the learner's current policy:" in text  # confirmed over the signed challenge
-    assert "refused" not in text, text[-3000:]
+    # The policy topic keeps the run's last two policies, so the older one may arrive after
+    # the learner's answer named the current one: it is refused as stale, and nothing else is.
+    refusals = [line for line in text.splitlines() if "refused" in line]
+    assert all("stale:" in line for line in refusals), text[-3000:]
     node.send_signal(signal.SIGTERM)
     assert node.wait(timeout=30) == 0
     run.send_signal(signal.SIGINT)

@@ -94,8 +94,9 @@ class PolicyFollower:
             return self.HOLD
         if order < self.floor:
             return (f"stale: {describe(order)} is older than the learner's current policy "
-                    f"({describe(self.floor)}, confirmed by its signed answer): a recorded "
-                    "policy sent again")
+                    f"({describe(self.floor)}, confirmed by its signed answer): one it has "
+                    "replaced (a late joiner gets the topic's last two) or a recorded policy "
+                    "sent again")
         return self.TAKE
 
     def take(self, order: Order) -> None:
