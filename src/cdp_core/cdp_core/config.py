@@ -83,6 +83,21 @@ ENV_NODE_SHARED = ("env_id",)
 no part in HER, preloads or screening); the replay node and the learner declare them all."""
 
 
+def shared_names(section: str) -> tuple[str, ...]:
+    """The SharedConfig fields a node section (env_node, replay_node, learner_node) declares."""
+    from dataclasses import fields
+
+    return ENV_NODE_SHARED if section == "env_node" else tuple(
+        f.name for f in fields(SharedConfig))
+
+
+def shared_skip(section: str) -> tuple[str, ...]:
+    """The SharedConfig fields that section does not declare (declare_config's skip)."""
+    from dataclasses import fields
+
+    return tuple(f.name for f in fields(SharedConfig) if f.name not in shared_names(section))
+
+
 @dataclass
 class DensityConfig:
     """Settings of the V-GMM density model (defaults: the paper's / sklearn's).

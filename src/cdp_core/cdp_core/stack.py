@@ -39,10 +39,10 @@ import yaml
 
 from .training import updates_due
 from .auth import KEY_FILE
-from .config import (BUILTIN_REPLAY_METHODS, ENV_NODE_SHARED, METHOD_SETTINGS_PREFIX,
+from .config import (BUILTIN_REPLAY_METHODS, METHOD_SETTINGS_PREFIX,
                      TEST_SEED_OFFSET, AgentConfig, EnvNodeConfig, LearnerNodeConfig, ReplayConfig,
                      ReplayNodeConfig, RunIdentityConfig, SharedConfig, TrainerConfig,
-                     YAML_FORM)
+                     YAML_FORM, shared_names)
 
 SECTIONS: dict[str, tuple[type, ...]] = {
     "env_node": (EnvNodeConfig, RunIdentityConfig),
@@ -170,7 +170,7 @@ def section_params(section: str) -> dict[str, Param]:
 
     for cls in SECTIONS[section]:
         add(cls, cls)
-    declared = ENV_NODE_SHARED if section == "env_node" else SHARED
+    declared = shared_names(section)
     for f in fields(SharedConfig):  # every node declares these from SharedConfig
         if f.name in declared:
             out.setdefault(f.name, Param.of(f, f.name, SharedConfig))
@@ -496,7 +496,7 @@ class StackConfig:
         identity = _flatten(self.identity)
         out = {"replay_node": {**shared, **replay, **identity},
                "learner_node": {**shared, **learner, **identity}}
-        env_shared = {k: shared[k] for k in ENV_NODE_SHARED}
+        env_shared = {k: shared[k] for k in shared_names("env_node")}
         for i, name in enumerate(self.env_node_names()):
             out[name] = {**env_shared, **_flatten(self.env), "seed": self.env_seed(i),
                          **identity}

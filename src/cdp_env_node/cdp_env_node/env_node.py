@@ -14,7 +14,6 @@ episodes are never collected with an arbitrarily stale policy.
 from __future__ import annotations
 
 import collections
-import dataclasses
 import threading
 import time
 
@@ -23,7 +22,7 @@ import rclpy
 from rclpy.node import Node
 
 from cdp_core.policy import NumpyActor, actor_for_task
-from cdp_core.config import ENV_NODE_SHARED, EnvNodeConfig, RunIdentityConfig, SharedConfig
+from cdp_core.config import EnvNodeConfig, RunIdentityConfig, SharedConfig, shared_skip
 from cdp_core.stack import seed_of_tester
 from cdp_core.rollout import PolicyLag, RolloutWorker
 from cdp_msgs.msg import Episode, PolicyParams, TestResult
@@ -43,8 +42,7 @@ class EnvNode(Node):
     def __init__(self):
         super().__init__("env_node")
         check_params_files(self)
-        shared = declare_config(self, SharedConfig, skip=tuple(
-            f.name for f in dataclasses.fields(SharedConfig) if f.name not in ENV_NODE_SHARED))
+        shared = declare_config(self, SharedConfig, skip=shared_skip("env_node"))
         c = self.config = declare_config(self, EnvNodeConfig)
         self.auth = node_auth(self, declare_config(self, RunIdentityConfig).run_key_file)
         self.refusals = Refusals(self.get_logger())
