@@ -12,11 +12,14 @@ import time
 import warnings
 from dataclasses import dataclass
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-from sklearn.exceptions import ConvergenceWarning
-from sklearn.mixture import BayesianGaussianMixture
 
 from .config import DensityConfig
+
+if TYPE_CHECKING:
+    from sklearn.mixture import BayesianGaussianMixture
 
 __all__ = [
     "DensityConfig",
@@ -98,6 +101,11 @@ class TrajectoryDensityModel:
             raise ValueError(
                 f"need at least n_components={cfg.n_components} trajectories, got {n}"
             )
+        # sklearn is imported at the first fit: it costs about a CPU-second, which every env
+        # node, every uniform-replay node and every restart would otherwise pay for nothing.
+        from sklearn.exceptions import ConvergenceWarning
+        from sklearn.mixture import BayesianGaussianMixture
+
         start = time.perf_counter()
         if cfg.max_fit_samples and n > cfg.max_fit_samples:
             x = x[self._subsample_rng.choice(n, size=cfg.max_fit_samples, replace=False)]
