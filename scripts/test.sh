@@ -3,6 +3,9 @@
 #   scripts/test.sh [pytest args...]     everything (what CI runs)
 #   scripts/test.sh --fast [pytest args] the everyday tier: the unit tests that do not train
 #                                        (-m "not slow") and one short run of the whole stack
+# Tests run in CDP_TEST_WORKERS parallel pytest-xdist workers (default 2, this machine's cores;
+# 0: in this process). Each test claims ROS domains of its own, so workers never meet on one;
+# the tests of one trained FetchReach (xdist_group "trained_reach") share a worker.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$ROOT/scripts/setup.sh"
@@ -13,10 +16,11 @@ set -u
 cd "$ROOT"
 # tests/conftest.py: fail at once, rather than skip, when the ROS environment is missing.
 export CDP_REQUIRE_ROS=1
+PARALLEL=(-n "${CDP_TEST_WORKERS:-2}" --dist loadgroup)
 if [[ "${1:-}" == "--fast" ]]; then
   shift
-  exec python -m pytest tests/unit -m "not slow" \
+  exec python -m pytest "${PARALLEL[@]}" tests/unit -m "not slow" \
     "tests/integration/test_stack.py::test_fetch_reach_trains_to_90_percent_and_resumes" "$@"
 fi
 # The slowest tests are listed at the end: where the suite's time goes.
-exec python -m pytest --durations=25 "$@"
+exec python -m pytest "${PARALLEL[@]}" --durations=25 "$@"

@@ -14,7 +14,8 @@ from cdp_core.export import (checkpoint_policy, load_checkpoint, read_onnx_metad
 from cdp_core.policy import NumpyActor
 from conftest import PLAIN_LOOP, ROOT, plain_loop_successes
 
-pytestmark = pytest.mark.integration
+# One worker runs every test of the trained FetchReach (conftest.trained_reach), trained once.
+pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("trained_reach")]
 
 TASK = "FetchReach-v4"
 EPISODES, SEED = 40, 11
@@ -30,7 +31,7 @@ def test_an_exported_reach_policy_acts_anywhere_as_it_did_in_the_stack(processes
     assert out.returncode == 0, out.stdout + out.stderr
     for path, kind in ((onnx_path, "onnx"), (ts_path, "torchscript")):
         line = re.search(rf"wrote {re.escape(path)} \(([0-9.]+) kB, {kind}\): FetchReach-v4 ddpg "
-                         r"actor 13x256x256x256x4 relu, policy version \d+, epoch \d+; its "
+                         r"actor 13x128x128x128x4 relu, policy version \d+, epoch \d+; its "
                          r"actions match the stack's actor to ([0-9.e-]+) on 2048 inputs",
                          out.stdout)
         assert line, out.stdout

@@ -25,7 +25,9 @@ from cdp_msgs.action import ReachGoal
 from cdp_msgs.msg import GoalObservation, PolicyCommand
 from conftest import ROOT, plain_loop_successes, wait_until
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
+# One worker runs every test of the trained FetchReach (conftest.trained_reach), trained once.
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(600),
+              pytest.mark.xdist_group("trained_reach")]
 TASK = "FetchReach-v4"
 
 

@@ -126,7 +126,7 @@ def test_td3_with_cdp_trains_through_the_nodes_at_its_ratio_and_resumes(processe
     assert all(r["updates"] == 0.25 * r["env_steps"] for r in rows), rows
     assert all(r["sample_gradients_per_step"] == 64 and r["learner_cpu_s_per_step"] > 0
                for r in rows)
-    assert "learner: td3, 3x256 LayerNorm relu" in (run_dir / "logs" / "learner_node.log").read_text()
+    assert "learner: td3, 3x128 LayerNorm relu" in (run_dir / "logs" / "learner_node.log").read_text()
     second = run_script(processes, run_dir, "--resume", "--set", f"learner_node.n_epochs={len(rows) + 1}",
                         "--set", "learner_node.batch_size=256", configs=td3)
     assert second.returncode == 0, second.stdout + second.stderr

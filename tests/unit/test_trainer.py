@@ -199,7 +199,9 @@ def test_the_default_learner_learns_exactly_as_before(tmp_path, method):
         overrides=[f"replay_node.replay_method={method}", "learner_node.n_epochs=3",
                    "learner_node.n_cycles=5", "learner_node.n_batches=10",
                    "learner_node.batch_size=128", "learner_node.test_episodes=5",
-                   "learner_node.tensorboard=false"])
+                   "learner_node.tensorboard=false",
+                   # the default learner's width (the FetchReach config's is 128)
+                   "learner_node.hidden_size=256"])
     stack = LocalStack(config)
     trainer = stack.trainer(LOG)
     try:

@@ -22,7 +22,6 @@ from rclpy.node import Node
 
 from cdp_core.episode import EpisodeRejected
 from cdp_core.freshness import RequestWindow
-from cdp_core.her import HerSettings
 from cdp_core.config import (METHOD_SETTINGS_PREFIX, ReplayConfig, ReplayNodeConfig,
                              RunIdentityConfig, SharedConfig, bag_paths)
 from cdp_core.samplers import sampler_class
@@ -61,7 +60,6 @@ class ReplayNode(Node):
                                       self.node_config.max_clock_skew_s)
         self.nonce_lock = threading.Lock()
         self.max_epoch = self.node_config.max_epoch
-        self.her = HerSettings.of(self.shared)
         self.store: EpisodeStore | None = None
         self.last_rejection = ""
         self.refitting_since: float | None = None
@@ -94,12 +92,12 @@ class ReplayNode(Node):
         self.stats_pub = self.create_publisher(ReplayStats, REPLAY_STATS_TOPIC, REPORT_QOS)
         self.density_pub = self.create_publisher(DensityStats, DENSITY_STATS_TOPIC, REPORT_QOS)
         self.create_timer(c.stats_period_s, self.publish_stats)
-        cfg = self.config
+        cfg, her = self.config, self.store.memory.her
         self.get_logger().info(
             f"{self.shared.env_id}: capacity {self.store.memory.occupancy().capacity_episodes} episodes "
             f"({cfg.capacity_transitions} transitions), method {cfg.replay_method}"
             f"{f' ({self.method_settings})' if self.method_settings is not None else ''}, "
-            f"strategy {self.her.replay_strategy}, replay_k {self.her.replay_k}")
+            f"strategy {her.replay_strategy}, replay_k {her.replay_k}")
 
     def reject(self, what: str, sender: str, reason: str, kind: str = "") -> None:
         self.last_rejection = f"{what} from {sender!r}: {reason}"
@@ -169,8 +167,9 @@ class ReplayNode(Node):
         self.store.store(msg, episode)
 
     def sample(self, request, response):
-        differences = self.her.differences(request.replay_strategy, int(request.replay_k),
-                                           "here", "the learner's")
+        her = self.store.memory.her
+        differences = her.differences(request.replay_strategy, int(request.replay_k),
+                                      "here", "the learner's")
         if differences:
             # Batches relabelled otherwise than the learner's normalizers assume would train
             # it on goals it does not expect: nothing is served until the settings agree.
