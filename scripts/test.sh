@@ -3,8 +3,8 @@
 #   scripts/test.sh [pytest args...]     everything (what CI runs)
 #   scripts/test.sh --fast [pytest args] the everyday tier: the unit tests that do not train
 #                                        (-m "not slow") and one short run of the whole stack
-# Tests run in CDP_TEST_WORKERS parallel pytest-xdist workers (default 3; 0: in this process):
-# on 2 cores, two workers kept them busy 165% of the time, a third fills what they wait. Each test claims ROS domains of its own, so workers never meet on one;
+# Tests run in CDP_TEST_WORKERS parallel pytest-xdist workers (default 2, this machine's cores;
+# 0: in this process): two kept the 2 cores 165% busy, and three were no faster. Each test claims ROS domains of its own, so workers never meet on one;
 # the tests of one trained FetchReach (xdist_group "trained_reach") share a worker.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -16,7 +16,7 @@ set -u
 cd "$ROOT"
 # tests/conftest.py: fail at once, rather than skip, when the ROS environment is missing.
 export CDP_REQUIRE_ROS=1
-PARALLEL=(-n "${CDP_TEST_WORKERS:-3}" --dist loadgroup)
+PARALLEL=(-n "${CDP_TEST_WORKERS:-2}" --dist loadgroup)
 if [[ "${1:-}" == "--fast" ]]; then
   shift
   exec python -m pytest "${PARALLEL[@]}" tests/unit -m "not slow" \

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import signal
+import threading
 import time
 
 KINDS = ("unsigned", "forged", "varied_names", "recorded")
@@ -26,10 +27,17 @@ def flood(ns: str, run_id: str, kinds: list[str], duration_s: float) -> None:
     from cdp_msgs.msg import Episode
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
+    from rclpy.signals import SignalHandlerOptions
+
     from cdp_bridge.auth import MessageAuth
     from cdp_core.auth import new_run_key
 
-    rclpy.init()
+    # SIGINT and SIGTERM only set a flag: rclpy's own handler would shut the context down
+    # under a publish, which then raises instead of ending the loop with the count printed.
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node("flooder")
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.VOLATILE)
@@ -42,10 +50,9 @@ def flood(ns: str, run_id: str, kinds: list[str], duration_s: float) -> None:
 
     node.create_subscription(Episode, f"{ns}/episodes", record, qos)
     pub = node.create_publisher(Episode, f"{ns}/episodes", qos)
-    try:
-        while not recorded:  # a template; more recordings are taken as the flood goes
-            rclpy.spin_once(node, timeout_sec=0.5)
-    except KeyboardInterrupt:
+    while not recorded and not stop.is_set():  # a template; more are taken as it goes
+        rclpy.spin_once(node, timeout_sec=0.5)
+    if not recorded:
         print(json.dumps({"sent": 0, "seconds": 0.0, "per_s": 0}), flush=True)
         return
     forger = MessageAuth(new_run_key())
@@ -63,23 +70,20 @@ def flood(ns: str, run_id: str, kinds: list[str], duration_s: float) -> None:
     made["forged"].run_id = run_id
     sent, start, k = 0, time.monotonic(), 0
     deadline = start + duration_s
-    try:
-        while time.monotonic() < deadline:
-            kind = kinds[k % len(kinds)]
-            k += 1
-            if kind == "varied_names":
-                msg = made["unsigned"]
-                msg.source = f"intruder_{k}"
-            elif kind == "recorded":
-                msg = recorded[k % len(recorded)]
-            else:
-                msg = made[kind]
-            pub.publish(msg)
-            sent += 1
-            if sent % 1000 == 0 and len(recorded) < 64:
-                rclpy.spin_once(node, timeout_sec=0.0)  # record a few more
-    except KeyboardInterrupt:
-        pass
+    while not stop.is_set() and time.monotonic() < deadline:
+        kind = kinds[k % len(kinds)]
+        k += 1
+        if kind == "varied_names":
+            msg = made["unsigned"]
+            msg.source = f"intruder_{k}"
+        elif kind == "recorded":
+            msg = recorded[k % len(recorded)]
+        else:
+            msg = made[kind]
+        pub.publish(msg)
+        sent += 1
+        if sent % 1000 == 0 and len(recorded) < 64:
+            rclpy.spin_once(node, timeout_sec=0.0)  # record a few more
     elapsed = time.monotonic() - start
     print(json.dumps({"sent": sent, "seconds": round(elapsed, 1),
                       "per_s": round(sent / max(elapsed, 1e-9))}), flush=True)
@@ -98,7 +102,6 @@ def main() -> None:
     unknown = set(kinds) - set(KINDS)
     if unknown:
         ap.error(f"unknown kinds {sorted(unknown)}; the kinds are {', '.join(KINDS)}")
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
     flood(args.namespace, args.run_id, kinds, args.seconds)
 
 
