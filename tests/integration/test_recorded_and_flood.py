@@ -218,13 +218,11 @@ def test_a_flood_of_every_kind_loses_no_episode_and_logs_a_few_lines_once(proces
     from cdp_bridge.auth import MessageAuth
 
     run_dir = tmp_path / "flood"
-    cycles = 4  # an epoch of 4 cycles: the flood slows every node, and costs CPU for its length
     ns = run_namespace(run_dir)
     run_id = MessageAuth(ensure_run_key(str(run_dir))).run_id
     out = tmp_path / "run.out"
     proc = processes.popen([RUN, REACH, "--run-dir", str(run_dir),
-                            "--set", "learner_node.n_epochs=1",
-                            "--set", f"learner_node.n_cycles={cycles}"],
+                            "--set", "learner_node.n_epochs=1"],
                            stdout=open(out, "w"), stderr=-2)
     flooder = processes.popen([sys.executable, "-m", "cdp_tools.flood", ns, run_id,
                                "unsigned,forged,varied_names,recorded"],
@@ -249,7 +247,7 @@ def test_a_flood_of_every_kind_loses_no_episode_and_logs_a_few_lines_once(proces
     assert all(not seen.above for seen in admission.seen.values())  # no gap
     assert list(held) == ["env_node_0"]  # nothing of the flood
     rows = read_csv(run_dir / "progress.csv")
-    assert all(abs(n - cycles * 2) <= 2 for n in episodes_per_epoch(rows)), rows
+    assert all(abs(n - CYCLES * 2) <= 2 for n in episodes_per_epoch(rows)), rows
     # Bounded volume: the first refusal of each kind, then a summary line per 10 s for
     # each of a node's two refusal counters (not the run's; the run's own but not taken).
     wall = float(rows[-1]["wall_time_s"]) + 60  # and the start
