@@ -5,8 +5,9 @@
 #                                        (-m "not slow") and one short run of the whole stack
 # CDP_TEST_WORKERS=N runs the tests in N parallel pytest-xdist workers (default 0: in this
 # process, what CI runs). Two take the suite from 32 to 18 minutes on 2 cores, but under that
-# load the flood and recording-kill tests have failed (docs/testing.md). Each test claims ROS domains of its own, so workers never meet on one;
-# the tests of one trained FetchReach (xdist_group "trained_reach") share a worker.
+# load the flood and recording-kill tests have failed (docs/testing.md). Each test claims ROS
+# domains of its own, so workers never meet on one; the tests of one trained FetchReach
+# (xdist_group "trained_reach") share a worker.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$ROOT/scripts/setup.sh"
