@@ -117,3 +117,54 @@ def test_wait_future_ticks_while_it_waits():
     ticks.clear()
     assert wait_future(later, 5.0, tick=lambda: ticks.append(1), tick_s=0.1)
     assert ticks
+
+
+NODE_STOPPED_TWICE = """
+import signal, sys, time
+from cdp_bridge.nodeutil import run_node
+
+def run(node):
+    try:
+        print("running", flush=True)
+        while True:
+            time.sleep(0.02)
+    finally:  # the first interrupt's unwinding: a second one must not be able to land here
+        print("unwinding; SIGINT ignored:", signal.getsignal(signal.SIGINT) is signal.SIG_IGN,
+              flush=True)
+
+def close(node):
+    print("closing", flush=True)
+    time.sleep(1.0)  # the second interrupt lands here
+    print("closed", flush=True)
+
+sys.exit(run_node(sys.argv, lambda: object(), run, close))
+"""
+
+
+def test_a_second_ctrl_c_cuts_neither_the_unwinding_nor_the_clean_up_short(ros_domain):
+    """Ctrl-C of a run's group and the run script's own stop both send SIGINT to each node.
+    Before SIGINT turned itself off at the first one, the second landed once in a CI run
+    between the first one's unwinding and the clean-up, and the node died with a
+    traceback."""
+    import signal
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-c", NODE_STOPPED_TWICE], text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        lines = []
+        for wanted in ("running", "closing"):
+            while not (lines and lines[-1].startswith(wanted)):
+                line = proc.stdout.readline()
+                assert line, "".join(lines)
+                lines.append(line)
+            proc.send_signal(signal.SIGINT)  # the first stops it, the second hits close()
+        out = "".join(lines) + proc.stdout.read()
+        assert proc.wait(timeout=30) == 0, out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert "unwinding; SIGINT ignored: True" in out and "closed" in out, out
+    assert "Traceback" not in out, out

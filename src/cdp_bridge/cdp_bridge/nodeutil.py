@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import signal
 import threading
 import time
 
@@ -133,15 +134,22 @@ def discovery_hint() -> str:
             "(docs/networking.md)")
 
 
-def ignore_further_interrupts() -> None:
-    """Call when a node starts shutting down: a second SIGINT (Ctrl-C of the run's group and
-    the run script's own stop both send one) must not cut the clean-up short. One that lands
-    as this runs is taken here, and SIGINT is ignored all the same."""
-    import signal
+def interrupt_once(signum, frame):
+    """SIGINT's Python handler in a node: the first one stops the node (KeyboardInterrupt)
+    and, before that, turns SIGINT off, so the second one (Ctrl-C of the run's group and the
+    run script's own stop both send one) cannot land anywhere in the clean-up. rclpy's own
+    handler still runs first and shuts its context down."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise KeyboardInterrupt
 
+
+def ignore_further_interrupts() -> None:
+    """Call when a node starts shutting down for another reason than SIGINT (SIGTERM, ros2's
+    shutdown, the end of the run): an interrupt from then on must not cut the clean-up
+    short. One that lands as this runs is taken here, and SIGINT is ignored all the same."""
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except KeyboardInterrupt:  # the second Ctrl-C landed as the clean-up began
+    except KeyboardInterrupt:  # the interrupt landed as the clean-up began
         signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
@@ -163,6 +171,8 @@ def run_node(args, build, run, close, stop_quietly: tuple[type, ...] = (),
     when one is given; without it, one that raced a shutdown (rclpy no longer ok: a publish
     into a context a signal invalidated) is no failure."""
     limit_blas_threads(1)
+    # Installed before rclpy's handler, which keeps and calls it after shutting its context.
+    signal.signal(signal.SIGINT, interrupt_once)
     rclpy.init(args=args)
     node = None
     try:
