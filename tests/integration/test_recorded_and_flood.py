@@ -209,9 +209,10 @@ def test_recorded_messages_sent_again_change_nothing_collected_tested_or_counted
 def test_a_flood_of_every_kind_loses_no_episode_and_logs_a_few_lines_once(processes, tmp_path,
                                                                           measured):
     """One keyless process floods the run's episodes topic as fast as it can with unsigned,
-    forged, varied-name and recorded episodes, all through a FetchReach run. Every episode
-    the env node published is held by the replay node; each node's refusals take a bounded
-    number of log lines, each written once (no second copy under logs/ros)."""
+    forged, varied-name and recorded episodes, through a FetchReach run's epoch until its
+    last cycles. Every episode the env node published is held by the replay node (but the
+    last few, on their way when the run stopped); each node's refusals take a bounded number
+    of log lines, each written once (no second copy under logs/ros)."""
     import json
     import sys
 
@@ -227,8 +228,13 @@ def test_a_flood_of_every_kind_loses_no_episode_and_logs_a_few_lines_once(proces
     flooder = processes.popen([sys.executable, "-m", "cdp_tools.flood", ns, run_id,
                                "unsigned,forged,varied_names,recorded"],
                               stdout=subprocess.PIPE, text=True)
-    assert proc.wait(timeout=800) == 0, out.read_text()[-3000:]
+    # The flood ends with the epoch's last cycles: what the replay node holds at the end is
+    # then what the stack kept, not the flood's backlog in its queue when it was stopped.
+    learner_log = run_dir / "logs" / "learner_node.log"
+    wait_until(lambda: learner_log.exists() and f"cycle {CYCLES - 2}/{CYCLES}"
+               in learner_log.read_text(), 700, what="the epoch's last cycles")
     flooder.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=300) == 0, out.read_text()[-3000:]
     printed = flooder.communicate(timeout=60)[0].strip().splitlines()
     assert printed, "the flooder reported nothing"
     report = json.loads(printed[-1])
@@ -241,8 +247,9 @@ def test_a_flood_of_every_kind_loses_no_episode_and_logs_a_few_lines_once(proces
     _, admission = read_held(str(run_dir / "checkpoints" / "replay.npz"), "FetchReach-v4")
     held = {src: seen.prefix for (src, _), seen in admission.seen.items()}
     measured(f"env_node_0 published {published}, the replay node holds {held}")
-    # The replay node's last snapshot is at the last epoch's end; the env node may have sent
-    # up to max_policy_lag + 1 batches (4 episodes) after it.
+    # The env node stops first and the replay node goes on taking episodes meanwhile; the
+    # env node may have sent up to max_policy_lag + 1 batches (4 episodes) after the epoch,
+    # some of which can still be on their way when the replay node stops.
     assert 0 <= published - held["env_node_0"] <= 4, (published, held)
     assert all(not seen.above for seen in admission.seen.values())  # no gap
     assert list(held) == ["env_node_0"]  # nothing of the flood

@@ -255,16 +255,26 @@ class Supervisor:
             with self.lock:
                 self.hangs.progress.pop(node, None)
 
-    def stop_all(self, grace_s: float = 5.0) -> None:
+    def stop_all(self, grace_s: float = 10.0) -> None:
+        """Stop every node, the episode producers (env nodes) first: the replay node is still
+        taking episodes while they publish their last ones. A node not gone grace_s after
+        its SIGINT is killed, and the run says so (a bag it was writing is then cut)."""
         self.stopping = True
-        live = [p for p in self.procs.values() if p.poll() is None]
-        for proc in live:
+        producers = [n for n in self.procs if n.startswith("env_node_")]
+        self.stop_nodes(producers, grace_s)
+        self.stop_nodes([n for n in self.procs if n not in producers], grace_s)
+
+    def stop_nodes(self, nodes: list[str], grace_s: float) -> None:
+        live = {n: self.procs[n] for n in nodes if self.procs[n].poll() is None}
+        for proc in live.values():
             proc.send_signal(signal.SIGINT)
         deadline = time.monotonic() + grace_s
-        for proc in live:
+        for node, proc in live.items():
             try:
                 proc.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
+                say(f"{node} (pid {proc.pid}) did not stop within {grace_s:.0f} s of SIGINT; "
+                    "killing it", err=True)
                 proc.kill()
                 proc.wait()
 
