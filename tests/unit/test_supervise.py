@@ -43,3 +43,56 @@ def test_reports_of_other_nodes_and_bad_ages_are_ignored():
     d.report("env_node_0", now=4.0, loop_age_s=float("nan"))
     d.report("env_node_0", now=4.0, loop_age_s=-3.0)
     assert d.hung(8.9) == {} and list(d.hung(9.1)) == ["env_node_0"]
+
+
+CHILD = """
+import signal, sys, time
+name, log, linger, deaf = sys.argv[1], sys.argv[2], float(sys.argv[3]), sys.argv[4] == "1"
+def stop(*_):
+    with open(log, "a") as f:
+        f.write(f"{name} SIGINT {time.monotonic()}\\n")
+    time.sleep(linger)
+    with open(log, "a") as f:
+        f.write(f"{name} exit {time.monotonic()}\\n")
+    sys.exit(0)
+signal.signal(signal.SIGINT, signal.SIG_IGN if deaf else stop)
+print("ready", flush=True)
+while True:
+    time.sleep(0.05)
+"""
+
+
+def test_the_env_nodes_stop_first_and_a_node_that_stays_is_killed_and_named(tmp_path, capsys):
+    """At a run's end the replay node must still be taking episodes while the env nodes
+    publish their last ones, so it gets its SIGINT only once they are gone."""
+    import subprocess
+    import sys
+
+    from cdp_tools.supervise import Supervisor
+
+    log = tmp_path / "signals"
+    children = {"replay_node": (0.0, False), "env_node_0": (0.5, False),
+                "env_node_1": (0.3, False), "learner_node": (0.0, True)}
+    supervisor = Supervisor.__new__(Supervisor)
+    supervisor.procs = {}
+    try:
+        for name, (linger, deaf) in children.items():
+            proc = subprocess.Popen([sys.executable, "-c", CHILD, name, str(log), str(linger),
+                                     "1" if deaf else "0"], stdout=subprocess.PIPE, text=True)
+            assert proc.stdout.readline() == "ready\n"
+            supervisor.procs[name] = proc
+        supervisor.stop_all(grace_s=2.0)
+    finally:
+        for proc in supervisor.procs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    events = {}
+    for line in log.read_text().splitlines():
+        name, what, when = line.split()
+        events[name, what] = float(when)
+    last_env_exit = max(events["env_node_0", "exit"], events["env_node_1", "exit"])
+    assert events["replay_node", "SIGINT"] >= last_env_exit, events
+    assert supervisor.procs["learner_node"].returncode == -9  # it ignored SIGINT
+    err = capsys.readouterr().err
+    assert "learner_node (pid" in err and "did not stop within 2 s of SIGINT; killing it" in err
