@@ -23,10 +23,10 @@ learner_node:
   ros__parameters:
     n_epochs: 5
     n_cycles: 10
-    n_batches: 40
+    # 20 updates of 256 a cycle and 3x128 networks learn FetchReach as 40 updates of 3x256
+    # did, for 60% less CPU (seeds 0-2 in one process; docs/measurements.md).
+    n_batches: 20
     batch_size: 256
-    # 3x128 networks learn FetchReach as 3x256 do (seeds 0-2, in one process: 0.9 success
-    # after 2000 steps for 128, 0.7-1.0 for 256) for 40% less learner CPU.
     hidden_size: 128
     test_episodes: 10
     stop_success: -1.0

@@ -331,7 +331,7 @@ def reach_nodes_by_hand(processes, tmp_path, learner_params=(), env_args=(), rep
 
 def reach_stack(run_dir, method: str = "uniform", **learner):
     """A LocalStack of FetchReach in the FetchReach configs' shape (1 env node x 2 envs, 10
-    cycles x 40 updates of 256, 3x128 networks, 10 test episodes, 3 epochs) writing to
+    cycles x 20 updates of 256, 3x128 networks, 10 test episodes, 3 epochs) writing to
     run_dir; `learner` overrides learner_node settings."""
     from cdp_core.local import LocalStack
     from cdp_core.stack import StackConfig
@@ -339,7 +339,7 @@ def reach_stack(run_dir, method: str = "uniform", **learner):
     config = StackConfig.from_sections(
         {"/**": {"env_id": "FetchReach-v4"}, "env_node": {"n_envs": 2},
          "replay_node": {"replay_method": method},
-         "learner_node": {"n_epochs": 3, "n_cycles": 10, "n_batches": 40, "batch_size": 256,
+         "learner_node": {"n_epochs": 3, "n_cycles": 10, "n_batches": 20, "batch_size": 256,
                           "test_episodes": 10, "tensorboard": False, "hidden_size": 128,
                           **learner}},
         run_dir=str(run_dir))

@@ -218,7 +218,7 @@ def test_per_weights_reach_the_loss_priorities_change_and_resume(processes, tmp_
     # The learner's |TD| feedback reached the replay node: priorities differ per transition.
     assert priorities.shape == (meta["size"] * 50,)
     assert len(np.unique(priorities)) > 100 and priorities.std() > 0
-    batches = CYCLES * 40  # n_cycles x n_batches
+    batches = CYCLES * 20  # n_cycles x n_batches
     assert meta["per_steps"] >= batches  # beta anneals with every batch served
 
     second = run_script(processes, run_dir, "--resume", "--set", "learner_node.n_epochs=2",

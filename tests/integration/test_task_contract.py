@@ -30,7 +30,8 @@ def test_replay_and_learner_without_the_simulator_serve_the_announced_task(
     blocked_env = {"PYTHONPATH": simulator_blocker(tmp_path) + ":" + os.environ["PYTHONPATH"]}
     learner, logs = reach_nodes_by_hand(
         processes, tmp_path, replay_params=["stats_period_s:=0.5"], learning_env=blocked_env,
-        learner_params=["n_epochs:=3", "n_cycles:=10", "n_batches:=40", "batch_size:=256"],
+        learner_params=["n_epochs:=3", "n_cycles:=10", "n_batches:=20", "batch_size:=256",
+                        "hidden_size:=128"],
         before_env=lambda logs: wait_until(
             lambda: "waiting for a TaskSpec" in logs["learner"].read_text(), 60,
             what="the learner waiting for its task"))

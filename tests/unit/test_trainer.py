@@ -48,7 +48,7 @@ def test_trainer_learns_fetch_reach_in_process_and_resumes(tmp_path):
     # As through the nodes (tests/integration/test_stack.py): >= 90% within 3 epochs.
     assert rows[-1]["test_success_rate"] >= 0.9, [r["test_success_rate"] for r in rows]
     assert [r["episodes"] for r in rows] == [20 * (e + 1) for e in range(len(rows))]
-    assert rows[-1]["updates"] == 400 * len(rows)
+    assert rows[-1]["updates"] == 200 * len(rows)
     assert rows[-1]["policy_version"] == 10 * len(rows)
     # Testing is timed apart from training, and inside the epoch's time.
     assert all(0 < r["test_s"] < r["epoch_time_s"] - r["train_s"] for r in rows), rows
