@@ -123,6 +123,11 @@ def test_per_goal_the_reach_goal_action_drives_the_sim_robot_with_feedback_and_c
     observations = ros_client.subscribe(GoalObservation, OBSERVATION_TOPIC, CONTROL_QOS)
     commands = ros_client.subscribe(PolicyCommand, COMMAND_TOPIC, CONTROL_QOS)
     client = ActionClient(ros_client.node, ReachGoal, "reach_goal")
+    # The action's feedback topic, read directly: rclpy's ActionClient drops a goal's feedback
+    # callback once its result is in, so feedback taken after the result (seen under load)
+    # never reaches `feedback_callback`.
+    published = ros_client.subscribe(ReachGoal.Impl.FeedbackMessage,
+                                     "/reach_goal/_action/feedback")
     reset = ros_client.node.create_client(Trigger, "/sim_robot/reset")
     assert client.wait_for_server(timeout_sec=60)
     wait_until(lambda: observations, 60, what="the sim robot's observations")
@@ -156,11 +161,18 @@ def test_per_goal_the_reach_goal_action_drives_the_sim_robot_with_feedback_and_c
         result = answer.result
         assert result.steps == 50 and result.outcome in ("reached", "step limit"), result
         assert result.success == (result.outcome == "reached")
-        # Feedback and result travel on different topics: the last feedback may come after
-        # the result.
-        wait_until(lambda: feedback and feedback[-1].feedback.steps == 50, 30,
-                   what="the goal's last feedback")
-        assert len(feedback) >= 49
+        # A feedback per step, the last at step 50 (before the result: the 51st observation
+        # ends the run). Feedback and result travel on different topics, and the server's
+        # feedback writer keeps the last 10 (rclpy's action QoS): a slow reader may miss some.
+        goal_id = bytes(handle.goal_id.uuid)
+
+        def steps_fed_back():
+            return [m.feedback.steps for m in list(published)
+                    if bytes(m.goal_id.uuid) == goal_id]
+        wait_until(lambda: steps_fed_back()[-1:] == [50], 30, what="the goal's last feedback")
+        steps = steps_fed_back()
+        assert steps == sorted(set(steps)) and steps[0] >= 1 and len(steps) >= 40, steps
+        assert feedback  # the client's callback had it while the goal ran
         successes.append(result.success)
     wins = sum(successes)
     expected = sum(plain_loop_successes(TASK, actor, 20, 12))

@@ -222,8 +222,10 @@ def test_a_flood_of_every_kind_loses_no_episode_and_logs_a_few_lines_once(proces
     ns = run_namespace(run_dir)
     run_id = MessageAuth(ensure_run_key(str(run_dir))).run_id
     out = tmp_path / "run.out"
+    cycles = 6  # under the flood a cycle takes 15-20 s instead of 1-2
     proc = processes.popen([RUN, REACH, "--run-dir", str(run_dir),
-                            "--set", "learner_node.n_epochs=1"],
+                            "--set", "learner_node.n_epochs=1",
+                            "--set", f"learner_node.n_cycles={cycles}"],
                            stdout=open(out, "w"), stderr=-2)
     flooder = processes.popen([sys.executable, "-m", "cdp_tools.flood", ns, run_id,
                                "unsigned,forged,varied_names,recorded"],
@@ -231,7 +233,7 @@ def test_a_flood_of_every_kind_loses_no_episode_and_logs_a_few_lines_once(proces
     # The flood ends with the epoch's last cycles: what the replay node holds at the end is
     # then what the stack kept, not the flood's backlog in its queue when it was stopped.
     learner_log = run_dir / "logs" / "learner_node.log"
-    wait_until(lambda: learner_log.exists() and f"cycle {CYCLES - 2}/{CYCLES}"
+    wait_until(lambda: learner_log.exists() and f"cycle {cycles - 2}/{cycles}"
                in learner_log.read_text(), 700, what="the epoch's last cycles")
     flooder.send_signal(signal.SIGINT)
     assert proc.wait(timeout=300) == 0, out.read_text()[-3000:]
@@ -254,7 +256,7 @@ def test_a_flood_of_every_kind_loses_no_episode_and_logs_a_few_lines_once(proces
     assert all(not seen.above for seen in admission.seen.values())  # no gap
     assert list(held) == ["env_node_0"]  # nothing of the flood
     rows = read_csv(run_dir / "progress.csv")
-    assert all(abs(n - CYCLES * 2) <= 2 for n in episodes_per_epoch(rows)), rows
+    assert all(abs(n - cycles * 2) <= 2 for n in episodes_per_epoch(rows)), rows
     # Bounded volume: the first refusal of each kind, then a summary line per 10 s for
     # each of a node's two refusal counters (not the run's; the run's own but not taken).
     wall = float(rows[-1]["wall_time_s"]) + 60  # and the start
