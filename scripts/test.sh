@@ -3,11 +3,10 @@
 #   scripts/test.sh [pytest args...]     everything (what CI runs)
 #   scripts/test.sh --fast [pytest args] the everyday tier: the unit tests that do not train
 #                                        (-m "not slow") and one short run of the whole stack
-# CDP_TEST_WORKERS=N runs the tests in N parallel pytest-xdist workers (default 0: in this
-# process, what CI runs). Two take the suite from 32 to 18 minutes on 2 cores, but under that
-# load the flood and recording-kill tests have failed (docs/testing.md). Each test claims ROS
+# The tests run in two pytest-xdist workers where the machine has two cores or more
+# (CDP_TEST_WORKERS=N sets another number, 0 runs them in this process). Each test claims ROS
 # domains of its own, so workers never meet on one; the tests of one trained FetchReach
-# (xdist_group "trained_reach") share a worker.
+# (xdist_group "trained_reach") share a worker. docs/testing.md has the measured times.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$ROOT/scripts/setup.sh"
@@ -18,9 +17,11 @@ set -u
 cd "$ROOT"
 # tests/conftest.py: fail at once, rather than skip, when the ROS environment is missing.
 export CDP_REQUIRE_ROS=1
+# Two, not one per core: a third worker on 2 cores was no faster (docs/testing.md).
+WORKERS="${CDP_TEST_WORKERS:-$(( $(nproc) >= 2 ? 2 : 0 ))}"
 PARALLEL=()
-if [[ "${CDP_TEST_WORKERS:-0}" != 0 ]]; then
-  PARALLEL=(-n "$CDP_TEST_WORKERS" --dist loadgroup)
+if [[ "$WORKERS" != 0 ]]; then
+  PARALLEL=(-n "$WORKERS" --dist loadgroup)
 fi
 if [[ "${1:-}" == "--fast" ]]; then
   shift

@@ -57,6 +57,8 @@ def test_bags_hold_every_held_episode_exactly_once_after_kills_at_several_moment
     wait_until(lambda: logged_episodes(run_dir) >= 5, 120, interval=0.05, what="5 logged")
     kill_replay_node(run_dir)
     assert proc.wait(timeout=600) == 0, (tmp_path / "run.out").read_text()[-3000:]
+    # The last replay node closed its bag itself: a node killed at the stop cuts it.
+    assert "did not stop within" not in (tmp_path / "run.out").read_text()
 
     bags = sorted((p for p in run_dir.iterdir() if p.name == "bag" or p.name.startswith("bag_")),
                   key=lambda p: (len(p.name), p.name))
