@@ -366,22 +366,26 @@ def spin(executor) -> None:
 
 def main():
     rclpy.init()  # its handlers of SIGINT and SIGTERM shut rclpy down: rclpy.ok() is False
-    node = Driver()
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    spinner = threading.Thread(target=spin, args=(executor,), daemon=True)
-    spinner.start()
-    try:
+    node = executor = spinner = None
+    try:  # a signal can come while the node is still being built: that is a stop too
+        node = Driver()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        spinner = threading.Thread(target=spin, args=(executor,), daemon=True)
+        spinner.start()
         node.run()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        if rclpy.ok():  # a real failure; a publish that raced a signal's shutdown is not
+        if rclpy.ok():  # a real failure; one that raced a signal's shutdown is not
             raise
     finally:
-        executor.shutdown(timeout_sec=1.0)
-        spinner.join(timeout=2.0)
-        node.destroy_node()
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        if spinner is not None:
+            spinner.join(timeout=2.0)
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()
 
 
