@@ -135,11 +135,13 @@ def discovery_hint() -> str:
 
 
 def interrupt_once(signum, frame):
-    """SIGINT's Python handler in a node: the first one stops the node (KeyboardInterrupt)
-    and, before that, turns SIGINT off, so the second one (Ctrl-C of the run's group and the
-    run script's own stop both send one) cannot land anywhere in the clean-up. rclpy's own
-    handler still runs first and shuts its context down."""
+    """A node's Python handler of SIGINT (and of SIGTERM where rclpy's handlers are off): the
+    first signal stops the node (KeyboardInterrupt) and, before that, turns both off, so a
+    second one (Ctrl-C of the run's group and the run script's own stop both send one)
+    cannot land anywhere in the clean-up. Where rclpy's handler is on, it runs first and
+    shuts its context down."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     raise KeyboardInterrupt
 
 

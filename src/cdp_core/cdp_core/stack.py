@@ -122,6 +122,18 @@ def env_seed(seed: int, index: int, restarts: int = 0) -> int:
     return restarted_seed(seed + ENV_SEED_STRIDE * (index + 1), restarts)
 
 
+ENV_NODE_PREFIX = "env_node_"
+
+
+def env_node_name(index: int) -> str:
+    """The name of a run's env node `index` (the run script starts env_node_0 ... _{K-1})."""
+    return f"{ENV_NODE_PREFIX}{index}"
+
+
+def is_env_node(name: str) -> bool:
+    return name.startswith(ENV_NODE_PREFIX)
+
+
 def restarted_seed(node_seed: int, restarts: int) -> int:
     """An env node's seed after `restarts` restarts (a fresh stream each: a restarted node
     does not repeat the episodes of its first life)."""
@@ -381,7 +393,7 @@ class StackConfig:
             raise ConfigError(f"{where('run', 'drivers')} and {where('run', 'driver_episodes_per_cycle')}"
                               " go together: name the drivers and the episodes a cycle they "
                               f"deliver in all (> 0), not {drivers} and {driver_episodes}")
-        bad = [d for d in drivers if not d.isidentifier() or d.startswith("env_node_")
+        bad = [d for d in drivers if not d.isidentifier() or is_env_node(d)
                or d in NODE_SECTIONS]
         if bad or len(set(drivers)) != len(drivers):
             raise ConfigError(f"{where('run', 'drivers')}: driver names must be distinct ROS node "
@@ -457,7 +469,7 @@ class StackConfig:
             replay_values["per_beta_steps"] = max(1, updates)
         identity = RunIdentityConfig(
             run_key_file=os.path.join(run_dir, KEY_FILE),
-            episode_senders=",".join([f"env_node_{i}" for i in range(workers_value)] + drivers))
+            episode_senders=",".join([env_node_name(i) for i in range(workers_value)] + drivers))
         return cls(shared=shared, workers=workers_value, drivers=drivers, env=env,
                    identity=identity,
                    replay_node=_build(ReplayNodeConfig, replay_values, "replay_node"),
@@ -477,7 +489,7 @@ class StackConfig:
         return env_seed(self.shared.seed, index, restarts)
 
     def env_node_names(self) -> list[str]:
-        return [f"env_node_{i}" for i in range(self.workers)]
+        return [env_node_name(i) for i in range(self.workers)]
 
     def env_steps_per_epoch(self) -> int:
         """Environment steps per training epoch (the task's horizon from its registration)."""

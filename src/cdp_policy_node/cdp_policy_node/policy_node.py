@@ -39,7 +39,7 @@ from cdp_bridge.control import ACTION_NAME, COMMAND_TOPIC, CONTROL_QOS, OBSERVAT
 from cdp_bridge.convert import snapshot_from_msg
 from cdp_bridge.follow import LivePolicy
 from cdp_bridge.nodeutil import (check_params_files, declare_config, ignore_further_interrupts,
-                                 limit_blas_threads, shutdown_quietly)
+                                 interrupt_once, limit_blas_threads, shutdown_quietly)
 from cdp_bridge.names import POLICY_TOPIC, TASK_TOPIC
 from cdp_bridge.task import TaskListener
 from cdp_core.config import PolicyNodeConfig, RunIdentityConfig
@@ -364,16 +364,6 @@ class PolicyNode(LifecycleNode):
                 f"over the rate cap{timing}")
 
 
-def _interrupt(signum, frame):
-    # Once: a second signal (Ctrl-C of the group and a supervisor's own) must not cut the
-    # clean-up short, which sends the hold action.
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    raise KeyboardInterrupt
-
-
 def main(args=None):
     import signal
 
@@ -384,8 +374,9 @@ def main(args=None):
     # SIGINT and SIGTERM stop the spin here, not rclpy's context: the hold action must still
     # go out before the node's publisher is gone.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGTERM, _interrupt)
-    signal.signal(signal.SIGINT, _interrupt)
+    # Once: a second signal must not cut the clean-up short, which sends the hold action.
+    signal.signal(signal.SIGTERM, interrupt_once)
+    signal.signal(signal.SIGINT, interrupt_once)
     node = None
     executor = MultiThreadedExecutor(num_threads=3)
     try:

@@ -31,7 +31,7 @@ import subprocess
 import sys
 import time
 
-from cdp_core.stack import restarted_seed
+from cdp_core.stack import is_env_node, restarted_seed
 
 PACKAGES = {"replay_node": ("cdp_replay_node", "replay_node"),
             "learner_node": ("cdp_learner_node", "learner_node"),
@@ -39,7 +39,7 @@ PACKAGES = {"replay_node": ("cdp_replay_node", "replay_node"),
 
 
 def executable_of(node: str) -> tuple[str, str]:
-    return PACKAGES["env_node" if node.startswith("env_node_") else node]
+    return PACKAGES["env_node" if is_env_node(node) else node]
 
 
 def _node_preexec(parent: int):
@@ -205,7 +205,7 @@ class Supervisor:
         restarts = self.count[node]
         if not restarts:
             return []
-        if node.startswith("env_node_"):
+        if is_env_node(node):
             from cdp_tools.run_params import read_node_params
 
             seed = int(read_node_params(self.run_dir, node).get("seed", 0))
@@ -260,7 +260,7 @@ class Supervisor:
         taking episodes while they publish their last ones. A node not gone grace_s after
         its SIGINT is killed, and the run says so (a bag it was writing is then cut)."""
         self.stopping = True
-        producers = [n for n in self.procs if n.startswith("env_node_")]
+        producers = [n for n in self.procs if is_env_node(n)]
         self.stop_nodes(producers, grace_s)
         self.stop_nodes([n for n in self.procs if n not in producers], grace_s)
 
