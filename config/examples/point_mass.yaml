@@ -20,7 +20,10 @@ learner_node:
   ros__parameters:
     n_epochs: 5
     n_cycles: 10
-    n_batches: 40
+    # 20 updates of 256 and 3x128 networks: 0.95 test success by epoch 2 on seeds 0-2, a
+    # third of the CPU of 40 updates of 3x256 (docs/measurements.md).
+    n_batches: 20
     batch_size: 256
+    hidden_size: 128
     test_episodes: 10       # the driver's test_rollouts
     stop_success: -1.0
