@@ -222,7 +222,9 @@ def test_a_flood_of_every_kind_loses_no_episode_and_logs_a_few_lines_once(proces
     ns = run_namespace(run_dir)
     run_id = MessageAuth(ensure_run_key(str(run_dir))).run_id
     out = tmp_path / "run.out"
-    cycles = 6  # under the flood a cycle takes 15-20 s instead of 1-2
+    # Under the flood a cycle takes 15-20 s instead of 1-2; two cycles of it and two after
+    # (the flood ends with the epoch's last cycles).
+    cycles = 4
     proc = processes.popen([RUN, REACH, "--run-dir", str(run_dir),
                             "--set", "learner_node.n_epochs=1",
                             "--set", f"learner_node.n_cycles={cycles}"],
