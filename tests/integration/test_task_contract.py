@@ -37,7 +37,11 @@ def test_replay_and_learner_without_the_simulator_serve_the_announced_task(
             what="the learner waiting for its task"))
 
     stats = ros_client.subscribe(ReplayStats, "replay_stats")
-    wait_until(lambda: (tmp_path / "run" / "progress.csv").exists(), 180,
+    # An epoch in the CSV, not the file alone: the learner writes its header as soon as it
+    # has the task, which can be before the replay node has heard the env node's TaskSpec
+    # (a rogue spec sent then is the first the replay node hears, and is served).
+    progress = tmp_path / "run" / "progress.csv"
+    wait_until(lambda: progress.exists() and len(read_csv(progress)) >= 1, 180,
                what="the learner's first epoch")
     # A second publisher announces FetchReach with another observation length, then sends a
     # well-formed FetchReach episode: both refused, the refusal logged once.
