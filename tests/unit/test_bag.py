@@ -124,6 +124,40 @@ def test_the_recorder_of_the_replay_node_writes_cdr_of_its_messages(tmp_path):
                                                                 list(msg.actions))
 
 
+def test_a_close_while_threads_still_write_leaves_a_bag_that_opens_and_drops_nothing_silently(
+        tmp_path):
+    # A node's stop closes its recording while executor threads may still be storing
+    # episodes: the file must end as a bag does, and each write says whether it made it in.
+    import threading
+
+    rng = np.random.default_rng(2)
+    msgs = [episode(k, rng) for k in range(8)]
+    for attempt in range(5):
+        recorder = EpisodeRecorder(str(tmp_path / f"bag{attempt}"), 1 << 20, TOPIC)
+        written = [0, 0, 0, 0]
+        started = threading.Barrier(5)
+
+        def keep_writing(i):
+            started.wait()
+            for k in range(400):
+                if recorder.write(msgs[k % len(msgs)]):
+                    written[i] += 1
+                elif k:
+                    return  # closed: every later write is refused too
+
+        threads = [threading.Thread(target=keep_writing, args=(i,)) for i in range(4)]
+        for t in threads:
+            t.start()
+        started.wait()
+        recorder.close()
+        for t in threads:
+            t.join()
+        with open(os.path.join(recorder.path, os.listdir(recorder.path)[0]), "rb") as f:
+            assert f.read()[-8:] == bag.MCAP_MAGIC
+        assert len(list(bag.read_messages(recorder.path))) == sum(written)
+        assert not recorder.write(msgs[0])
+
+
 def test_a_recording_starts_with_its_task_spec_and_exports_to_arrays_and_back(tmp_path):
     from cdp_bridge.bag import TASK_TYPE
     from cdp_core.rewards import GoalReward

@@ -5,6 +5,7 @@ from __future__ import annotations
 import collections
 import os
 import re
+import threading
 from dataclasses import dataclass, field
 
 from ament_index_python.packages import get_package_share_directory
@@ -144,11 +145,32 @@ class EpisodeRecorder:
         self.bag.add_topic(topic, EPISODE_TYPE, message_definition(EPISODE_TYPE),
                            qos_of(EPISODE_QOS))
 
-    def write(self, msg) -> None:
-        self.bag.write(self.topic, serialize_message(msg))
+        # A node's stop closes the bag while an executor thread may still be storing an
+        # episode: writes, flushes and the close take turns, and nothing is written after
+        # the end (a file with data after its end magic does not open).
+        self.lock = threading.Lock()
+        self.closed = False
+
+    def write(self, msg) -> bool:
+        """False once closed: the episode (a callback still running at the node's stop) is
+        then in the replay node's episode log only, which its next start records from."""
+        data = serialize_message(msg)
+        with self.lock:
+            if self.closed:
+                return False
+            self.bag.write(self.topic, data)
+            return True
+
+    def flush(self) -> None:
+        with self.lock:
+            if not self.closed:
+                self.bag.flush()
 
     def close(self) -> None:
-        self.bag.close()
+        with self.lock:
+            if not self.closed:
+                self.closed = True
+                self.bag.close()
 
 
 #: Source prefix of preloaded episodes' keys: never one of a run's env nodes, so a bag's

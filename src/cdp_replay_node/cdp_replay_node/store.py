@@ -133,7 +133,7 @@ class EpisodeStore:
             self.recorder.write(self.auth.sign(msg))
             in_bags.add(key)
             missing += 1
-        self.recorder.bag.flush()
+        self.recorder.flush()
         self.log.info(
             f"recording: {len(in_bags) - missing} episodes in the earlier bags "
             f"({', '.join(earlier) or 'none'}); {missing} held episodes they lacked recorded "
@@ -173,7 +173,7 @@ class EpisodeStore:
         """Write the recording's chunk in progress and its metadata out; OSError when the
         disk refuses (the episode log then keeps what the bag lacks)."""
         if self.recorder is not None:
-            self.recorder.bag.flush()
+            self.recorder.flush()
 
     def save_checkpoint(self, epoch: int) -> None:
         if not self.checkpoint_path:
