@@ -37,11 +37,6 @@ from cdp_bridge.health import WAITING_FOR_POLICY_KEY, Health
 from cdp_bridge.names import EPISODES_TOPIC, POLICY_TOPIC, TASK_TOPIC, TEST_RESULTS_TOPIC
 from cdp_bridge.task import TASK_QOS, fill_task_msg
 
-#: How long a new or changed subscription of the named subscribers is given before an episode
-#: is published to it (wait_for_subscribers): the subscription side of the DDS match lags the
-#: publisher side by milliseconds here, more under load.
-SUBSCRIPTION_SETTLE_S = 0.5
-
 
 class EnvNode(Node):
     def __init__(self):
@@ -86,9 +81,6 @@ class EnvNode(Node):
             maxlen=max(0, c.resend_batches) * c.n_envs)
         self.subscriptions_seen: set[bytes] = set()
         self.known_subscribers: dict[bytes, str] = {}
-        # The named subscriptions last seen, and since when: see wait_for_subscribers.
-        self.named_gids: frozenset[bytes] = frozenset()
-        self.named_gids_since = time.monotonic()
         self.episodes_resent = 0
         # Tells this process's episodes apart from those of an earlier process of the same
         # name, whose sequence numbers this one repeats.
@@ -230,22 +222,13 @@ class EnvNode(Node):
             names = self.subscriber_names()
             self.resend_to_new_subscriptions(names)  # notes an absence, so the return is seen
             missing = self.missing_subscribers(names)
-            named = frozenset(g for g, n in names.items() if n in self.config.episode_subscribers)
-            if named != self.named_gids:
-                self.named_gids, self.named_gids_since = named, time.monotonic()
-            # The graph lists a subscription, and this publisher counts it matched, before
-            # the subscription's side has matched this publisher; a volatile reader drops
-            # what comes in between (a learner that had just subscribed missed the first two
-            # episodes, published 6 ms and 11 ms after it was listed, and waited 20 s to write
-            # them off). Nothing on this side shows the other side's match, so a new or
-            # changed subscription is given SUBSCRIPTION_SETTLE_S first.
+            # The graph lists a subscription before DDS has matched it to this publisher, and
+            # an episode published in between never reaches it (a learner that had just
+            # subscribed missed the first two and waited 20 s to write them off): the
+            # publisher's own count of matched readers must cover them too.
             if not missing and (self.episode_pub.get_subscription_count()
                                 >= len(self.config.episode_subscribers)):
-                settle = SUBSCRIPTION_SETTLE_S - (time.monotonic() - self.named_gids_since)
-                if settle <= 0:
-                    break
-                time.sleep(min(settle, 0.05))
-                continue
+                break
             self.doing = (f"waiting for {', '.join(missing)} to subscribe" if missing else
                           "waiting for DDS to match the subscriptions")
             self.health.beat()
