@@ -221,22 +221,15 @@ class EnvNode(Node):
         while rclpy.ok():
             names = self.subscriber_names()
             self.resend_to_new_subscriptions(names)  # notes an absence, so the return is seen
-            missing = self.missing_subscribers(names)
-            # The graph lists a subscription before DDS has matched it to this publisher, and
-            # an episode published in between never reaches it (a learner that had just
-            # subscribed missed the first two and waited 20 s to write them off): the
-            # publisher's own count of matched readers must cover them too.
-            if not missing and (self.episode_pub.get_subscription_count()
-                                >= len(self.config.episode_subscribers)):
+            if not (missing := self.missing_subscribers(names)):
                 break
-            self.doing = (f"waiting for {', '.join(missing)} to subscribe" if missing else
-                          "waiting for DDS to match the subscriptions")
+            self.doing = f"waiting for {', '.join(missing)} to subscribe"
             self.health.beat()
-            if not logged and missing:
+            if not logged:
                 self.get_logger().info(
                     f"waiting for {', '.join(missing)} to subscribe to {self.episode_pub.topic_name}")
                 logged = True
-            if not hinted and missing and time.monotonic() - since > 15:
+            if not hinted and time.monotonic() - since > 15:
                 self.get_logger().warn(f"still no {', '.join(missing)} after 15 s: "
                                        + discovery_hint())
                 hinted = True
