@@ -238,7 +238,10 @@ class Driver(Node):
         """Act with a fresh policy from now on (the lock held)."""
         old, self.newest = self.policy, policy.order
         if old is None or policy.incarnation != old.incarnation:
-            self.first_version, self.batches = policy.version, 0  # a (re)started learner
+            if old is not None:  # a restarted learner: what it trained on is not counted
+                self.batches = 0
+            # The learner may have trained on the batches made before (docs/contract.md).
+            self.first_version = policy.version - min(self.batches, policy.order[1])
         self.policy = policy
         if policy.test_epoch >= 0:
             self.tests.append(policy)

@@ -1,5 +1,6 @@
 """Node parameters come from the config dataclasses: defaults and descriptions exist once."""
 import dataclasses
+import time
 from dataclasses import dataclass, field
 
 import pytest
@@ -168,3 +169,113 @@ def test_a_second_ctrl_c_cuts_neither_the_unwinding_nor_the_clean_up_short(ros_d
             proc.wait()
     assert "unwinding; SIGINT ignored: True" in out and "closed" in out, out
     assert "Traceback" not in out, out
+
+
+NODE_CLOSING_ON_A_SIGNAL = """
+import sys, time
+import rclpy
+from cdp_bridge.nodeutil import run_node
+
+def run(node):
+    print("running", flush=True)
+    while True:
+        time.sleep(0.02)
+
+def close(node):
+    print("closing; context ok:", rclpy.ok(), flush=True)
+
+sys.exit(run_node(sys.argv, lambda: object(), run, close))
+"""
+
+
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
+def test_a_signal_leaves_the_context_valid_until_the_node_has_closed(ros_domain, signame):
+    """rclpy's own handlers shut the context down from their thread at the signal, under the
+    callbacks still running: a node's stop then segfaulted now and then in librcl (a
+    callback's end triggering a guard condition already freed), a replay node once with
+    its bag half closed. Off, the signal only stops the main loop."""
+    import signal
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-c", NODE_CLOSING_ON_A_SIGNAL], text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        assert proc.stdout.readline().startswith("running")
+        proc.send_signal(getattr(signal, signame))
+        out = proc.stdout.read()
+        assert proc.wait(timeout=30) == 0, out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert "closing; context ok: True" in out, out
+
+
+def slow_callback_node(context, name):
+    """A node whose timer callback takes 0.4 s; events say when one started and ended."""
+    import threading
+
+    node = rclpy.create_node(name, context=context)
+    started, ended = threading.Event(), threading.Event()
+
+    def slow():
+        if not started.is_set():
+            started.set()
+            time.sleep(0.4)
+            ended.set()
+
+    node.create_timer(0.01, slow)
+    return node, started, ended
+
+
+def shutdown_spy(executor, ended):
+    """Replace executor.shutdown with one that notes whether the callback had ended."""
+    seen, shutdown = [], executor.shutdown
+
+    def spy(*args, **kwargs):
+        seen.append(ended.is_set())
+        return shutdown(*args, **kwargs)
+
+    executor.shutdown = spy
+    return seen
+
+
+def test_a_background_spin_shuts_its_executor_down_only_after_the_callback_in_progress(ros_domain):
+    """rclpy's Executor.shutdown frees the guard condition that the callback in progress
+    triggers as it ends; before, BackgroundSpin.stop called it at once."""
+    from cdp_bridge.nodeutil import BackgroundSpin
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain)
+    node, started, ended = slow_callback_node(context, "spin_stop_test")
+    try:
+        spin = BackgroundSpin(node)
+        assert started.wait(10)
+        seen = shutdown_spy(spin.executor, ended)
+        spin.stop()
+        assert seen == [True] and not spin.thread.is_alive()
+    finally:
+        node.destroy_node()
+        context.try_shutdown()
+
+
+def test_finish_callbacks_drains_a_multithreaded_executor_before_its_shutdown(ros_domain):
+    from rclpy.executors import MultiThreadedExecutor
+
+    from cdp_bridge.nodeutil import finish_callbacks
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain)
+    node, started, ended = slow_callback_node(context, "finish_callbacks_test")
+    executor = MultiThreadedExecutor(num_threads=2, context=context)
+    executor.add_node(node)
+    try:
+        while not started.is_set():
+            executor.spin_once(timeout_sec=0.1)
+        seen = shutdown_spy(executor, ended)
+        finish_callbacks(executor)
+        assert seen == [True]
+    finally:
+        node.destroy_node()
+        context.try_shutdown()

@@ -124,3 +124,44 @@ def test_policy_lag_restarts_with_a_new_learner_incarnation_at_the_same_version(
     assert not lag.may_collect()
     assert lag.on_policy(20, incarnation=2)
     assert run_lag(lag, []) == 2
+
+
+def test_policy_lag_counts_the_random_batches_a_learner_trained_on_before_its_first_policy():
+    # The learner trained its first two cycles on this node's two random batches before the
+    # node took a policy: publication 2 (version 2) is the node's first. Counted from version
+    # 2, the node would wait for version 3, which needs a third batch: both would wait.
+    lag = PolicyLag(1)
+    assert run_lag(lag, []) == 2
+    lag.on_policy(2, incarnation=1, sequence=2)
+    assert lag.first_version == 0
+    assert run_lag(lag, []) == 2           # batches 2 and 3, as a node that saw version 2 does
+    lag.on_policy(3, incarnation=1, sequence=3)
+    assert run_lag(lag, []) == 1
+
+
+def test_policy_lag_a_resumed_learners_first_publication_counts_nothing_as_trained():
+    # A learner restored at version 500 publishes it first (publication 0): the node's random
+    # batches made before it are not yet trained on, whatever their number.
+    lag = PolicyLag(1)
+    assert run_lag(lag, []) == 2
+    lag.on_policy(500, incarnation=7, sequence=0)
+    assert lag.first_version == 500 and run_lag(lag, []) == 0
+    # One cycle later (publication 1), and a node that took it first: one of its batches
+    # counted as trained on, so one more batch (the lead of a node that saw 500, then 501).
+    late = PolicyLag(1)
+    run_lag(late, [])
+    late.on_policy(501, incarnation=7, sequence=1)
+    assert late.first_version == 500 and run_lag(late, []) == 1
+    late.on_policy(502, incarnation=7, sequence=2)
+    assert run_lag(late, []) == 1
+
+
+def test_policy_lag_a_restarted_learner_counts_from_its_first_policy():
+    lag = PolicyLag(1)
+    run_lag(lag, [])
+    lag.on_policy(0, incarnation=1, sequence=0)
+    for v in range(1, 6):
+        lag.on_policy(v, incarnation=1, sequence=v)
+        run_lag(lag, [])
+    assert lag.on_policy(5, incarnation=2, sequence=3)  # the batches made before are the old one's
+    assert lag.first_version == 5 and lag.batches == 0

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import faulthandler
 import os
 import signal
 import threading
@@ -10,6 +11,7 @@ import time
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 
 
 def limit_blas_threads(threads: int = 1) -> None:
@@ -98,28 +100,58 @@ def wait_future(future, timeout_s: float | None, tick=None, tick_s: float = 1.0)
 
 
 class BackgroundSpin:
-    """Spins a node in a daemon thread so the main thread can run a blocking loop."""
+    """Spins an executor (a node's own, or the one given) in a daemon thread so the main
+    thread can run a blocking loop.
 
-    def __init__(self, node):
-        self.executor = SingleThreadedExecutor()
-        self.executor.add_node(node)
+    stop() ends the spin before it shuts the executor down: rclpy's Executor.shutdown
+    destroys the executor's guard condition at once, without waiting for the callback in
+    progress, whose end triggers that condition; the race was a segfault in
+    rcl_trigger_guard_condition at nodes' stops (the kernel log's traps in librcl.so)."""
+
+    POLL_S = 0.25  # how long stop() waits at most for the spin to see it
+
+    def __init__(self, node=None, executor=None):
+        self.executor = executor or SingleThreadedExecutor(context=node.context)
+        if node is not None:
+            self.executor.add_node(node)
+        self.stopping = threading.Event()
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
 
     def _spin(self):
         try:
-            self.executor.spin()
+            while not self.stopping.is_set():
+                self.executor.spin_once(timeout_sec=self.POLL_S)
         except (ExternalShutdownException, KeyboardInterrupt):
             pass
         except Exception:
-            # A signal's shutdown can invalidate the context while the executor builds its
-            # wait set (RCLError "the given context is not valid"): that is a stop too.
+            # A shutdown of the context (another process's ros2 shutdown, a test's) can
+            # invalidate it while the executor builds its wait set: that is a stop too.
             if self.executor.context.ok():
                 raise
 
-    def stop(self):
-        self.executor.shutdown(timeout_sec=1.0)
-        self.thread.join(timeout=2.0)
+    def stop(self, timeout_s: float = 5.0) -> None:
+        self.stopping.set()
+        self.thread.join(timeout=timeout_s)
+        if not self.thread.is_alive():  # else leave its guard condition to the process's end
+            self.executor.shutdown(timeout_sec=0)
+
+
+def finish_callbacks(executor, timeout_s: float = 8.0) -> None:
+    """Shut a MultiThreadedExecutor down once the callbacks it started have ended (not spun
+    any more: the caller's loop has stopped). rclpy's shutdown does not wait for them (see
+    BackgroundSpin), and each one's end triggers the executor's guard condition; so its
+    worker pool is drained first, for at most timeout_s (a refit of the density model in
+    progress), and the executor left alone if a callback is still running then."""
+    pool = getattr(executor, "_executor", None)  # rclpy's ThreadPoolExecutor of callbacks
+    if pool is not None:
+        pool.shutdown(wait=False)
+        deadline = time.monotonic() + timeout_s
+        for thread in list(getattr(pool, "_threads", ())):
+            thread.join(timeout=max(0.0, deadline - time.monotonic()))
+            if thread.is_alive():
+                return
+    executor.shutdown(timeout_sec=0)
 
 
 def discovery_hint() -> str:
@@ -135,11 +167,12 @@ def discovery_hint() -> str:
 
 
 def interrupt_once(signum, frame):
-    """A node's Python handler of SIGINT (and of SIGTERM where rclpy's handlers are off): the
-    first signal stops the node (KeyboardInterrupt) and, before that, turns both off, so a
-    second one (Ctrl-C of the run's group and the run script's own stop both send one)
-    cannot land anywhere in the clean-up. Where rclpy's handler is on, it runs first and
-    shuts its context down."""
+    """A node's handler of SIGINT and SIGTERM (rclpy's own are off, run_node): the first
+    signal stops the node (KeyboardInterrupt in the main thread) and, before that, turns
+    both off, so a second one (Ctrl-C of the run's group and the run script's own stop both
+    send one) cannot land anywhere in the clean-up. The node's context stays valid until
+    the node has stopped its executors and closed its files: rclpy's handlers shut it down
+    at once, from their own thread, under callbacks still running."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     raise KeyboardInterrupt
@@ -170,12 +203,17 @@ def run_node(args, build, run, close, stop_quietly: tuple[type, ...] = (),
     with further interrupts ignored so the clean-up is not cut short, and rclpy down.
     stop_quietly: exceptions that mean a requested stop, like Ctrl-C. A failure propagates
     (a non-zero exit tells the run script), logged first as fatal with the text `failure`
-    when one is given; without it, one that raced a shutdown (rclpy no longer ok: a publish
-    into a context a signal invalidated) is no failure."""
+    when one is given; without it, one that raced a shutdown of the context from elsewhere
+    (rclpy no longer ok) is no failure. Signals do not shut the context down (rclpy's
+    handlers are off, interrupt_once): close() stops the node's executors and closes its
+    files while the context is valid, and rclpy goes down after."""
     limit_blas_threads(1)
-    # Installed before rclpy's handler, which keeps and calls it after shutting its context.
+    # A crash in native code (rclpy, MuJoCo, torch) leaves every thread's Python stack in
+    # the node's log instead of nothing.
+    faulthandler.enable()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGINT, interrupt_once)
-    rclpy.init(args=args)
+    signal.signal(signal.SIGTERM, interrupt_once)
     node = None
     try:
         node = build()

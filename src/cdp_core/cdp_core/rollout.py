@@ -15,12 +15,22 @@ class PolicyLag:
     """How far an env node may run ahead of the learner: at most max_lag batches.
 
     Policy versions count the learner's training cycles. Batches and versions are both
-    counted from the first policy this node sees of the learner incarnation it follows, so
+    counted from the first policy this node takes of the learner incarnation it follows, so
     that a learner restored from a checkpoint (which starts at the checkpoint's version) and a
     restarted env node (which starts at batch 0) keep the configured lead. A new learner
     incarnation (or, for policies that carry none, a version going back) starts the count
     again. Batch b may start once version - first_version >= b - max_lag; before any policy,
-    max_lag + 1 batches may (random actions). max_lag < 0: no limit.
+    max_lag + 1 batches may (random actions).
+
+    The random batches are made before the node has taken a policy, and the learner may have
+    trained on them by then: a first policy that is the incarnation's publication `sequence`
+    counts min(batches made, sequence) cycles as trained already: the incarnation's first
+    publication is its start version and it publishes after every cycle, so it has trained
+    at most `sequence` cycles, and at most as many of this node's batches as there are. (Test
+    requests are publications too: the lead can then exceed max_lag by those random batches
+    at most, once.) Counted from that policy's version instead, a node that took publication
+    2 after two random batches waited for a third cycle the learner could not train without
+    its third batch. max_lag < 0: no limit.
     """
 
     def __init__(self, max_lag: int):
@@ -30,14 +40,15 @@ class PolicyLag:
         self.first_version: int | None = None
         self.batches = 0
 
-    def on_policy(self, version: int, incarnation: int = 0) -> bool:
-        """Take a new policy version; True if it reveals a restarted learner."""
+    def on_policy(self, version: int, incarnation: int = 0, sequence: int = 0) -> bool:
+        """Take a new policy version, the incarnation's publication `sequence`; True if it
+        reveals a restarted learner."""
         restarted = self.first_version is not None and (
             incarnation != self.incarnation or version < self.version)
+        if restarted:
+            self.batches = 0
         if self.first_version is None or restarted:
-            self.first_version = version
-            if restarted:
-                self.batches = 0
+            self.first_version = version - min(self.batches, max(0, sequence))
         self.version, self.incarnation = version, incarnation
         return restarted
 

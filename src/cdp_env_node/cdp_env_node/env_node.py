@@ -106,7 +106,7 @@ class EnvNode(Node):
                                    f"not a policy of this task: {err}", kind="invalid policy")
             return
         self.live.taken(msg)
-        if self.lag.on_policy(msg.version, msg.incarnation):
+        if self.lag.on_policy(msg.version, msg.incarnation, msg.sequence):
             self.get_logger().warn(
                 f"a restarted learner (policy version {self.version} -> {msg.version}): "
                 "counting the lead from its first policy")

@@ -30,7 +30,7 @@ from cdp_msgs.msg import DensityStats, Episode, ReplayStats
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
 from cdp_bridge.convert import (EPISODE_SUBSCRIPTION_QOS, REPORT_QOS, admit_episode_msg,
                                fill_from_report, fill_sample_response, read_f32)
-from cdp_bridge.nodeutil import check_params_files, declare_config, run_node
+from cdp_bridge.nodeutil import check_params_files, declare_config, finish_callbacks, run_node
 from cdp_bridge.auth import Refusals, episode_refusal_kind, node_auth, tag_of
 from cdp_bridge.health import Health
 from cdp_bridge.names import (DENSITY_STATS_TOPIC, EPISODES_TOPIC, REFIT_DENSITY_SERVICE,
@@ -61,6 +61,8 @@ class ReplayNode(Node):
         self.nonce_lock = threading.Lock()
         self.max_epoch = self.node_config.max_epoch
         self.store: EpisodeStore | None = None
+        # serve()'s (not `executor`: rclpy's Node has that property, a weak reference)
+        self.main_executor: MultiThreadedExecutor | None = None
         self.last_rejection = ""
         self.refitting_since: float | None = None
         # In the episode callback's group: a stuck episode callback silences it too.
@@ -204,8 +206,12 @@ class ReplayNode(Node):
         return response
 
     def close(self) -> None:
+        # The recording first: a callback still running (a refit) may take seconds, and a
+        # write after the close is refused, its episode kept in the episode log.
         if self.store is not None:
             self.store.close()
+        if self.main_executor is not None:
+            finish_callbacks(self.main_executor)
         self.destroy_node()
 
     def health_report(self):
@@ -270,9 +276,10 @@ def serve(node: ReplayNode) -> None:
     except CheckpointMismatch as err:  # resume with a buffer of another run: say why
         node.get_logger().fatal(str(err))
         raise SystemExit(1) from None
-    executor = MultiThreadedExecutor(num_threads=4)
-    executor.add_node(node)
-    executor.spin()
+    node.main_executor = MultiThreadedExecutor(num_threads=4)
+    node.main_executor.add_node(node)
+    while True:  # short waits: a signal's KeyboardInterrupt lands between them
+        node.main_executor.spin_once(timeout_sec=0.25)
 
 
 def main(args=None):

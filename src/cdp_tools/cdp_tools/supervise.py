@@ -72,6 +72,16 @@ def append_line(path: str, text: str) -> None:
         say(f"could not write {path}: {err}", err=True)
 
 
+def exit_text(code: int) -> str:
+    """A process's exit status in words: `exit code 1`, `signal 11 (SIGSEGV)`."""
+    if code >= 0:
+        return f"exit code {code}"
+    try:
+        return f"signal {-code} ({signal.Signals(-code).name})"
+    except ValueError:
+        return f"signal {-code}"
+
+
 def say(text: str, err: bool = False, prefix: str = "[run] ") -> None:
     try:
         print(f"{prefix}{text}", file=sys.stderr if err else sys.stdout, flush=True)
@@ -120,18 +130,19 @@ class DiagnosticsWatch:
     """Feeds /diagnostics into a HangDetector from a background thread (its own rclpy context)."""
 
     def __init__(self, detector: HangDetector, lock, namespace: str):
-        import threading
-
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
         from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.signals import SignalHandlerOptions
 
         from cdp_bridge.health import DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, loop_age_of
+        from cdp_bridge.nodeutil import BackgroundSpin
 
         self.detector, self.lock = detector, lock
         self.context = rclpy.Context()
+        # The supervisor's own handlers take its signals (main()).
         rclpy.init(context=self.context, args=["--ros-args", "--disable-rosout-logs",
-                                               "--disable-external-lib-logs"])
+                                               "--disable-external-lib-logs"],
+                   signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node(f"run_supervisor_{os.getpid()}", context=self.context,
                                       enable_rosout=False)
 
@@ -145,27 +156,17 @@ class DiagnosticsWatch:
 
         self.node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics,
                                       DIAGNOSTICS_QOS)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        try:
-            self.executor.spin()
-        except Exception:  # the context shut down
-            pass
+        self.spin = BackgroundSpin(self.node)
 
     def close(self) -> None:
         import rclpy
 
+        self.spin.stop()
         try:
-            self.executor.shutdown(timeout_sec=1.0)
             self.node.destroy_node()
             rclpy.shutdown(context=self.context)
-        except Exception:
+        except Exception:  # the context shut down already
             pass
-        self.thread.join(timeout=2.0)
 
 
 class Supervisor:
@@ -271,12 +272,16 @@ class Supervisor:
         deadline = time.monotonic() + grace_s
         for node, proc in live.items():
             try:
-                proc.wait(max(0.0, deadline - time.monotonic()))
+                code = proc.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 say(f"{node} (pid {proc.pid}) did not stop within {grace_s:.0f} s of SIGINT; "
                     "killing it", err=True)
                 proc.kill()
                 proc.wait()
+                continue
+            if code != 0:  # its clean-up was cut short: what it was writing may be cut too
+                say(f"{node} (pid {proc.pid}) ended its stop with {exit_text(code)}; "
+                    f"see {self.run_dir}/logs/{node}.log", err=True)
 
     def on_exit(self, node: str, code: int) -> int | None:
         """React to a node's exit; the run's exit status when it ends the run."""
