@@ -79,6 +79,8 @@ def test_fetch_reach_trains_to_90_percent_and_resumes(processes, tmp_path):
     first = run_script(processes, run_dir, "--set", "learner_node.n_epochs=2")
     assert first.returncode == 0, first.stdout + first.stderr
     assert "training finished" in first.stdout
+    # Every node closed cleanly: none ended its stop with a signal (a segfault) or an error.
+    assert "ended its stop" not in first.stderr, first.stderr
     rows = read_csv(run_dir / "progress.csv")
     assert [r["epoch"] for r in rows] == [0, 1]
     assert (run_dir / "checkpoints" / "latest.pt").exists()
@@ -94,6 +96,7 @@ def test_fetch_reach_trains_to_90_percent_and_resumes(processes, tmp_path):
     second = run_script(processes, run_dir, "--resume", "--set", "learner_node.n_epochs=10",
                         "--set", "learner_node.stop_success=0.9")
     assert second.returncode == 0, second.stdout + second.stderr
+    assert "ended its stop" not in second.stderr, second.stderr
     replay_log = (run_dir / "logs" / "replay_node.log").read_text()
     restored = re.search(r"resume: (\d+) episodes from .*replay.npz \(saved at epoch 1\)",
                          replay_log)
@@ -196,6 +199,7 @@ def test_cdp_with_two_env_nodes_refits_reports_and_resumes(processes, ros_client
     second = run_script(processes, run_dir, "--resume", "--workers", "2",
                         "--set", "learner_node.n_epochs=3", configs=(REACH, CDP))
     assert second.returncode == 0, second.stdout + second.stderr
+    assert "ended its stop" not in second.stderr, second.stderr
     replay_log = (run_dir / "logs" / "replay_node.log").read_text()
     assert re.search(r"resume: \d+ episodes from .*\(saved at epoch 1\)", replay_log)
     assert re.search(r"resume: epoch 1: fitted on \d+ trajectories", replay_log), replay_log

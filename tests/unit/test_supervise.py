@@ -46,14 +46,17 @@ def test_reports_of_other_nodes_and_bad_ages_are_ignored():
 
 
 CHILD = """
-import signal, sys, time
+import os, signal, sys, time
 name, log, linger, deaf = sys.argv[1], sys.argv[2], float(sys.argv[3]), sys.argv[4] == "1"
+crash = sys.argv[5] == "1"
 def stop(*_):
     with open(log, "a") as f:
         f.write(f"{name} SIGINT {time.monotonic()}\\n")
     time.sleep(linger)
     with open(log, "a") as f:
         f.write(f"{name} exit {time.monotonic()}\\n")
+    if crash:  # what a segfault in native code at the stop does
+        os.kill(os.getpid(), signal.SIGSEGV)
     sys.exit(0)
 signal.signal(signal.SIGINT, signal.SIG_IGN if deaf else stop)
 print("ready", flush=True)
@@ -71,14 +74,15 @@ def test_the_env_nodes_stop_first_and_a_node_that_stays_is_killed_and_named(tmp_
     from cdp_tools.supervise import Supervisor
 
     log = tmp_path / "signals"
-    children = {"replay_node": (0.0, False), "env_node_0": (0.5, False),
-                "env_node_1": (0.3, False), "learner_node": (0.0, True)}
+    children = {"replay_node": (0.0, False, False), "env_node_0": (0.5, False, False),
+                "env_node_1": (0.3, False, True), "learner_node": (0.0, True, False)}
     supervisor = Supervisor.__new__(Supervisor)
-    supervisor.procs = {}
+    supervisor.procs, supervisor.run_dir = {}, str(tmp_path)
     try:
-        for name, (linger, deaf) in children.items():
+        for name, (linger, deaf, crash) in children.items():
             proc = subprocess.Popen([sys.executable, "-c", CHILD, name, str(log), str(linger),
-                                     "1" if deaf else "0"], stdout=subprocess.PIPE, text=True)
+                                     "1" if deaf else "0", "1" if crash else "0"],
+                                    stdout=subprocess.PIPE, text=True)
             assert proc.stdout.readline() == "ready\n"
             supervisor.procs[name] = proc
         supervisor.stop_all(grace_s=2.0)
@@ -96,3 +100,8 @@ def test_the_env_nodes_stop_first_and_a_node_that_stays_is_killed_and_named(tmp_
     assert supervisor.procs["learner_node"].returncode == -9  # it ignored SIGINT
     err = capsys.readouterr().err
     assert "learner_node (pid" in err and "did not stop within 2 s of SIGINT; killing it" in err
+    # A node whose clean-up was cut short is named (what it was writing may be cut too);
+    # those that exited 0 are not.
+    assert f"env_node_1 (pid {supervisor.procs['env_node_1'].pid}) ended its stop with " \
+           f"signal 11 (SIGSEGV); see {tmp_path}/logs/env_node_1.log" in err, err
+    assert err.count("ended its stop") == 1, err
