@@ -21,15 +21,17 @@ from __future__ import annotations
 import hashlib
 import hmac
 import secrets
+import signal
 import struct
 import threading
 import time
 
 import numpy as np
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from cdp_msgs.msg import Episode, PolicyParams, TaskSpec, TestResult
 from cdp_msgs.srv import CurrentPolicy
@@ -357,36 +359,54 @@ class Driver(Node):
                 self.batches += 1
 
 
-def spin(executor) -> None:
-    try:
-        executor.spin()
-    except ExternalShutdownException:
-        pass  # SIGTERM or Ctrl-C: rclpy's signal handler shut the context down
-    except Exception:
-        if executor.context.ok():  # a real failure, not one of shutting down
-            raise
+STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
+def stop_once(signum, frame):
+    """The first SIGINT or SIGTERM stops the driver; a second one (Ctrl-C and a run script's
+    stop both send one) must not cut its clean-up short."""
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
+def spin(executor, stopping: threading.Event) -> None:
+    while not stopping.is_set():  # short waits, so that the stop is seen soon
+        executor.spin_once(timeout_sec=0.25)
 
 
 def main():
-    rclpy.init()  # its handlers of SIGINT and SIGTERM shut rclpy down: rclpy.ok() is False
+    # rclpy's own signal handlers would shut its context down at once, from their thread,
+    # under a callback still running (a segfault in librcl now and then): the signal stops
+    # the main loop, the spin ends, and only then are the executor, node and rclpy shut down.
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, stop_once)
+    stopping = threading.Event()
     node = executor = spinner = None
-    try:  # a signal can come while the node is still being built: that is a stop too
-        node = Driver()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        spinner = threading.Thread(target=spin, args=(executor,), daemon=True)
-        spinner.start()
+    try:
+        # Built with the stop signals held back: one that comes meanwhile stops the driver
+        # once it is built, not halfway through a constructor.
+        signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+        try:
+            node = Driver()
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            spinner = threading.Thread(target=spin, args=(executor, stopping), daemon=True)
+            spinner.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
         node.run()
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except KeyboardInterrupt:
         pass
-    except Exception:
-        if rclpy.ok():  # a real failure; one that raced a signal's shutdown is not
-            raise
     finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
+        for sig in STOP_SIGNALS:
+            signal.signal(sig, signal.SIG_IGN)
+        stopping.set()
         if spinner is not None:
-            spinner.join(timeout=2.0)
+            spinner.join(timeout=5.0)
+        if executor is not None and not (spinner is not None and spinner.is_alive()):
+            executor.shutdown(timeout_sec=0)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

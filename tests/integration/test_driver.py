@@ -24,8 +24,9 @@ DRIVER = os.path.join(ROOT, "examples", "point_mass_driver.py")
 def test_the_standalone_driver_trains_to_90_percent(processes, tmp_path):
     source = open(DRIVER).read()
     imports = set(re.findall(r"^(?:from|import) (\w+)", source, re.M))
-    assert imports <= {"__future__", "hashlib", "hmac", "secrets", "struct", "threading", "time",
-                       "numpy", "rclpy", "cdp_msgs"}, imports  # nothing of cdp_core/bridge
+    assert imports <= {"__future__", "hashlib", "hmac", "secrets", "signal", "struct",
+                       "threading", "time", "numpy", "rclpy", "cdp_msgs"}, imports  # nothing
+    # of cdp_core or cdp_bridge
 
     run_dir = tmp_path / "run"
     run = processes.popen([RUN, CONFIG, "--run-dir", str(run_dir), "--set",

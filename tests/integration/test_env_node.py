@@ -42,14 +42,15 @@ def test_env_node_follows_accepted_policies_and_refuses_others(processes, ros_cl
     assert "policy for 'FetchPush-v4', this node runs 'FetchReach-v4'" in log.read_text()
     assert len(episodes) == 2  # still waiting: a refused policy is no new version
 
-    # Versions count from the first one accepted (0): each further version lets one more
-    # batch go (batch b needs version >= b - 1). The policy topic keeps the newest 2.
+    # Versions count from the first one accepted (0, its learner's publication 0: none of
+    # the random batches trained on yet): each further version lets one more batch go
+    # (batch b needs version >= b - 1). The policy topic keeps the newest 2.
     agent = agent_for("FetchReach-v4")
-    for version in (0, 1):  # publications 1 and 2 of this "learner"
+    for version in (0, 1):  # publications 0 and 1 of this "learner"
         policy.publish(fill_policy_msg(PolicyParams(), agent.snapshot(version),
-                                       sequence=version + 1))
+                                       sequence=version))
     wait_until(lambda: len(episodes) >= 3, 60, what="an episode with the accepted policy")
-    policy.publish(fill_policy_msg(PolicyParams(), agent.snapshot(2), sequence=3))
+    policy.publish(fill_policy_msg(PolicyParams(), agent.snapshot(2), sequence=2))
     wait_until(lambda: len(episodes) >= 4, 60, what="one more episode per new version")
     assert {e.policy_version for e in episodes[2:]} <= {0, 1, 2}
     assert [e.sequence for e in episodes] == list(range(len(episodes)))
