@@ -20,6 +20,7 @@ from torch.nn import functional as F
 
 from cdp_core.her import LaterSteps
 from cdp_core.normalizer import RunningNormalizer
+from cdp_core.optim import Adam
 from cdp_core.policy import LAYER_NORM_EPS, PolicySnapshot
 from cdp_core.config import AgentConfig
 from cdp_core.spec import EpisodeSpec
@@ -238,9 +239,8 @@ class Agent:
                   *(q for t in self.critic_targets for q in t.parameters())):
             p.requires_grad_(False)
         # fused: one kernel per step instead of per-tensor ops (~0.4 ms/update saved on CPU).
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, fused=True)
-        self.critic_opt = torch.optim.Adam(self._critic_parameters(), lr=config.critic_lr,
-                                           fused=True)
+        self.actor_opt = Adam(self.actor.parameters(), lr=config.actor_lr, fused=True)
+        self.critic_opt = Adam(self._critic_parameters(), lr=config.critic_lr, fused=True)
         # The noise of TD3's target smoothing and SAC's sampling: its own seeded stream,
         # saved in checkpoints, so a resumed run draws what the uninterrupted one would.
         self.generator = torch.Generator(device=self.device)
@@ -249,8 +249,7 @@ class Agent:
         if self.algorithm == "sac":
             self.log_temperature = torch.tensor(math.log(config.initial_temperature),
                                                 device=self.device, requires_grad=True)
-            self.temperature_opt = torch.optim.Adam([self.log_temperature],
-                                                    lr=config.temperature_lr)
+            self.temperature_opt = Adam([self.log_temperature], lr=config.temperature_lr)
             self.target_entropy = config.target_entropy_per_dim * spec.action_dim
 
         self.obs_normalizer = RunningNormalizer(spec.obs_dim, config.norm_eps, config.clip_obs,

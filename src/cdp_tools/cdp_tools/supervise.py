@@ -3,7 +3,8 @@
     python -m cdp_tools.supervise RUN_DIR NODE [NODE ...] [--max-restarts N] [--window-s S]
 
 Each node runs as `ros2 run <package> <executable> -r __node:=NODE --params-file
-RUN_DIR/params/NODE.yaml`, its output appended to RUN_DIR/logs/NODE.log. A node that exits
+RUN_DIR/params/NODE.yaml` would run it (the executable that command finds, started directly:
+the wrapper costs half a CPU-second a start), its output appended to RUN_DIR/logs/NODE.log. A node that exits
 (crash, kill -9) is restarted, like ROS launch's respawn, after a backoff of 1, 2, 4 ... s (at
 most 30 s), while the others go on:
   - an env node with a fresh seed stream (seed + 7919 x restarts), so that it does not repeat
@@ -32,6 +33,8 @@ import sys
 import time
 
 from cdp_core.stack import is_env_node, restarted_seed
+from cdp_tools.ros2cli.common import CliError
+from cdp_tools.ros2cli.run import find_executable
 
 PACKAGES = {"replay_node": ("cdp_replay_node", "replay_node"),
             "learner_node": ("cdp_learner_node", "learner_node"),
@@ -178,6 +181,8 @@ class Supervisor:
 
         self.run_dir = run_dir
         self.nodes = nodes
+        # Found before anything starts: a package missing from the build refuses the run.
+        self.executables = {n: find_executable(*executable_of(n)) for n in nodes}
         # The run's nodes, topics and services live in its namespace (cdp_core.auth).
         self.namespace = namespace_of(load_run_key(os.path.join(run_dir, KEY_FILE)))
         self.max_restarts = max_restarts
@@ -214,17 +219,16 @@ class Supervisor:
         return ["-p", "resume:=true"]
 
     def start(self, node: str) -> None:
-        package, executable = executable_of(node)
         # --disable-external-lib-logs: logs/NODE.log (the node's output) is its log; the
         # ROS file logger would write every line a second time under ROS_LOG_DIR.
-        cmd = ["ros2", "run", package, executable, "--ros-args", "-r", f"__node:={node}",
+        cmd = [self.executables[node], "--ros-args", "-r", f"__node:={node}",
                "-r", f"__ns:={self.namespace}", "--disable-external-lib-logs",
                "--params-file", os.path.join(self.run_dir, "params", f"{node}.yaml"),
                *self.extra_params(node)]
         log_path = os.path.join(self.run_dir, "logs", f"{node}.log")
         if self.count[node]:
             append_line(log_path, f"[run] restart {self.count[node]} of {node}: "
-                                  f"{' '.join(cmd[4:])}\n")
+                                  f"{' '.join(cmd[1:])}\n")
         try:
             log = open(log_path, "a")
         except OSError as err:  # the node runs; its output is lost, not the run
@@ -360,8 +364,12 @@ def main(argv=None) -> int:
     ap.add_argument("--startup-timeout-s", type=float, default=180.0,
                     help="the allowance for a node's first report after a start (default 180)")
     args = ap.parse_args(argv)
-    supervisor = Supervisor(os.path.abspath(args.run_dir), args.nodes, args.max_restarts,
-                            args.window_s, args.hang_timeout_s, args.startup_timeout_s)
+    try:
+        supervisor = Supervisor(os.path.abspath(args.run_dir), args.nodes, args.max_restarts,
+                                args.window_s, args.hang_timeout_s, args.startup_timeout_s)
+    except CliError as err:
+        say(f"cannot start the run: {err}", err=True)
+        return 2
 
     signals = []
 
