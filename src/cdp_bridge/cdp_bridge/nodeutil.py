@@ -100,8 +100,8 @@ def wait_future(future, timeout_s: float | None, tick=None, tick_s: float = 1.0)
 
 
 class BackgroundSpin:
-    """Spins an executor (a node's own, or the one given) in a daemon thread so the main
-    thread can run a blocking loop.
+    """Spins a node in a daemon thread (an executor of its own, in the node's context) so
+    the main thread can run a blocking loop.
 
     stop() ends the spin before it shuts the executor down: rclpy's Executor.shutdown
     destroys the executor's guard condition at once, without waiting for the callback in
@@ -110,10 +110,9 @@ class BackgroundSpin:
 
     POLL_S = 0.25  # how long stop() waits at most for the spin to see it
 
-    def __init__(self, node=None, executor=None):
-        self.executor = executor or SingleThreadedExecutor(context=node.context)
-        if node is not None:
-            self.executor.add_node(node)
+    def __init__(self, node):
+        self.executor = SingleThreadedExecutor(context=node.context)
+        self.executor.add_node(node)
         self.stopping = threading.Event()
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
@@ -125,8 +124,8 @@ class BackgroundSpin:
         except (ExternalShutdownException, KeyboardInterrupt):
             pass
         except Exception:
-            # A shutdown of the context (another process's ros2 shutdown, a test's) can
-            # invalidate it while the executor builds its wait set: that is a stop too.
+            # A shutdown of the context from elsewhere (a test's, an embedding program's)
+            # can invalidate it while the executor builds its wait set: that is a stop too.
             if self.executor.context.ok():
                 raise
 

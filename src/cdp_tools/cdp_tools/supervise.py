@@ -4,9 +4,9 @@
 
 Each node runs as `ros2 run <package> <executable> -r __node:=NODE --params-file
 RUN_DIR/params/NODE.yaml` would run it (the executable that command finds, started directly:
-the wrapper costs half a CPU-second a start), its output appended to RUN_DIR/logs/NODE.log. A node that exits
-(crash, kill -9) is restarted, like ROS launch's respawn, after a backoff of 1, 2, 4 ... s (at
-most 30 s), while the others go on:
+the wrapper costs half a CPU-second a start), its output appended to RUN_DIR/logs/NODE.log.
+A node that exits (crash, kill -9) is restarted, like ROS launch's respawn, after a backoff
+of 1, 2, 4 ... s (at most 30 s), while the others go on:
   - an env node with a fresh seed stream (seed + 7919 x restarts), so that it does not repeat
     its episodes; it is a new incarnation to the replay node and the learner;
   - the learner from its latest checkpoint (resume), which rolls the run back to the last
