@@ -362,11 +362,17 @@ class Driver(Node):
 STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 
 
+def ignored(signum, frame):
+    """A stop signal once the driver is stopping. Not SIG_IGN: a signal already pending
+    as the handlers change is still handed to Python, which writes a traceback for it if it
+    finds SIG_IGN."""
+
+
 def stop_once(signum, frame):
     """The first SIGINT or SIGTERM stops the driver; a second one (Ctrl-C and a run script's
     stop both send one) must not cut its clean-up short."""
     for sig in STOP_SIGNALS:
-        signal.signal(sig, signal.SIG_IGN)
+        signal.signal(sig, ignored)
     raise KeyboardInterrupt
 
 
@@ -401,7 +407,10 @@ def main():
         pass
     finally:
         for sig in STOP_SIGNALS:
-            signal.signal(sig, signal.SIG_IGN)
+            try:
+                signal.signal(sig, ignored)
+            except KeyboardInterrupt:  # a signal that landed as the clean-up began
+                signal.signal(sig, ignored)
         stopping.set()
         if spinner is not None:
             spinner.join(timeout=5.0)

@@ -122,7 +122,7 @@ def test_wait_future_ticks_while_it_waits():
 
 NODE_STOPPED_TWICE = """
 import signal, sys, time
-from cdp_bridge.nodeutil import run_node
+from cdp_bridge.nodeutil import ignore_signal, run_node
 
 def run(node):
     try:
@@ -130,7 +130,7 @@ def run(node):
         while True:
             time.sleep(0.02)
     finally:  # the first interrupt's unwinding: a second one must not be able to land here
-        print("unwinding; SIGINT ignored:", signal.getsignal(signal.SIGINT) is signal.SIG_IGN,
+        print("unwinding; SIGINT ignored:", signal.getsignal(signal.SIGINT) is ignore_signal,
               flush=True)
 
 def close(node):
@@ -279,3 +279,28 @@ def test_finish_callbacks_drains_a_multithreaded_executor_before_its_shutdown(ro
     finally:
         node.destroy_node()
         context.try_shutdown()
+
+
+def test_sigint_and_sigterm_together_stop_a_node_once_and_quietly(ros_domain):
+    """`timeout` and a terminal's Ctrl-C signal the whole group while the supervisor sends
+    its own SIGINT: a node gets two different signals at once. With the second one's
+    handler set to SIG_IGN while it was already pending, Python wrote "Signal 15 ignored
+    due to race condition" with a traceback into the node's log."""
+    import signal
+    import subprocess
+    import sys
+
+    for attempt in range(5):
+        proc = subprocess.Popen([sys.executable, "-c", NODE_CLOSING_ON_A_SIGNAL], text=True,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        try:
+            assert proc.stdout.readline().startswith("running")
+            proc.send_signal(signal.SIGINT)
+            proc.send_signal(signal.SIGTERM)
+            out = proc.stdout.read()
+            assert proc.wait(timeout=30) == 0, out
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert "closing; context ok: True" in out and "Traceback" not in out, out

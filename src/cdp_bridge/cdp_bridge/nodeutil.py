@@ -165,6 +165,16 @@ def discovery_hint() -> str:
             "(docs/networking.md)")
 
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def ignore_signal(signum, frame):
+    """What a stop signal does once the node is stopping: nothing. A Python handler, not
+    SIG_IGN: a signal that arrived just before the handlers changed is still delivered to
+    Python, which, finding SIG_IGN, writes "Signal 15 ignored due to race condition" with a
+    traceback (SIGTERM from `timeout`'s or Ctrl-C's group beside the supervisor's SIGINT)."""
+
+
 def interrupt_once(signum, frame):
     """A node's handler of SIGINT and SIGTERM (rclpy's own are off, run_node): the first
     signal stops the node (KeyboardInterrupt in the main thread) and, before that, turns
@@ -172,19 +182,20 @@ def interrupt_once(signum, frame):
     send one) cannot land anywhere in the clean-up. The node's context stays valid until
     the node has stopped its executors and closed its files: rclpy's handlers shut it down
     at once, from their own thread, under callbacks still running."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, ignore_signal)
     raise KeyboardInterrupt
 
 
 def ignore_further_interrupts() -> None:
-    """Call when a node starts shutting down for another reason than SIGINT (SIGTERM, ros2's
-    shutdown, the end of the run): an interrupt from then on must not cut the clean-up
-    short. One that lands as this runs is taken here, and SIGINT is ignored all the same."""
-    try:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except KeyboardInterrupt:  # the interrupt landed as the clean-up began
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    """Call when a node starts shutting down for another reason than a signal (the end of
+    the run, a failure): a signal from then on must not cut the clean-up short. One that
+    lands as this runs is taken here, and both are ignored all the same."""
+    for sig in STOP_SIGNALS:
+        try:
+            signal.signal(sig, ignore_signal)
+        except KeyboardInterrupt:  # the interrupt landed as the clean-up began
+            signal.signal(sig, ignore_signal)
 
 
 def shutdown_quietly():
@@ -211,8 +222,8 @@ def run_node(args, build, run, close, stop_quietly: tuple[type, ...] = (),
     # the node's log instead of nothing.
     faulthandler.enable()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGINT, interrupt_once)
-    signal.signal(signal.SIGTERM, interrupt_once)
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, interrupt_once)
     node = None
     try:
         node = build()
