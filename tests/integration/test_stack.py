@@ -629,9 +629,11 @@ def test_two_runs_on_one_domain_both_learn_as_alone_and_one_run_started_twice_is
     dirs = [tmp_path / "first", tmp_path / "second"]
 
     def start(run_dir):
-        # 20 test episodes: a policy of 3 epochs fails some, and 10 would say too little
+        # 20 test episodes: a policy of 3 epochs fails some, and 10 would say too little;
+        # 4 epochs, as the other short FetchReach runs get (one run read 0.0 0.75 0.75 in 3,
+        # below the 0.8 that assert_reach_learned asks)
         return processes.popen([RUN, REACH, "--run-dir", str(run_dir), "--set",
-                                "learner_node.n_epochs=3", "--set",
+                                "learner_node.n_epochs=4", "--set",
                                 "learner_node.test_episodes=20"], stdout=subprocess.PIPE,
                                stderr=subprocess.PIPE, text=True)
 
@@ -650,7 +652,7 @@ def test_two_runs_on_one_domain_both_learn_as_alone_and_one_run_started_twice_is
     for run, (out, err), run_dir in zip(runs, outputs, dirs):
         assert run.returncode == 0, out[-2000:] + err[-2000:]
         rows = read_csv(run_dir / "progress.csv")
-        assert [r["epoch"] for r in rows] == [0, 1, 2]
+        assert [r["epoch"] for r in rows] == [0, 1, 2, 3]
         assert_reach_learned(rows)
         assert all(abs(n - CYCLES * 2) <= 2 for n in episodes_per_epoch(rows)), rows
         for name in ("replay_node", "learner_node", "env_node_0"):
