@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 import cdp_msgs.msg as cdp_msgs
-from cdp_msgs.srv import SampleBatch
+from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
 
 from cdp_core.agent import Agent, AgentConfig
 from cdp_core.episode import EpisodeArrays, EpisodeRejected
@@ -11,7 +11,8 @@ from cdp_core.policy import NumpyActor, actor_for_task
 from cdp_core.replay import Batch
 from cdp_core.spec import EpisodeSpec
 from cdp_bridge.convert import (batch_from_response, episode_from_msg, fill_episode_msg,
-                               fill_policy_msg, fill_sample_response, snapshot_from_msg)
+                               fill_policy_msg, fill_refusal, fill_sample_response,
+                               snapshot_from_msg)
 
 SPEC = EpisodeSpec("FetchPush-v4", horizon=50, obs_dim=25, goal_dim=3, action_dim=4)
 
@@ -174,3 +175,15 @@ def test_unusable_sample_batch_answers_are_refused(field, value, reason):
         setattr(response, field, value)
     with pytest.raises(ValueError, match=reason):
         batch_from_response(response, SPEC)
+
+
+def test_a_refused_request_of_each_service_answers_the_reason_nothing_served_and_the_buffer_size():
+    sample = SampleBatch.Response(batch_size=7, episodes_stored=1)
+    assert fill_refusal(sample, "why", 12, 600) is sample
+    assert (sample.success, sample.message, sample.batch_size, sample.episodes_stored) == (
+        False, "why", 0, 12)
+    refit = fill_refusal(RefitDensity.Response(success=True), "epoch -1 is negative", 12, 600)
+    assert (refit.success, refit.message, refit.stored_episodes, refit.stored_transitions) == (
+        False, "epoch -1 is negative", 12, 600)
+    update = fill_refusal(UpdatePriorities.Response(updated=5, success=True), "bad", 12, 600)
+    assert (update.success, update.message, update.updated) == (False, "bad", 0)

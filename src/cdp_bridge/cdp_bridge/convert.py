@@ -139,6 +139,17 @@ def fill_from_report(msg, report):
     return msg
 
 
+def fill_refusal(response, reason: str, episodes: int, transitions: int):
+    """A refused request's answer (any of the replay node's services): success false with
+    the reason, nothing served or updated, and the buffer's size."""
+    response.success, response.message = False, reason
+    for field, value in (("batch_size", 0), ("updated", 0), ("episodes_stored", episodes),
+                         ("stored_episodes", episodes), ("stored_transitions", transitions)):
+        if hasattr(response, field):
+            setattr(response, field, value)
+    return response
+
+
 def sample_request(batch_size: int, her: HerSettings, n_step: int = 1):
     """A SampleBatch request for batch_size transitions (each with its next n_step - 1
     steps) from a learner with these HER settings (unsigned: MessageAuth.sign stamps and

@@ -29,7 +29,7 @@ from cdp_core.replay import CheckpointMismatch, NothingStoredYet, RequestRefused
 from cdp_msgs.msg import DensityStats, Episode, ReplayStats
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
 from cdp_bridge.convert import (EPISODE_SUBSCRIPTION_QOS, REPORT_QOS, admit_episode_msg,
-                               fill_from_report, fill_sample_response, read_f32)
+                               fill_from_report, fill_refusal, fill_sample_response, read_f32)
 from cdp_bridge.nodeutil import check_params_files, declare_config, finish_callbacks, run_node
 from cdp_bridge.auth import Refusals, episode_refusal_kind, node_auth, tag_of
 from cdp_bridge.health import Health
@@ -59,12 +59,10 @@ class ReplayNode(Node):
         self.requests = RequestWindow(time.time_ns(), self.node_config.request_window_s,
                                       self.node_config.max_clock_skew_s)
         self.nonce_lock = threading.Lock()
-        self.max_epoch = self.node_config.max_epoch
         self.store: EpisodeStore | None = None
         # serve()'s (not `executor`: rclpy's Node has that property, a weak reference)
         self.main_executor: MultiThreadedExecutor | None = None
         self.last_rejection = ""
-        self.refitting_since: float | None = None
         # In the episode callback's group: a stuck episode callback silences it too.
         self.health = Health(self, self.health_report)
         self.tasks = TaskListener(self, self.shared.env_id, self.identity.senders(),
@@ -110,15 +108,8 @@ class ReplayNode(Node):
         reason and the buffer's size."""
         self.store.rejected_requests += 1
         self.reject(what, "the learner", reason, kind=kind)
-        response.success, response.message = False, reason
         held = self.store.memory.occupancy()
-        for field, value in (("batch_size", 0), ("updated", 0),
-                             ("episodes_stored", held.episodes),
-                             ("stored_episodes", held.episodes),
-                             ("stored_transitions", held.transitions)):
-            if hasattr(response, field):
-                setattr(response, field, value)
-        return response
+        return fill_refusal(response, reason, held.episodes, held.transitions)
 
     def foreign(self, what: str, msg, sender: str) -> str:
         """Why msg is not this run's, counted and logged ('' when it is)."""
@@ -221,38 +212,18 @@ class ReplayNode(Node):
         if self.store is None:
             return ("ok", f"waiting for a TaskSpec of {self.tasks.task_id}",
                     {"refused_not_this_run": self.refusals.count})
-        counts = self.store.counts()
-        stored = counts["stored_episodes"]
-        doing = (f"refitting the density model ({time.monotonic() - self.refitting_since:.0f} s)"
-                 if self.refitting_since is not None else
-                 f"serving {stored} episodes" if stored else "waiting for episodes")
-        return ("ok", doing, {**counts, "refused_not_this_run": self.refusals.count,
+        return ("ok", self.store.doing(), {**self.store.counts(),
+                              "refused_not_this_run": self.refusals.count,
                               **self.store.admission.health.report(),
                               "last_rejection": self.last_rejection,
                               "last_refusal": self.refusals.last})
 
-    def refit_epoch_problem(self, epoch: int) -> str:
-        """Why a RefitDensity epoch cannot be the learner's ('' if it can): the learner's
-        epochs run from 0 to n_epochs - 1 (max_epoch, from the run's config)."""
-        if epoch < 0:
-            return f"epoch {epoch} is negative"
-        if self.max_epoch >= 0 and epoch > self.max_epoch:
-            return f"epoch {epoch} is past the run's last epoch {self.max_epoch}"
-        return ""
-
     def refit(self, request, response):
         epoch = int(request.epoch)
-        problem = self.refit_epoch_problem(epoch)
-        if problem:
-            return self.refuse_request("RefitDensity request", problem, response)
-        self.store.save_checkpoint(epoch)
-        self.refitting_since = time.monotonic()
         try:
-            report = self.store.memory.refit(epoch)
+            report = self.store.refit(epoch)
         except (RequestRefused, ValueError) as err:
             return self.refuse_request("RefitDensity request", str(err), response)
-        finally:
-            self.refitting_since = None
         response.success, response.message = report.success, report.message
         if not report.success:
             self.reject("RefitDensity request", "the learner", report.message, kind="invalid request")

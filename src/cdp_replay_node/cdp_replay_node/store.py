@@ -27,6 +27,8 @@ class EpisodeStore:
         self.spec = task.episode
         self.auth, self.log, self.beat = auth, log, beat
         self.checkpoint_path = node_config.checkpoint_path
+        self.max_epoch = node_config.max_epoch
+        self.refitting_since: float | None = None  # monotonic time of the refit in progress
         self.memory = ReplayMemory(self.spec, task.success, config, method_settings, shared)
         if self.checkpoint_path:
             # A fresh run replays nothing of an earlier one.
@@ -70,6 +72,29 @@ class EpisodeStore:
                 "accepted_episodes": self.accepted, "preloaded_episodes": self.preloaded,
                 "rejected_episodes": self.rejected, "rejected_requests": self.rejected_requests,
                 "batches_served": held.batches_served}
+
+    def doing(self) -> str:
+        """What the store is doing, for the health report."""
+        since = self.refitting_since
+        if since is not None:
+            return f"refitting the density model ({time.monotonic() - since:.0f} s)"
+        stored = self.memory.occupancy().episodes
+        return f"serving {stored} episodes" if stored else "waiting for episodes"
+
+    def refit(self, epoch: int):
+        """The learner's epoch end: the snapshot (or the recording written out), then the
+        density refit (its RefitReport). RequestRefused (or ValueError) with the reason for an
+        epoch that cannot be the learner's: they run from 0 to max_epoch, the run's last."""
+        if epoch < 0:
+            raise RequestRefused(f"epoch {epoch} is negative")
+        if self.max_epoch >= 0 and epoch > self.max_epoch:
+            raise RequestRefused(f"epoch {epoch} is past the run's last epoch {self.max_epoch}")
+        self.save_checkpoint(epoch)
+        self.refitting_since = time.monotonic()
+        try:
+            return self.memory.refit(epoch)
+        finally:
+            self.refitting_since = None
 
     def close(self) -> None:
         if self.recorder is not None:
