@@ -3,7 +3,8 @@ policies it accepts, refuses policies for another task with the reason, and runs
 rollouts when asked."""
 import numpy as np
 import pytest
-from cdp_msgs.msg import Episode, PolicyParams, TestResult
+from cdp_msgs.msg import Episode, PolicyParams
+import cdp_msgs.msg as cdp_msg  # not TestResult itself: pytest would try to collect it
 
 from cdp_core.agent import Agent, AgentConfig
 from cdp_core.envs import make_env, spec_of
@@ -22,7 +23,7 @@ def agent_for(task):
 
 def test_env_node_follows_accepted_policies_and_refuses_others(processes, ros_client, tmp_path):
     episodes = ros_client.subscribe(Episode, "episodes")
-    results = ros_client.subscribe(TestResult, "test_results")
+    results = ros_client.subscribe(cdp_msg.TestResult, "test_results")
     policy = ros_client.node.create_publisher(PolicyParams, "policy", POLICY_QOS)
     log = tmp_path / "env.log"
     processes.popen(["ros2", "run", "cdp_env_node", "env_node", "--ros-args",
