@@ -304,3 +304,52 @@ def test_sigint_and_sigterm_together_stop_a_node_once_and_quietly(ros_domain):
                 proc.kill()
                 proc.wait()
         assert "closing; context ok: True" in out and "Traceback" not in out, out
+
+
+NODE_SLOW_TO_EXIT = """
+import os, sys, time
+from cdp_bridge.nodeutil import run_node
+
+def run(node):
+    print("running", flush=True)
+    while True:
+        time.sleep(0.02)
+
+def close(node):
+    print("closed", flush=True)
+
+class SlowTeardown:  # what torch's or MuJoCo's teardown does in Python's finalization
+    def __del__(self):
+        os.write(1, b"exiting\\n")
+        time.sleep(1.0)
+
+teardown = SlowTeardown()  # a module global: deleted after signal handling is torn down
+sys.exit(run_node(sys.argv, lambda: object(), run, close))
+"""
+
+
+def test_a_signal_in_the_exit_after_a_clean_close_does_not_kill_the_node(ros_domain):
+    """At Ctrl-C a node gets the group's SIGINT and then the supervisor's. Python's
+    finalization puts the default action back for signals it handles, and the second
+    SIGINT killed a learner in its exit: the supervisor said it "ended its stop with signal
+    2 (SIGINT)" though it had closed cleanly."""
+    import signal
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-c", NODE_SLOW_TO_EXIT], text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        assert proc.stdout.readline().startswith("running")
+        proc.send_signal(signal.SIGINT)
+        lines = [proc.stdout.readline() for _ in range(2)]
+        assert lines == ["closed\n", "exiting\n"], lines
+        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signal.SIGTERM)
+        out = proc.stdout.read()
+        assert proc.wait(timeout=30) == 0, out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert "Traceback" not in out and "race condition" not in out, out

@@ -242,4 +242,11 @@ def run_node(args, build, run, close, stop_quietly: tuple[type, ...] = (),
         if node is not None:
             close(node)
         shutdown_quietly()
+        # Python's finalization gives a signal with a Python handler its default action
+        # back, and a node stopping on the group's Ctrl-C gets the supervisor's SIGINT as
+        # well: it killed a learner in its exit, after a clean close, and the run named it.
+        # SIG_IGN keeps through finalization; signal.signal first runs a pending signal's
+        # no-op handler, so none is caught between the two.
+        for sig in STOP_SIGNALS:
+            signal.signal(sig, signal.SIG_IGN)
     return 0

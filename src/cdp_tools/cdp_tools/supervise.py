@@ -41,6 +41,9 @@ PACKAGES = {"replay_node": ("cdp_replay_node", "replay_node"),
             "env_node": ("cdp_env_node", "env_node")}
 
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
 def executable_of(node: str) -> tuple[str, str]:
     return PACKAGES["env_node" if is_env_node(node) else node]
 
@@ -48,11 +51,12 @@ def executable_of(node: str) -> tuple[str, str]:
 def _node_preexec(parent: int):
     """What a node process does before it runs: the default SIGINT/SIGTERM handling back
     (not the ignore this process may have inherited, so that Ctrl-C of the run's group
-    reaches it), and SIGTERM when the supervisor dies, however it dies (Linux's
+    reaches it, nor the block of this one's main()), and SIGTERM when the supervisor dies, however it dies (Linux's
     PR_SET_PDEATHSIG): no node outlives its run."""
     def preexec() -> None:
         signal.signal(signal.SIGINT, signal.SIG_DFL)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)  # blocked here (main())
         try:
             import ctypes
 
@@ -192,8 +196,6 @@ class Supervisor:
         self.count: dict[str, int] = {n: 0 for n in nodes}
         self.due: dict[str, float] = {}  # node -> when to restart it
         self.stopping = False
-        self.interrupted = False  # set by the signal handler: run() stops even if the
-        # KeyboardInterrupt it raised was lost somewhere in library code
         self.lock = threading.Lock()
         self.hangs = HangDetector(hang_timeout_s, startup_timeout_s) if hang_timeout_s > 0 else None
         self.hung_reason: dict[str, str] = {}
@@ -326,12 +328,11 @@ class Supervisor:
                 pass
         except OSError as err:
             say(f"could not write {self.run_dir}/pids: {err}", err=True)
+        wait_for_stop_signal(0)  # one that came while the watch started: nothing started
         for node in self.nodes:
             self.start(node)
         say(f"started {' '.join(self.nodes)}")
         while True:
-            if self.interrupted:
-                raise KeyboardInterrupt
             self.kill_hung()
             for node, proc in list(self.procs.items()):
                 if node in self.due:
@@ -347,7 +348,27 @@ class Supervisor:
                 if now >= when:
                     del self.due[node]
                     self.start(node)
-            time.sleep(0.2)
+            wait_for_stop_signal(0.2)
+
+
+def wait_for_stop_signal(timeout_s: float) -> None:
+    """Sleep timeout_s, or until SIGINT or SIGTERM (blocked in every thread, main()), raising
+    KeyboardInterrupt for it."""
+    if signal.sigtimedwait(STOP_SIGNALS, timeout_s) is not None:
+        raise KeyboardInterrupt
+
+
+def take_stop_signals() -> None:
+    """SIGINT and SIGTERM for the main loop alone: blocked in this thread before any other
+    starts (threads inherit the mask), and taken with sigtimedwait. A Python handler runs
+    only when the main thread checks for it, and once, in a CI run, a Ctrl-C of the run's
+    group stopped every node and never reached the supervisor's handler: the nodes' exits
+    read as crashes, the learner's as the run's end, and the run exited 0 instead of 130.
+    The handler stays set (a no-op): a signal whose action is to be ignored is discarded
+    even while blocked, and run.sh starts this process with SIGINT ignored."""
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, lambda *_: None)
+    signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
 
 
 def main(argv=None) -> int:
@@ -364,6 +385,10 @@ def main(argv=None) -> int:
     ap.add_argument("--startup-timeout-s", type=float, default=180.0,
                     help="the allowance for a node's first report after a start (default 180)")
     args = ap.parse_args(argv)
+    # Before the diagnostics watch starts its threads. Ctrl-C reaches this process twice
+    # (the group's SIGINT and run.sh's SIGTERM): only the first one interrupts, so that the
+    # stop of every node is never cut short (the second stays pending and dies with us).
+    take_stop_signals()
     try:
         supervisor = Supervisor(os.path.abspath(args.run_dir), args.nodes, args.max_restarts,
                                 args.window_s, args.hang_timeout_s, args.startup_timeout_s)
@@ -371,19 +396,6 @@ def main(argv=None) -> int:
         say(f"cannot start the run: {err}", err=True)
         return 2
 
-    signals = []
-
-    def interrupted(signum, _frame):
-        # Ctrl-C reaches this process twice (the group's SIGINT and run.sh's SIGTERM): only
-        # the first one interrupts, so that the stop of every node is never cut short.
-        signals.append(signum)
-        if len(signals) == 1:
-            supervisor.interrupted = True
-            raise KeyboardInterrupt
-
-    # Set explicitly: run.sh starts this in the background, where SIGINT comes ignored.
-    signal.signal(signal.SIGINT, interrupted)
-    signal.signal(signal.SIGTERM, interrupted)
     try:
         return supervisor.run()
     except KeyboardInterrupt:
