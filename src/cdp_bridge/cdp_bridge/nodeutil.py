@@ -13,6 +13,8 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
+from cdp_core.stack import STOP_SIGNALS
+
 
 def limit_blas_threads(threads: int = 1) -> None:
     """Cap numpy's BLAS thread pool. The nodes share a few cores, and idle BLAS threads
@@ -163,9 +165,6 @@ def discovery_hint() -> str:
             + (f", ROS_STATIC_PEERS={peers}" if peers else "")
             + "; peers must share the domain, and nodes on other hosts need SUBNET discovery "
             "(docs/networking.md)")
-
-
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 def ignore_signal(signum, frame):

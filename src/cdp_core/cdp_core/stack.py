@@ -33,6 +33,7 @@ import dataclasses
 import difflib
 import math
 import os
+import signal
 from dataclasses import dataclass, field, fields
 
 import yaml
@@ -121,6 +122,10 @@ def env_seed(seed: int, index: int, restarts: int = 0) -> int:
     """The seed of env node `index` of a run seeded `seed`, after `restarts` restarts."""
     return restarted_seed(seed + ENV_SEED_STRIDE * (index + 1), restarts)
 
+
+# What stops a node of the run, and the run itself: Ctrl-C's SIGINT, and SIGTERM (run.sh's
+# stop of its supervisor, `timeout`, a service manager).
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 ENV_NODE_PREFIX = "env_node_"
 

@@ -32,16 +32,13 @@ import subprocess
 import sys
 import time
 
-from cdp_core.stack import is_env_node, restarted_seed
+from cdp_core.stack import STOP_SIGNALS, is_env_node, restarted_seed
 from cdp_tools.ros2cli.common import CliError
 from cdp_tools.ros2cli.run import find_executable
 
 PACKAGES = {"replay_node": ("cdp_replay_node", "replay_node"),
             "learner_node": ("cdp_learner_node", "learner_node"),
             "env_node": ("cdp_env_node", "env_node")}
-
-
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 def executable_of(node: str) -> tuple[str, str]:
@@ -51,12 +48,12 @@ def executable_of(node: str) -> tuple[str, str]:
 def _node_preexec(parent: int):
     """What a node process does before it runs: the default SIGINT/SIGTERM handling back
     (not the ignore this process may have inherited, so that Ctrl-C of the run's group
-    reaches it, nor the block of this one's main()), and SIGTERM when the supervisor dies, however it dies (Linux's
-    PR_SET_PDEATHSIG): no node outlives its run."""
+    reaches it, nor the block of this one's main()), and SIGTERM when the supervisor dies,
+    however it dies (Linux's PR_SET_PDEATHSIG): no node outlives its run."""
     def preexec() -> None:
-        signal.signal(signal.SIGINT, signal.SIG_DFL)
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)  # blocked here (main())
+        for sig in STOP_SIGNALS:
+            signal.signal(sig, signal.SIG_DFL)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
         try:
             import ctypes
 
