@@ -1,5 +1,9 @@
 """Node parameters come from the config dataclasses: defaults and descriptions exist once."""
+import contextlib
 import dataclasses
+import signal
+import subprocess
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -120,6 +124,20 @@ def test_wait_future_ticks_while_it_waits():
     assert ticks
 
 
+@contextlib.contextmanager
+def node_process(script: str):
+    """A node script in a process of its own (output on its stdout), killed if the test
+    leaves it running."""
+    proc = subprocess.Popen([sys.executable, "-c", script], text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
 NODE_STOPPED_TWICE = """
 import signal, sys, time
 from cdp_bridge.nodeutil import ignore_signal, run_node
@@ -147,13 +165,7 @@ def test_a_second_ctrl_c_cuts_neither_the_unwinding_nor_the_clean_up_short(ros_d
     Before SIGINT turned itself off at the first one, the second landed once in a CI run
     between the first one's unwinding and the clean-up, and the node died with a
     traceback."""
-    import signal
-    import subprocess
-    import sys
-
-    proc = subprocess.Popen([sys.executable, "-c", NODE_STOPPED_TWICE], text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    try:
+    with node_process(NODE_STOPPED_TWICE) as proc:
         lines = []
         for wanted in ("running", "closing"):
             while not (lines and lines[-1].startswith(wanted)):
@@ -163,16 +175,13 @@ def test_a_second_ctrl_c_cuts_neither_the_unwinding_nor_the_clean_up_short(ros_d
             proc.send_signal(signal.SIGINT)  # the first stops it, the second hits close()
         out = "".join(lines) + proc.stdout.read()
         assert proc.wait(timeout=30) == 0, out
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
     assert "unwinding; SIGINT ignored: True" in out and "closed" in out, out
     assert "Traceback" not in out, out
 
 
-NODE_CLOSING_ON_A_SIGNAL = """
-import sys, time
+# A node's main loop that runs until a signal stops it: the start of the node scripts below.
+RUNNING_NODE = """
+import os, sys, time
 import rclpy
 from cdp_bridge.nodeutil import run_node
 
@@ -180,7 +189,9 @@ def run(node):
     print("running", flush=True)
     while True:
         time.sleep(0.02)
+"""
 
+NODE_CLOSING_ON_A_SIGNAL = RUNNING_NODE + """
 def close(node):
     print("closing; context ok:", rclpy.ok(), flush=True)
 
@@ -194,21 +205,11 @@ def test_a_signal_leaves_the_context_valid_until_the_node_has_closed(ros_domain,
     callbacks still running: a node's stop then segfaulted now and then in librcl (a
     callback's end triggering a guard condition already freed), a replay node once with
     its bag half closed. Off, the signal only stops the main loop."""
-    import signal
-    import subprocess
-    import sys
-
-    proc = subprocess.Popen([sys.executable, "-c", NODE_CLOSING_ON_A_SIGNAL], text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    try:
+    with node_process(NODE_CLOSING_ON_A_SIGNAL) as proc:
         assert proc.stdout.readline().startswith("running")
         proc.send_signal(getattr(signal, signame))
         out = proc.stdout.read()
         assert proc.wait(timeout=30) == 0, out
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
     assert "closing; context ok: True" in out, out
 
 
@@ -286,35 +287,17 @@ def test_sigint_and_sigterm_together_stop_a_node_once_and_quietly(ros_domain):
     its own SIGINT: a node gets two different signals at once. With the second one's
     handler set to SIG_IGN while it was already pending, Python wrote "Signal 15 ignored
     due to race condition" with a traceback into the node's log."""
-    import signal
-    import subprocess
-    import sys
-
     for attempt in range(5):
-        proc = subprocess.Popen([sys.executable, "-c", NODE_CLOSING_ON_A_SIGNAL], text=True,
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-        try:
+        with node_process(NODE_CLOSING_ON_A_SIGNAL) as proc:
             assert proc.stdout.readline().startswith("running")
             proc.send_signal(signal.SIGINT)
             proc.send_signal(signal.SIGTERM)
             out = proc.stdout.read()
             assert proc.wait(timeout=30) == 0, out
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
         assert "closing; context ok: True" in out and "Traceback" not in out, out
 
 
-NODE_SLOW_TO_EXIT = """
-import os, sys, time
-from cdp_bridge.nodeutil import run_node
-
-def run(node):
-    print("running", flush=True)
-    while True:
-        time.sleep(0.02)
-
+NODE_SLOW_TO_EXIT = RUNNING_NODE + """
 def close(node):
     print("closed", flush=True)
 
@@ -333,13 +316,7 @@ def test_a_signal_in_the_exit_after_a_clean_close_does_not_kill_the_node(ros_dom
     finalization puts the default action back for signals it handles, and the second
     SIGINT killed a learner in its exit: the supervisor said it "ended its stop with signal
     2 (SIGINT)" though it had closed cleanly."""
-    import signal
-    import subprocess
-    import sys
-
-    proc = subprocess.Popen([sys.executable, "-c", NODE_SLOW_TO_EXIT], text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    try:
+    with node_process(NODE_SLOW_TO_EXIT) as proc:
         assert proc.stdout.readline().startswith("running")
         proc.send_signal(signal.SIGINT)
         lines = [proc.stdout.readline() for _ in range(2)]
@@ -348,8 +325,4 @@ def test_a_signal_in_the_exit_after_a_clean_close_does_not_kill_the_node(ros_dom
         proc.send_signal(signal.SIGTERM)
         out = proc.stdout.read()
         assert proc.wait(timeout=30) == 0, out
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
     assert "Traceback" not in out and "race condition" not in out, out
