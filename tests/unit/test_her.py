@@ -46,7 +46,7 @@ def test_her_settings_name_each_difference_with_both_values():
     # A peer's values straight off the wire are compared, not validated: '' is a difference.
     assert "replay_strategy: 'future' here, '' there" in mine.differences("", 4)
     with pytest.raises(ValueError, match="replay_strategy must be one of"):
-        HerSettings("final", 4)
+        HerSettings("latest", 4)
     with pytest.raises(ValueError, match="replay_k must be >= 0"):
         HerSettings("future", -1)
 

@@ -51,11 +51,22 @@ class SharedConfig:
     seed: int = 0
     """The run's seed: the learner's networks and the replay sampler use it as is, env node i
     seed + 1000 (i + 1) (cdp_core.stack.env_seed)."""
-    replay_strategy: str = "future"
-    """HER goal relabelling: future, or none (plain DDPG)."""
+    replay_strategy: str = field(default="future", metadata=yaml_form("list"))
+    """HER goal relabelling (cdp_core.her.GOAL_SOURCES): future, final or episode (each
+    relabelling a replay_k / (replay_k + 1) share of the transitions of their own episode),
+    none (plain DDPG), or a mix in stated shares, exact in every batch, e.g.
+    'future=0.4,actual=0.4,real=0.2,warmup=25000' (a YAML list of the items is taken too):
+    actual draws a desired goal, achieved an achieved goal, of any stored episode uniformly
+    (CDP's priorities still choose the transitions; the goal only is foreign); real keeps the
+    transition's own goal and is what the others leave; warmup: env steps stored before the
+    mix applies, until then every relabelled share is future's. Rewards are recomputed for
+    every goal. The replay node's batches and the learner's normalizer statistics both use
+    it; SampleBatch carries it, and a replay node with another refuses the learner's
+    requests. Costs nothing measurable: a few numpy gathers per batch."""
     replay_k: int = 4
-    """HER ratio: relabelled transitions per original one ('future'). The replay node's
-    batches and the learner's normalizer statistics both use it."""
+    """HER ratio: relabelled transitions per original one (future, final, episode; a mix
+    states its shares instead). The replay node's batches and the learner's normalizer
+    statistics both use it."""
 
     outlier_threshold: float = 6.0
     """Source health (cdp_core.source_health): an episode whose observation or goal episode

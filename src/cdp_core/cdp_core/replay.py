@@ -56,6 +56,11 @@ class Batch:
     # r(ag_{t+k+1}, g) (B, n-1) for k = 1..n-1; None for one-step batches.
     later_o: np.ndarray | None = None
     later_r: np.ndarray | None = None
+    # Where each goal came from (cdp_core.her.GOAL_SOURCES index) and the slot of its
+    # episode (another one for the buffer's goals): the replay memory's own account, for
+    # tests and benches; not on the wire (None in a batch read from a SampleBatch answer).
+    goal_source: np.ndarray | None = None
+    goal_slot: np.ndarray | None = None
 
 
 class _MemoryView:
@@ -140,6 +145,7 @@ class ReplayMemory:
         shared = shared if shared is not None else SharedConfig()
         self.her = HerSettings.of(shared)
         self.future_p = self.her.relabel_probability
+        self.relabelling = self.her.relabelling
         self.spec = spec
         self.config = config
         self.method = config.replay_method
@@ -218,6 +224,15 @@ class ReplayMemory:
         if self.buffer.size == 0:
             raise NothingStoredYet("the replay buffer is empty: no episode stored yet")
 
+    def relabelling_now(self):
+        """The run's relabelling, its future-only warm-up counted in env steps stored
+        (episodes ever stored x the horizon); the default's: the future probability itself,
+        whose draws are baselines'."""
+        r = self.relabelling
+        if r.is_default_path:
+            return self.future_p
+        return r.at(self.buffer.stored_total * self.spec.horizon)
+
     def sample(self, batch_size: int, n_step: int = 1) -> Batch:
         """A batch of transitions, with their next n_step - 1 steps when n_step > 1 (for
         multi-step returns); raises RequestRefused for bad sizes or an empty buffer."""
@@ -229,14 +244,14 @@ class ReplayMemory:
             except ValueError as err:
                 raise RequestRefused(str(err)) from None
             draw = self.sampler.draw(batch_size, self.rng)
-            tr = sample_transitions(b.o, b.ag, b.g, b.u, draw.slots, draw.t, self.future_p,
-                                    self.reward_fn, self.rng)
+            tr = sample_transitions(b.o, b.ag, b.g, b.u, draw.slots, draw.t,
+                                    self.relabelling_now(), self.reward_fn, self.rng, b.size)
             later = ((None, None) if n_step == 1 else
                      later_steps(b.o, b.ag, draw.slots, draw.t, tr["g"], n_step,
                                  self.reward_fn))
             self.batches_served += 1
         return Batch(tr["o"], tr["g"], tr["u"], tr["o2"], tr["r"], draw.slots, draw.t,
-                     draw.weights, dict(draw.extras), *later)
+                     draw.weights, dict(draw.extras), *later, tr["source"], tr["goal_slot"])
 
     def update_priorities(self, slots: np.ndarray, t: np.ndarray, td_errors: np.ndarray) -> int:
         """PER: new priorities from the learner's |TD errors|; refused whole on bad input

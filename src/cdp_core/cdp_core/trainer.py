@@ -82,7 +82,9 @@ class Trainer:
     def __init__(self, config: TrainerConfig, agent: AgentConfig, spec: EpisodeSpec,
                  reward_fn: RewardFn, *, episodes: EpisodeSource, batches: BatchSource,
                  outlet: Outlet, log, shared: SharedConfig):
-        self.future_p = HerSettings.of(shared).relabel_probability
+        her = HerSettings.of(shared)
+        self.future_p = her.relabel_probability
+        self.relabelling = her.relabelling
         torch.set_num_threads(config.torch_threads)
         self.config = config
         self.shared = shared
@@ -138,18 +140,22 @@ class Trainer:
         episodes = self.episodes.wait_for(self.gate.episodes_due(cycles_done))
         times["wait_episodes_s"] += time.monotonic() - start
         if episodes:
-            self.update_normalizers(episodes)
+            self.update_normalizers(episodes, self.totals["env_steps"]
+                                    + len(episodes) * self.spec.horizon)
             self.totals["episodes"] += len(episodes)
             self.totals["env_steps"] += len(episodes) * self.spec.horizon
 
-    def update_normalizers(self, episodes: list[EpisodeArrays]) -> None:
+    def update_normalizers(self, episodes: list[EpisodeArrays], env_steps: int = 0) -> None:
         """Normalizer statistics from HER-relabelled transitions of new episodes
-        (her.normalizer_blocks)."""
+        (her.normalizer_blocks), relabelled as the replay node's batches are once env_steps
+        (these episodes' included) are stored: the warm-up of a mix counts them."""
         o = np.stack([e.observations for e in episodes])
         ag = np.stack([e.achieved_goals for e in episodes])
         g = np.stack([e.desired_goals for e in episodes])
         u = np.stack([e.actions for e in episodes])
-        self.agent.update_normalizers(*normalizer_blocks(o, ag, g, u, self.future_p,
+        relabel = (self.future_p if self.relabelling.is_default_path
+                   else self.relabelling.at(env_steps))
+        self.agent.update_normalizers(*normalizer_blocks(o, ag, g, u, relabel,
                                                          self.reward_fn, self.rng))
 
     def updates_this_cycle(self) -> int:
