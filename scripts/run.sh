@@ -83,7 +83,9 @@ export ROS_LOG_DIR="$RUN_DIR/logs/ros"
 # own nodes live already (its folder started twice) would feed it twice: refused, before
 # anything in the folder is written.
 python -m cdp_tools.domain_check "$RUN_DIR" ${ONLY:+--part "$ONLY"} || exit 2
-[[ $RESUME == 1 ]] && EXTRA+=(--set learner_node.resume=true --set replay_node.resume=true)
+# A resumed run's buffer holds its random start already: no second one (initial_random_steps).
+[[ $RESUME == 1 ]] && EXTRA+=(--set learner_node.resume=true --set replay_node.resume=true
+                              --set env_node.initial_random_steps=0)
 [[ $RECORD == 1 ]] && EXTRA+=(--set "replay_node.record_path=$RUN_DIR/bag")
 NODES_TEXT="$(python -m cdp_tools.run_params "${CONFIGS[@]}" "$RUN_DIR" "${EXTRA[@]}")" || exit 2
 mapfile -t NODES <<< "$NODES_TEXT"

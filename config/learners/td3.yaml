@@ -2,7 +2,8 @@
 # (and a replay method's):
 #   scripts/run.sh config/FetchPush-v4.yaml config/learners/td3.yaml [config/methods/cdp.yaml]
 # Twin critics, clipped target-policy noise, the actor updated every second update; targets
-# averaged after every update (polyak 0.995), as TD3 does, instead of once per cycle. The
+# averaged with each of those actor updates (target_update_interval 1 counts td3's actor
+# updates; polyak 0.995), as TD3 does, instead of once per cycle. The
 # ratio replaces n_batches: 0.25 updates of 512 transitions per env step, 128
 # sample-gradients per env step (baselines' FetchPush sizes: 40 x 2048 per 800 steps, 102).
 learner_node:

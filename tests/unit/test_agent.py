@@ -363,9 +363,12 @@ def test_td3_updates_its_actor_every_policy_delay_updates() -> None:
     changed = []
     for _ in range(6):
         before = agent.snapshot(0).weights
-        agent.update(o, g, u, o2, r)
+        info = agent.update(o, g, u, o2, r)
         changed.append(not np.array_equal(before, agent.snapshot(0).weights))
+        assert info.actor_updated == changed[-1]
+        assert info.actor_updated or info.actor_loss == 0.0
     assert changed == [False, False, True, False, False, True]
+    assert agent.actor_updates == 2
 
 
 def test_sac_temperature_moves_towards_the_entropy_target() -> None:

@@ -39,6 +39,9 @@ class UpdateInfo:
     mean_weight: float = 1.0
     """Mean importance weight the critic loss was scaled by (1 without weights): shows, in
     the learner's CSV, that PER's weights reached the loss."""
+    actor_updated: bool = True
+    """Whether this step moved the actor (td3: once per policy_delay updates): actor_loss is
+    its loss then, and 0 otherwise, which the learner's mean leaves out."""
 
 
 def _activation(name: str) -> nn.Module:
@@ -434,7 +437,8 @@ class Agent:
         self.critic_opt.step()
 
         actor_loss = torch.zeros((), device=self.device)
-        if self.algorithm == "sac" or self.updates % self.config.policy_delay == 0:
+        actor_updated = self.algorithm == "sac" or self.updates % self.config.policy_delay == 0
+        if actor_updated:
             for critic in self.critics:
                 critic.requires_grad_(False)
             try:
@@ -467,7 +471,15 @@ class Agent:
             mean_q=float(qs[0].detach().mean()),
             td_errors=tds[0].detach().abs().cpu().numpy(),
             mean_weight=1.0 if w is None else float(w.mean()),
+            actor_updated=actor_updated,
         )
+
+    @property
+    def actor_updates(self) -> int:
+        """Steps that moved the actor so far (td3's delayed ones; every update otherwise)."""
+        if self.algorithm == "td3":
+            return self.updates // self.config.policy_delay
+        return self.updates
 
     def update_target(self) -> None:
         """target <- polyak * target + (1 - polyak) * main, in place (SAC has no target actor

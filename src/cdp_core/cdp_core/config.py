@@ -226,6 +226,11 @@ class EnvNodeConfig:
     random_eps: float = 0.3
     """Probability of a uniformly random action per step."""
     task: TaskConfig = field(default_factory=TaskConfig)
+    initial_random_steps: int = 0
+    """This node's first exploring episodes, until they hold this many env steps (all its
+    envs together, counted from its start), act uniformly at random whatever the policy
+    (mrl's 10k initial random steps: 10000 / the run's workers on each node). 0: the policy
+    from its first publication on."""
     """How the task is made and announced (parameters task.*)."""
     indexed_lookups: bool = True
     """Resolve the task's joint and site names once instead of at every step (the same
@@ -266,6 +271,7 @@ class EnvNodeConfig:
                              f"{self.n_envs}, {self.test_rollouts}, {self.max_batches}")
         require(self, confirm_timeout_s=0.0)
         if self.max_policy_lag < -1 or self.resend_batches < 0:
+        require(self, initial_random_steps=0)
             raise ValueError("max_policy_lag must be >= -1 and resend_batches >= 0")
         if not (self.noise_eps >= 0 and 0.0 <= self.random_eps <= 1.0):
             raise ValueError(f"noise_eps must be >= 0 and random_eps in [0, 1], not "
@@ -396,8 +402,12 @@ class TrainerConfig:
     """Transitions per update; scale it with the number of workers (baselines: 256 per MPI
     worker)."""
     target_update_interval: int = 0
-    """Updates between target-network updates (polyak averaging): 0 once per cycle, after
-    its updates (baselines'); 1 after every update (TD3's and SAC's way, with polyak near 1)."""
+    """Updates between target-network updates (polyak averaging, AgentConfig.polyak the
+    share kept): 0 once per cycle, after its updates (baselines'); N the targets moved every
+    N updates (1: after every update, SAC's way, with polyak near 1; mrl's FetchPush recipe:
+    10 with polyak 0.95). td3 counts only its delayed actor updates, so 1 moves its targets
+    with each actor step, as TD3 does. Each move is one pass over the networks' parameters,
+    small beside an update."""
     episodes_per_cycle: int = 2
     """New episodes each cycle waits for: (env nodes) x (n_envs each)."""
     test_episodes: int = 10

@@ -33,7 +33,7 @@ class LocalStack:
         env = stack.env
         self.workers = [RolloutWorker(stack.shared.env_id, env.n_envs, stack.env_seed(i),
                                       env.noise_eps, env.random_eps, env.indexed_lookups,
-                                      env.task)
+                                      env.task, initial_random_steps=env.initial_random_steps)
                         for i in range(stack.workers)]
         self.tester = RolloutWorker(stack.shared.env_id, 1, seed_of_tester(stack.env_seed(0)),
                                     0.0, 0.0, env.indexed_lookups, env.task)

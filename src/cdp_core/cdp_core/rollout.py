@@ -90,9 +90,12 @@ class RolloutWorker:
 
     def __init__(self, env_id: str, n_envs: int, seed: int, noise_eps: float = 0.2,
                  random_eps: float = 0.3, indexed_lookups: bool = True,
-                 task_config: TaskConfig | None = None, render_mode: str | None = None):
+                 task_config: TaskConfig | None = None, render_mode: str | None = None,
+                 initial_random_steps: int = 0):
         if n_envs < 1:
             raise ValueError("n_envs must be >= 1")
+        if initial_random_steps < 0:
+            raise ValueError("initial_random_steps must be >= 0")
         task_config = task_config or TaskConfig()
         kwargs = task_config.kwargs
         self.envs = []
@@ -105,6 +108,8 @@ class RolloutWorker:
         self.random_eps = random_eps
         self.max_action = self.spec.max_abs_action
         self.rng = np.random.default_rng(seed)
+        self.initial_random_steps = initial_random_steps
+        self.explored_steps = 0  # env steps of exploring episodes collected so far
 
     @property
     def n_envs(self) -> int:
@@ -112,11 +117,16 @@ class RolloutWorker:
 
     def collect(self, actor: NumpyActor | None, explore: bool = True,
                 after_step=None) -> RolloutBatch:
-        """One episode per env. actor None: uniform random actions (before any policy arrives).
+        """One episode per env. actor None: uniform random actions (before any policy arrives,
+        and for exploring episodes begun within the first initial_random_steps env steps).
         explore False: deterministic actions (test rollouts). after_step(): called after
         each step of all envs (e.g. to render a frame)."""
         N, s = self.n_envs, self.spec
         T = s.horizon
+        if explore:
+            if self.explored_steps < self.initial_random_steps:
+                actor = None
+            self.explored_steps += N * T
         o = np.empty((N, T + 1, s.obs_dim), np.float32)
         ag = np.empty((N, T + 1, s.goal_dim), np.float32)
         g = np.empty((N, T, s.goal_dim), np.float32)

@@ -175,16 +175,27 @@ class Trainer:
             start = time.monotonic()
             batch = self.batches.next_batch(self.config.batch_size, n_step)
             times["wait_batches_s"] += time.monotonic() - start
+    def target_step_due(self, info, updates: int) -> bool:
+        """Whether the targets move after this update (target_update_interval > 0): every
+        interval-th update; td3 counts only the updates that moved its actor, so its targets
+        move with its delayed actor steps, as TD3 does."""
+        interval = self.config.target_update_interval
+        if self.agent.algorithm == "td3":
+            return info.actor_updated and self.agent.actor_updates % interval == 0
+        return updates % interval == 0
+
             start = time.monotonic()
             later = (None if n_step == 1 else
                      LaterSteps.of(batch.later_o, batch.later_r, batch.t, self.spec.horizon))
             with self.compute.measure():
                 info = self.agent.update(batch.o, batch.g, batch.u, batch.o2, batch.r,
                                          batch.weights, later)
-                if interval and (self.totals["updates"] + i + 1) % interval == 0:
+                if interval and self.target_step_due(info, self.totals["updates"] + i + 1):
                     self.agent.update_target()
             sums["critic"] += info.critic_loss
-            sums["actor"] += info.actor_loss
+            if info.actor_updated:  # td3's critic-only updates have no actor loss
+                sums["actor"] += info.actor_loss
+                sums["actor_n"] += 1
             sums["q"] += info.mean_q
             sums["weight"] += info.mean_weight
             sums["n"] += 1
@@ -209,7 +220,8 @@ class Trainer:
         for epoch in range(self.start_epoch, c.n_epochs):
             self.epoch = epoch
             epoch_start = time.monotonic()
-            sums = {"critic": 0.0, "actor": 0.0, "q": 0.0, "weight": 0.0, "n": 0, "samples": 0}
+            sums = {"critic": 0.0, "actor": 0.0, "actor_n": 0, "q": 0.0, "weight": 0.0, "n": 0,
+                    "samples": 0}
             steps_before = self.totals["env_steps"]
             self.compute.reset()
             times = {"wait_episodes_s": 0.0, "wait_batches_s": 0.0, "train_s": 0.0}
@@ -237,7 +249,8 @@ class Trainer:
             cpu_s, gpu_s = self.compute.seconds()
             record = EpochRecord(
                 epoch=epoch, test_success_rate=success, test_episodes=test_episodes,
-                critic_loss=sums["critic"] / n, actor_loss=sums["actor"] / n,
+                critic_loss=sums["critic"] / n,
+                actor_loss=sums["actor"] / max(sums["actor_n"], 1),
                 mean_q=sums["q"] / n, episodes=self.totals["episodes"],
                 env_steps=self.totals["env_steps"], updates=self.totals["updates"],
                 epoch_time_s=time.monotonic() - epoch_start,

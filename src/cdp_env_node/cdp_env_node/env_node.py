@@ -50,7 +50,8 @@ class EnvNode(Node):
         self.env_id = shared.env_id
         self.lag = PolicyLag(c.max_policy_lag)
         self.worker = RolloutWorker(self.env_id, c.n_envs, c.seed, c.noise_eps, c.random_eps,
-                                    c.indexed_lookups, c.task)
+                                    c.indexed_lookups, c.task,
+                                    initial_random_steps=c.initial_random_steps)
         self.test_worker = RolloutWorker(self.env_id, 1, seed_of_tester(c.seed), 0.0, 0.0,
                                          c.indexed_lookups, c.task)
         self.task, self.spec = self.worker.task, self.worker.spec

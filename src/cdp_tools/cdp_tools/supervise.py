@@ -214,7 +214,9 @@ class Supervisor:
             from cdp_tools.run_params import read_node_params
 
             seed = int(read_node_params(self.run_dir, node).get("seed", 0))
-            return ["-p", f"seed:={restarted_seed(seed, restarts)}"]
+            # A fresh seed stream; no second random start (the run has its episodes).
+            return ["-p", f"seed:={restarted_seed(seed, restarts)}",
+                    "-p", "initial_random_steps:=0"]
         return ["-p", "resume:=true"]
 
     def start(self, node: str) -> None:
