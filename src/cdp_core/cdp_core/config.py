@@ -225,12 +225,12 @@ class EnvNodeConfig:
     """Std of Gaussian exploration noise, as a fraction of max action."""
     random_eps: float = 0.3
     """Probability of a uniformly random action per step."""
-    task: TaskConfig = field(default_factory=TaskConfig)
     initial_random_steps: int = 0
     """This node's first exploring episodes, until they hold this many env steps (all its
     envs together, counted from its start), act uniformly at random whatever the policy
     (mrl's 10k initial random steps: 10000 / the run's workers on each node). 0: the policy
     from its first publication on."""
+    task: TaskConfig = field(default_factory=TaskConfig)
     """How the task is made and announced (parameters task.*)."""
     indexed_lookups: bool = True
     """Resolve the task's joint and site names once instead of at every step (the same
@@ -270,8 +270,8 @@ class EnvNodeConfig:
             raise ValueError(f"n_envs must be >= 1 and test_rollouts, max_batches >= 0, not "
                              f"{self.n_envs}, {self.test_rollouts}, {self.max_batches}")
         require(self, confirm_timeout_s=0.0)
-        if self.max_policy_lag < -1 or self.resend_batches < 0:
         require(self, initial_random_steps=0)
+        if self.max_policy_lag < -1 or self.resend_batches < 0:
             raise ValueError("max_policy_lag must be >= -1 and resend_batches >= 0")
         if not (self.noise_eps >= 0 and 0.0 <= self.random_eps <= 1.0):
             raise ValueError(f"noise_eps must be >= 0 and random_eps in [0, 1], not "

@@ -167,14 +167,6 @@ class Trainer:
         return max(0, updates_due(self.totals["env_steps"], c.updates_per_step)
                    - self.totals["updates"])
 
-    def train_cycle(self, sums: dict, times: dict, correlation: DensityTdCorrelation) -> None:
-        interval = self.config.target_update_interval
-        n_step = self.agent.config.n_step
-        n_updates = self.updates_this_cycle()
-        for i in range(n_updates):
-            start = time.monotonic()
-            batch = self.batches.next_batch(self.config.batch_size, n_step)
-            times["wait_batches_s"] += time.monotonic() - start
     def target_step_due(self, info, updates: int) -> bool:
         """Whether the targets move after this update (target_update_interval > 0): every
         interval-th update; td3 counts only the updates that moved its actor, so its targets
@@ -184,6 +176,14 @@ class Trainer:
             return info.actor_updated and self.agent.actor_updates % interval == 0
         return updates % interval == 0
 
+    def train_cycle(self, sums: dict, times: dict, correlation: DensityTdCorrelation) -> None:
+        interval = self.config.target_update_interval
+        n_step = self.agent.config.n_step
+        n_updates = self.updates_this_cycle()
+        for i in range(n_updates):
+            start = time.monotonic()
+            batch = self.batches.next_batch(self.config.batch_size, n_step)
+            times["wait_batches_s"] += time.monotonic() - start
             start = time.monotonic()
             later = (None if n_step == 1 else
                      LaterSteps.of(batch.later_o, batch.later_r, batch.t, self.spec.horizon))
