@@ -154,3 +154,50 @@ def test_the_verdict_rule():
     reversed_text = "\n".join(results.comparison_lines("T", five_cdp, five_her))
     assert "not established" in reversed_text and "HER's area under the curve is the larger" \
         in reversed_text
+
+
+def test_a_mean_exactly_at_a_level_reaches_it_despite_float_rounding():
+    # (0.97 + 1 + 1) / 3 is 0.99 exactly but 0.98999999999999999 in floats.
+    runs = [[{"epoch": 0, "env_steps": 1000, "test_success_rate": s}] for s in (0.97, 1.0, 1.0)]
+    assert sum(r[0]["test_success_rate"] for r in runs) / 3 < 0.99
+    assert results.first_reach(runs, 0.99) == 1000
+    assert math.isnan(results.first_reach(runs, 0.991))
+
+
+def exact_first_reach(runs, level):
+    """Steps to level of the mean curve of every ordered resample, in exact fractions
+    (success rates are counts over 100 test episodes)."""
+    from fractions import Fraction
+
+    n, out = len(runs), []
+    for draw in itertools.product(range(n), repeat=n):
+        w = [Fraction(draw.count(i), n) for i in range(n)]
+        for e in range(min(len(r) for r in runs)):
+            mean = sum(w[i] * Fraction(round(runs[i][e]["test_success_rate"] * 100), 100)
+                       for i in range(n))
+            if mean >= level:
+                out.append(sum(w[i] * runs[i][e]["env_steps"] for i in range(n)))
+                break
+        else:
+            out.append(None)
+    return out
+
+
+def test_p_ratio_at_most_one_equals_the_enumeration_in_fractions():
+    """Curves whose resampled means land exactly on 0.9 (as the archived push-mher runs,
+    where 0.281 came out for 217/729): the float P(ratio <= 1) is the exact count's."""
+    from fractions import Fraction
+
+    def curve(values):
+        return [{"epoch": e, "env_steps": 1000 * (e + 1), "test_success_rate": v}
+                for e, v in enumerate(values)]
+
+    rng = np.random.default_rng(4)
+    for _ in range(6):
+        her, cdp = ([curve(np.minimum(1.0, np.sort(rng.integers(80, 101, 6)) / 100.0))
+                     for _ in range(3)] for _ in range(2))
+        h, c = exact_first_reach(her, Fraction(9, 10)), exact_first_reach(cdp, Fraction(9, 10))
+        pairs = [(a, b) for a in h for b in c if a is not None and b is not None]
+        expected = Fraction(sum(a <= b for a, b in pairs), len(pairs))
+        assert results.probability_ratio_at_most(her, cdp, 0.9, 1.0) == pytest.approx(
+            float(expected), abs=1e-12)

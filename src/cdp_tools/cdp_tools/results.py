@@ -20,6 +20,12 @@ import numpy as np
 
 LEVELS = (0.5, 0.9, 0.99)
 
+LEVEL_TOLERANCE = 1e-9
+"""A mean success counts as reaching a level within this: test success rates are counts over
+test episodes, and their means over (resampled) seeds come out of float sums a few ulps off
+the exact fraction, e.g. (0.97 + 1 + 1) / 3 = 0.98999999999999999 < 0.99. Far below any
+difference a count of test episodes can make (1 / 100 episodes / 5 seeds = 2e-3)."""
+
 
 # ---- seeds resampled exactly ------------------------------------------------------------
 
@@ -69,8 +75,8 @@ def _weighted_nanmean(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
 
 def first_reach_curves(success: np.ndarray, steps: np.ndarray, level: float) -> np.ndarray:
     """Per row of mean curves (M, epochs): the steps at which the row first reaches level
-    (nan where it never does)."""
-    hit = success >= level
+    (nan where it never does; a mean within LEVEL_TOLERANCE below it reaches it)."""
+    hit = success >= level - LEVEL_TOLERANCE
     first = np.argmax(hit, axis=1)
     reached = hit[np.arange(hit.shape[0]), first]
     return np.where(reached, steps[np.arange(steps.shape[0]), first], np.nan)
