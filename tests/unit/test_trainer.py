@@ -231,7 +231,9 @@ def fill(folder) -> None:
 
 def test_a_full_disk_is_named_and_the_epoch_a_resume_would_start_from(tmp_path, caplog):
     """checkpoints/ on a 16 MB tmpfs (room for latest.pt, its .tmp and best.pt), filled up
-    around the checkpoint writes of epochs 0 and 2 only (the CSV lives elsewhere)."""
+    around the checkpoint writes of epochs 0 and 2 only (the CSV lives elsewhere). The
+    checkpoint a full disk held back is written after the first cycle that finds room, not
+    an epoch later."""
     import subprocess
 
     import torch
@@ -246,10 +248,12 @@ def test_a_full_disk_is_named_and_the_epoch_a_resume_would_start_from(tmp_path, 
         pytest.skip(f"cannot mount a tmpfs: {done.stderr.strip()}")
     try:
         reports = {}  # epoch -> checkpoint_report() after its write
+        before = {}  # epoch -> checkpoint_report() before its write
         with trainer_of(tmp_path, n_epochs=4, n_cycles=2, n_batches=5) as (trainer, _):
             save = trainer.save_checkpoint
 
             def save_on_a_full_disk(epoch, success):
+                before[epoch] = trainer.checkpoint_report()
                 if epoch in (0, 2):
                     fill(disk)
                 try:
@@ -279,11 +283,115 @@ def test_a_full_disk_is_named_and_the_epoch_a_resume_would_start_from(tmp_path, 
             "behind: latest.pt holds epoch 1, training is at epoch 2 (disk full: [Errno 28] "
             "No space left on device"), reports
         assert reports[3] == "current: latest.pt holds epoch 3", reports
+        # Written after epoch 1's (3's) first cycle, once there was room again.
         infos = [r.getMessage() for r in caplog.records if "current again" in r.getMessage()]
-        assert [m.split(":")[0] for m in infos] == ["epoch 1", "epoch 3"], infos
+        assert [m.split(":")[0] for m in infos] == ["epoch 0", "epoch 2"], infos
+        assert before[1] == "current: latest.pt holds epoch 0", before
+        assert before[3] == "current: latest.pt holds epoch 2", before
         assert trainer.checkpoint_behind is None
         assert torch.load(disk / "latest.pt", weights_only=True)["epoch"] == 3
         assert not [p.name for p in disk.iterdir() if p.name.endswith(".tmp")]
         assert [r["epoch"] for r in read_csv(tmp_path / "progress.csv")] == [0, 1, 2, 3]
     finally:
         subprocess.run(["umount", "-l", str(disk)], capture_output=True)
+
+
+def mounted_tmpfs(folder, size: str = "16m"):
+    """Mount a tmpfs of `size` at folder (made), or skip the test where that cannot be."""
+    import subprocess
+
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    folder.mkdir(parents=True, exist_ok=True)
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(folder)],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs: {done.stderr.strip()}")
+
+
+def unmount(folder) -> None:
+    import subprocess
+
+    subprocess.run(["umount", "-l", str(folder)], capture_output=True)
+
+
+# torch's event writer thread dies of the full disk (its traceback is the fault, not the test's)
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
+def test_tensorboard_on_a_full_disk_is_given_up_taken_up_again_and_never_raised(tmp_path,
+                                                                                caplog):
+    """tensorboard/ on a tmpfs, full from epoch 1 to 6 (the event file's last page takes a
+    few epochs' events, 6 epochs' are more than a page): training goes on, the failure is
+    said once, a fresh event file takes up the missed epochs once there is room, and close()
+    raises nothing (torch's writer fails for good, and close re-raised its error)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = tmp_path / "tensorboard"
+    mounted_tmpfs(events)
+    try:
+        with trainer_of(tmp_path, n_epochs=9, n_cycles=1, n_batches=2, test_episodes=2,
+                        tensorboard=True) as (trainer, _):
+            report = trainer.report
+
+            def report_on_a_full_disk(record):
+                if record.epoch == 1:
+                    fill(events)
+                if record.epoch == 7:
+                    (events / "filler").unlink()
+                report(record)
+
+            trainer.report = report_on_a_full_disk
+            with caplog.at_level(logging.INFO, logger="test_trainer"):
+                trainer.run()
+            assert trainer.write_faults() == []
+        messages = [r.getMessage() for r in caplog.records]
+        given_up = [m for m in messages if "TensorBoard events not written" in m]
+        assert len(given_up) == 1 and "given up until" in given_up[0], given_up
+        assert len([m for m in messages if "TensorBoard events written again" in m]) == 1
+        steps = set()
+        for name in os.listdir(events):
+            if name.startswith("events.out.tfevents"):
+                accumulator = EventAccumulator(str(events / name))
+                accumulator.Reload()
+                if "cdp/test_success_rate" in accumulator.Tags()["scalars"]:
+                    steps |= {e.step for e in accumulator.Scalars("cdp/test_success_rate")}
+        assert sorted(steps) == [100 * (epoch + 1) for epoch in range(9)], steps
+        assert not [n for n in os.listdir(events) if os.path.getsize(events / n) == 0]
+    finally:
+        unmount(events)
+
+
+def test_results_a_full_disk_held_back_at_the_end_are_written_once_there_is_room(tmp_path,
+                                                                                caplog):
+    """The disk fills before the last epoch's report: finish_writes names what is missing
+    and keeps trying; once there is room it is written (latest.pt holds the last epoch, the
+    CSV every row); a disk that stays full is reported, not raised."""
+    mounted_tmpfs(tmp_path, "24m")
+    try:
+        with trainer_of(tmp_path, n_epochs=3, n_cycles=2, n_batches=5) as (trainer, _):
+            report = trainer.report
+
+            def report_on_a_full_disk(record):
+                if record.epoch == 2:
+                    fill(tmp_path)
+                report(record)
+
+            trainer.report = report_on_a_full_disk
+            with caplog.at_level(logging.INFO, logger="test_trainer"):
+                trainer.run()
+                assert not trainer.finish_writes(0.3, poll_s=0.1)  # still full
+                faults = trainer.write_faults()
+                assert faults[0].startswith("checkpoint behind: latest.pt holds epoch 1, "
+                                            "training is at epoch 2 (disk full"), faults
+                (tmp_path / "filler").unlink()
+                assert trainer.finish_writes(5.0, poll_s=0.1)
+            assert trainer.write_faults() == []
+            assert trainer.checkpoint_report() == "current: latest.pt holds epoch 2"
+        import torch
+
+        assert torch.load(tmp_path / "checkpoints" / "latest.pt",
+                          weights_only=True)["epoch"] == 2
+        assert [r["epoch"] for r in read_csv(tmp_path / "progress.csv")] == [0, 1, 2]
+        left = [n for _, _, names in os.walk(tmp_path) for n in names if n.endswith(".tmp")]
+        assert not left, left
+    finally:
+        unmount(tmp_path)

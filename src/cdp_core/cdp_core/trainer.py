@@ -36,8 +36,11 @@ from .samplers import COMPLEMENTARY_DENSITY
 from .rewards import GoalReward
 from .spec import EpisodeSpec, TaskSpec
 from .training import (ComputeMeter, CsvLog, CycleGate, DensityTdCorrelation, EpochRecord,
-                       RunClock, checkpoint_epoch, duration, checkpoint_state, save_checkpoint_file, updates_due,
-                       write_failure)
+                       RunClock, checkpoint_bytes, checkpoint_epoch, duration, checkpoint_state,
+                       has_room, updates_due, write_failure, write_file_atomically)
+
+# Free space a write is retried at before its epoch's own attempt: the file's size plus this.
+ROOM_MARGIN_BYTES = 1 << 20
 
 
 class EpisodeSource(Protocol):
@@ -112,15 +115,20 @@ class Trainer:
         self.checkpoint_epoch: int | None = None
         self.checkpoint_behind: str | None = None
         self.failed_checkpoints = 0  # failed writes of latest.pt since the last one written
+        # path -> (epoch, bytes) of a checkpoint not written yet (a full disk): written once
+        # there is room, after any cycle, so latest.pt is current within a cycle of it.
+        self.pending_checkpoints: dict[str, tuple[int, bytes]] = {}
         if config.resume:
             self.load_checkpoint(os.path.join(self.checkpoint_dir, "latest.pt"))
         self.csv = CsvLog(os.path.join(self.run_dir, "progress.csv"),
                           self.start_epoch if config.resume else None)
         self.tensorboard = None
+        # Why TensorBoard events are not written (None while they are), and the records
+        # they lack: a fresh writer takes them up once there is room.
+        self.tensorboard_down: str | None = None
+        self.tensorboard_pending: list[EpochRecord] = []
         if config.tensorboard:
-            from torch.utils.tensorboard import SummaryWriter
-
-            self.tensorboard = SummaryWriter(os.path.join(self.run_dir, "tensorboard"))
+            self.open_tensorboard()
 
     def describe(self) -> str:
         c = self.config
@@ -233,6 +241,7 @@ class Trainer:
                 cycles_done += 1
                 self.version += 1
                 self.publish_policy()
+                self.retry_writes()
                 self.clock.cycle_done(time.monotonic() - cycle_start)
                 if (cycle + 1) % max(1, c.n_cycles // 5) == 0 and cycle + 1 < c.n_cycles:
                     self.log.info(self.cycle_line(epoch, cycle + 1, epoch_start, times))
@@ -298,31 +307,134 @@ class Trainer:
         except OSError as err:
             self.log.error(f"epoch {record.epoch}: could not write {self.csv.path}: {err}; "
                            f"{len(self.csv.pending)} rows kept for the next epoch's write")
-        if self.tensorboard is not None:
-            try:
+        if self.config.tensorboard:
+            self.tensorboard_pending.append(record)
+            self.write_tensorboard()
+        self.outlet.report(record)
+
+    # ---- TensorBoard: optional, given up on a write error and taken up again -------------
+
+    def open_tensorboard(self) -> bool:
+        from torch.utils.tensorboard import SummaryWriter
+
+        try:  # its constructor writes (and flushes) the event file's first record
+            self.tensorboard = SummaryWriter(os.path.join(self.run_dir, "tensorboard"))
+        except Exception as err:  # noqa: BLE001 - an optional output never ends training
+            self.give_up_tensorboard(err)
+            return False
+        return True
+
+    def write_tensorboard(self) -> None:
+        """The records not yet in TensorBoard, oldest first. A writer that failed (torch's
+        fails for good once its thread met an error) is dropped; a fresh one, a new event
+        file, is tried once its folder has room again."""
+        if self.tensorboard is None:
+            if not has_room(os.path.join(self.run_dir, "tensorboard"), ROOM_MARGIN_BYTES):
+                return
+            if not self.open_tensorboard():
+                return
+        try:
+            for record in self.tensorboard_pending:
                 # Indexed by environment steps: curves of runs with other worker counts align.
                 for column in EpochRecord.columns():
                     if column not in ("epoch", "env_steps"):
                         self.tensorboard.add_scalar(f"cdp/{column}",
                                                     float(getattr(record, column)),
                                                     record.env_steps)
-                self.tensorboard.flush()
-            except Exception as err:  # torch's event writer reports a full disk its own way
-                self.log.error(f"epoch {record.epoch}: TensorBoard events not written: {err!r}")
-        self.outlet.report(record)
+            self.tensorboard.flush()
+        except Exception as err:  # noqa: BLE001 - torch reports a full disk its own way
+            self.give_up_tensorboard(err)
+            return
+        if self.tensorboard_down is not None:
+            self.log.info(f"TensorBoard events written again ({len(self.tensorboard_pending)} "
+                          f"epochs, a new event file in {self.run_dir}/tensorboard)")
+        self.tensorboard_down = None
+        self.tensorboard_pending.clear()
+
+    def give_up_tensorboard(self, err: BaseException) -> None:
+        writer, self.tensorboard = self.tensorboard, None
+        if writer is not None:
+            path = getattr(getattr(getattr(writer, "file_writer", None), "event_writer", None),
+                           "_file_name", None)
+            try:
+                writer.close()
+            except Exception:  # noqa: BLE001 - it failed already; its error is said below
+                pass
+            try:  # an event file the failed writer left empty is no result
+                if path and os.path.getsize(path) == 0:
+                    os.remove(path)
+            except OSError:
+                pass
+        if self.tensorboard_down is None:
+            self.log.error(f"TensorBoard events not written ({err!r}); given up until "
+                           f"{self.run_dir}/tensorboard has room, then written with the "
+                           "epochs missed; training goes on")
+        self.tensorboard_down = repr(err)
 
     def close(self) -> None:
-        if self.tensorboard is not None:
-            self.tensorboard.close()
+        """Close the TensorBoard writer; its failure is said, never raised (training is
+        over, and its results are on disk or said missing)."""
+        writer, self.tensorboard = self.tensorboard, None
+        if writer is not None:
+            try:
+                writer.close()
+            except Exception as err:  # noqa: BLE001
+                self.log.error(f"TensorBoard: the last events may be lost ({err!r})")
+
+    # ---- what is not written yet ---------------------------------------------------------
+
+    def write_faults(self) -> list[str]:
+        """Each output whose writes fail now, as "what: why" (empty when all are written)."""
+        faults = []
+        if self.checkpoint_behind is not None:
+            faults.append(f"checkpoint {self.checkpoint_behind}")
+        if self.csv.pending:
+            faults.append(f"progress.csv: {len(self.csv.pending)} rows not written")
+        if self.tensorboard_down is not None:
+            faults.append(f"tensorboard: {len(self.tensorboard_pending)} epochs not written "
+                          f"({self.tensorboard_down})")
+        return faults
+
+    def finish_writes(self, wait_s: float, tick=None, poll_s: float = 1.0) -> bool:
+        """At the run's end: write what is still pending (checkpoints, CSV rows, TensorBoard
+        events), trying again every poll_s for up to wait_s while the disk is full; tick()
+        is called meanwhile (a health beat). True when everything is written."""
+        deadline = time.monotonic() + wait_s
+        said = False
+        while True:
+            if self.pending_checkpoints:
+                self.write_checkpoints(self.epoch, retry=True)
+            if self.csv.pending:
+                try:
+                    self.csv.flush_pending()
+                except OSError:
+                    pass
+            if self.config.tensorboard and self.tensorboard_pending:
+                self.write_tensorboard()
+            if not self.pending_checkpoints and not self.csv.pending:
+                if said:
+                    self.log.info("the run's results are written")
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            if not said:
+                self.log.error(f"training finished, but not written yet: "
+                               f"{'; '.join(self.write_faults())}; trying again for "
+                               f"{wait_s:.0f} s")
+                said = True
+            if tick is not None:
+                tick()
+            time.sleep(poll_s)
 
     # ---- checkpoints -----------------------------------------------------------------
 
     def save_checkpoint(self, epoch: int, success: float) -> None:
         """latest.pt every epoch, best.pt when test success improved. A failed write (full
         disk, unwritable folder) is logged at error with its cause and the epoch a resume
-        would start from, and training goes on: the next epoch tries again, and the previous
-        file, written atomically, stays intact. Until a write succeeds the checkpoint is
-        behind (checkpoint_report)."""
+        would start from, and training goes on: the checkpoint's bytes are kept and written
+        after the first cycle that finds room for them (retry_writes), at the latest
+        by the next epoch's save, and the previous file, written atomically, stays intact.
+        Until a write succeeds the checkpoint is behind (checkpoint_report)."""
         improved = not math.isnan(success) and success > self.best_success
         if improved:
             self.best_success = success
@@ -330,38 +442,76 @@ class Trainer:
                                  epoch=epoch, version=self.version,
                                  best_success=self.best_success, totals=self.totals,
                                  task=self.task_dict())
-        latest = os.path.join(self.checkpoint_dir, "latest.pt")
-        try:
-            save_checkpoint_file(state, latest)
-        except OSError as err:
-            self.failed_checkpoints += 1
-            cause = write_failure(err)
-            held = self.checkpoint_on_disk(latest)
-            self.checkpoint_behind = f"behind: {held}, training is at epoch {epoch} ({cause})"
-            if self.checkpoint_epoch is not None:
-                resume = f"a resume would start from epoch {self.checkpoint_epoch + 1} ({held})"
-            elif held == "no checkpoint":
-                resume = "no checkpoint: a resume would start from scratch"
-            else:
-                resume = f"{held}: a resume would fail"
-            self.log.error(f"epoch {epoch}: could not write the checkpoint to {latest}: "
-                           f"{cause}; {resume}; {self.failed_checkpoints} failed write"
-                           f"{'s' if self.failed_checkpoints > 1 else ''} in a row; training "
-                           "goes on, next epoch tries again")
-            return
-        if self.failed_checkpoints:
-            self.log.info(f"epoch {epoch}: checkpoint written to {latest} after "
-                          f"{self.failed_checkpoints} failed write"
-                          f"{'s' if self.failed_checkpoints > 1 else ''}; it is current again")
-        self.checkpoint_epoch, self.checkpoint_behind, self.failed_checkpoints = epoch, None, 0
+        data = checkpoint_bytes(state)
+        self.pending_checkpoints[os.path.join(self.checkpoint_dir, "latest.pt")] = (epoch, data)
         if improved:
-            best = os.path.join(self.checkpoint_dir, "best.pt")
+            self.pending_checkpoints[os.path.join(self.checkpoint_dir, "best.pt")] = (epoch,
+                                                                                      data)
+        self.write_checkpoints(epoch)
+
+    def retry_writes(self) -> None:
+        """After a cycle: write what a full disk held back (checkpoints, CSV rows) as soon
+        as there is room for it, without waiting for the epoch's end."""
+        if self.pending_checkpoints:
+            need = max(len(data) for _, data in self.pending_checkpoints.values())
+            if has_room(self.checkpoint_dir, need + ROOM_MARGIN_BYTES):
+                self.write_checkpoints(self.epoch, retry=True)
+        if self.csv.pending and has_room(self.run_dir, ROOM_MARGIN_BYTES):
             try:
-                save_checkpoint_file(state, best)
+                self.csv.flush_pending()
+            except OSError:
+                pass  # the epoch's own write says it
+
+    def write_checkpoints(self, training_epoch: int, retry: bool = False) -> None:
+        """The pending checkpoints, latest.pt first. retry: a write between epoch ends,
+        whose failure changes nothing the epoch's own failure did not say."""
+        latest = os.path.join(self.checkpoint_dir, "latest.pt")
+        if latest in self.pending_checkpoints:
+            epoch, data = self.pending_checkpoints[latest]
+            try:
+                write_file_atomically(data, latest)
+            except OSError as err:
+                if retry:
+                    return
+                self.failed_checkpoints += 1
+                cause = write_failure(err)
+                held = self.checkpoint_on_disk(latest)
+                self.checkpoint_behind = (f"behind: {held}, training is at epoch "
+                                          f"{training_epoch} ({cause})")
+                if self.checkpoint_epoch is not None:
+                    resume = (f"a resume would start from epoch {self.checkpoint_epoch + 1} "
+                              f"({held})")
+                elif held == "no checkpoint":
+                    resume = "no checkpoint: a resume would start from scratch"
+                else:
+                    resume = f"{held}: a resume would fail"
+                self.log.error(f"epoch {epoch}: could not write the checkpoint to {latest}: "
+                               f"{cause}; {resume}; {self.failed_checkpoints} failed write"
+                               f"{'s' if self.failed_checkpoints > 1 else ''} in a row; "
+                               "training goes on, next epoch tries again (sooner once there "
+                               "is room)")
+                return
+            del self.pending_checkpoints[latest]
+            if self.failed_checkpoints:
+                self.log.info(f"epoch {epoch}: checkpoint written to {latest} after "
+                              f"{self.failed_checkpoints} failed write"
+                              f"{'s' if self.failed_checkpoints > 1 else ''}; it is current "
+                              "again")
+            self.checkpoint_epoch, self.checkpoint_behind, self.failed_checkpoints = epoch, None, 0
+        best = os.path.join(self.checkpoint_dir, "best.pt")
+        if best in self.pending_checkpoints:
+            epoch, data = self.pending_checkpoints[best]
+            try:
+                write_file_atomically(data, best)
             except OSError as err:  # latest.pt is current: a resume loses nothing
-                self.log.error(f"epoch {epoch}: could not write the checkpoint to {best} "
-                               f"(test success {success:.3f}): {write_failure(err)}; it holds "
-                               "an earlier best (latest.pt is current); training goes on")
+                if not retry:
+                    self.log.error(f"epoch {epoch}: could not write the checkpoint to {best} "
+                                   f"(test success {self.best_success:.3f}): "
+                                   f"{write_failure(err)}; it holds an earlier best (latest.pt "
+                                   "is current); training goes on, tried again once there is "
+                                   "room")
+                return
+            del self.pending_checkpoints[best]
 
     def task_dict(self) -> dict | None:
         """The task as a checkpoint keeps it (None where the reward is no GoalReward rule)."""

@@ -238,6 +238,12 @@ class CsvLog:
         buffer = io.StringIO()
         csv.writer(buffer).writerow([row[c] for c in EpochRecord.columns()])
         self.pending.append(buffer.getvalue())
+        self.flush_pending()
+
+    def flush_pending(self) -> None:
+        """Write the rows a failed append kept (OSError, the file cut back, when it fails)."""
+        if not self.pending:
+            return
         data = "".join(self.pending).encode()
         with open(self.path, "ab", buffering=0) as f:
             start = os.fstat(f.fileno()).st_size
@@ -305,18 +311,28 @@ def checkpoint_state(agent_state: dict, *, env_id: str, epoch: int, version: int
     return state
 
 
-def save_checkpoint_file(state: dict, path: str) -> None:
-    """Write atomically: torch.save into memory, then the bytes to path.tmp with plain file
-    I/O, fsynced, and renamed over path only when whole, so a crash mid-save never leaves a
-    torn checkpoint. A failed write (full disk, read-only folder) removes path.tmp and raises
-    the OSError of the write itself, errno and all (ENOSPC: "No space left on device", with
-    how much the checkpoint needs and how much is free); torch writing to the file itself
-    reported a full disk as "[enforce fail at inline_container.cc] unexpected pos"."""
+def checkpoint_bytes(state: dict) -> bytes:
+    """The checkpoint as torch.save writes it, serialized in memory: what a failed write
+    keeps to write again once there is room."""
     import torch
 
     buffer = io.BytesIO()
     torch.save(state, buffer)
-    data = buffer.getbuffer()
+    return buffer.getvalue()
+
+
+def save_checkpoint_file(state: dict, path: str) -> None:
+    """Serialize (checkpoint_bytes) and write atomically (write_file_atomically)."""
+    write_file_atomically(checkpoint_bytes(state), path)
+
+
+def write_file_atomically(data: bytes, path: str, what: str = "the checkpoint") -> None:
+    """Write the bytes to path.tmp with plain file I/O, fsynced, and rename it over path
+    only when whole, so a crash mid-save never leaves a torn file. A failed write (full
+    disk, read-only folder) removes path.tmp and raises the OSError of the write itself,
+    errno and all (ENOSPC: "No space left on device", with how much `what` needs and how
+    much is free); torch writing to the file itself reported a full disk as "[enforce fail
+    at inline_container.cc] unexpected pos"."""
     folder = os.path.dirname(os.path.abspath(path))
     tmp = path + ".tmp"
     try:
@@ -330,7 +346,7 @@ def save_checkpoint_file(state: dict, path: str) -> None:
         with contextlib.suppress(OSError):
             os.remove(tmp)
         if isinstance(err, OSError) and err.errno in (errno.ENOSPC, errno.EDQUOT):
-            raise OSError(err.errno, f"{err.strerror} (the checkpoint needs "
+            raise OSError(err.errno, f"{err.strerror} ({what} needs "
                           f"{megabytes(len(data))}, {free_space(folder)} free)",
                           err.filename) from err
         raise
@@ -340,6 +356,30 @@ def save_checkpoint_file(state: dict, path: str) -> None:
             os.fsync(directory)
         finally:
             os.close(directory)
+
+
+def has_room(folder: str, nbytes: int) -> bool:
+    """Whether the file system of folder (or its nearest existing parent) has nbytes free
+    (True when that cannot be told: the write itself then decides)."""
+    folder = os.path.abspath(folder)
+    while not os.path.exists(folder) and os.path.dirname(folder) != folder:
+        folder = os.path.dirname(folder)
+    try:
+        st = os.statvfs(folder)
+    except OSError:
+        return True
+    return st.f_bavail * st.f_frsize >= nbytes
+
+
+def is_disk_full(err: BaseException) -> bool:
+    """Whether an error (or one it was raised from) is a full disk or an exceeded quota."""
+    for _ in range(10):  # a chain of causes, never a cycle's worth
+        if err is None:
+            return False
+        if isinstance(err, OSError) and err.errno in (errno.ENOSPC, errno.EDQUOT):
+            return True
+        err = err.__cause__ or err.__context__
+    return False
 
 
 def megabytes(n: int) -> str:
