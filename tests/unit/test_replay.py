@@ -290,7 +290,8 @@ def test_episode_log_recovers_every_episode_stored_after_the_snapshot(tmp_path):
     for _ in range(12):
         memory.add_episode(trajectory(rng, False))
     memory.save(path, epoch=0)
-    assert len(memory.log.segment_numbers()) == 1  # the snapshot holds what came before
+    # The snapshot holds what came before; the next segment's files come with its first record.
+    assert memory.log.segment_numbers() == []
     for _ in range(25):  # the ring wraps after the snapshot
         memory.add_episode(trajectory(rng, True))
     # A torn record: the process died mid-write.
@@ -309,7 +310,7 @@ def test_episode_log_recovers_every_episode_stored_after_the_snapshot(tmp_path):
     again.attach_log(EpisodeLog(path + ".episodes", SPEC))
     assert again.recover(path)[1] == 25 and again.buffer.stored_total == 37
     again.save(path, epoch=1)
-    assert again.log.segment_numbers() == [again.log.segment]  # older segments dropped
+    assert again.log.segment_numbers() == []  # older segments dropped, no empty one made
     fresh = EpisodeLog(path + ".episodes", SPEC, fresh=True)
     assert fresh.records() == []
 
@@ -356,9 +357,7 @@ def test_episode_keys_survive_a_crash_in_the_snapshot_and_the_log(tmp_path):
     assert restarted.log.keys() == []  # the old segments and their keys are gone
     fresh = EpisodeLog(path + ".episodes", SPEC, fresh=True)  # a new run: nothing carried
     assert fresh.keys() == [] and fresh.records() == []
-    assert sorted(p.name for p in tmp_path.iterdir()) == [
-        "replay.npz", f"replay.npz.episodes.{fresh.segment}",
-        f"replay.npz.episodes.{fresh.segment}.keys"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["replay.npz"]  # no empty segment
 
 
 def test_the_refit_runs_on_a_thread_of_its_own_at_the_configured_niceness():

@@ -172,6 +172,19 @@ class EpisodeRecorder:
                 self.closed = True
                 self.bag.close()
 
+    def abandon(self) -> None:
+        """Stop writing after a failed write (a full disk), without the close's writes: the
+        file is left as its last complete write made it (cdp_core.bag.reindex mends it)."""
+        with self.lock:
+            self.closed = True
+            for f in (self.bag._file,):
+                if f is None:
+                    continue
+                try:
+                    f.close()
+                except OSError:  # its buffer could not be written either
+                    pass
+
 
 #: Source prefix of preloaded episodes' keys: never one of a run's env nodes, so a bag's
 #: episodes and live ones cannot shadow each other, while a bag's own repeats are refused.

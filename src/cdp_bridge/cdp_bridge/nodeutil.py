@@ -205,6 +205,18 @@ def shutdown_quietly():
         pass
 
 
+def exit_status_of(err: BaseException) -> int | None:
+    """The exit status a node ends with for err when it is no crash: its own `exit_status`
+    (the learner's unsaved results), EXIT_DISK_FULL for a full disk; None otherwise."""
+    from cdp_core.stack import EXIT_DISK_FULL
+    from cdp_core.training import is_disk_full
+
+    status = getattr(err, "exit_status", None)
+    if isinstance(status, int):
+        return status
+    return EXIT_DISK_FULL if is_disk_full(err) else None
+
+
 def run_node(args, build, run, close, stop_quietly: tuple[type, ...] = (),
              failure: str = "") -> int:
     """A node process's main(): rclpy up (BLAS on one thread), node = build(), run(node);
@@ -230,6 +242,11 @@ def run_node(args, build, run, close, stop_quietly: tuple[type, ...] = (),
     except (KeyboardInterrupt, ExternalShutdownException, *stop_quietly):
         pass
     except Exception as err:
+        status = exit_status_of(err)
+        if status is not None:  # a full disk: named, and told from a crash by its status
+            if node is not None:
+                node.get_logger().fatal(f"{failure or 'stopped'}: {err}")
+            return status
         if failure:
             if node is not None:
                 node.get_logger().fatal(f"{failure}: {err!r}")

@@ -147,10 +147,19 @@ class BagInfo:
 
 
 def write_metadata(path: str, info: BagInfo) -> None:
+    """metadata.yaml, replaced whole; a failed write (a full disk) leaves the old one and
+    no temporary file."""
     tmp = os.path.join(path, METADATA + ".tmp")
-    with open(tmp, "w") as f:
-        yaml.safe_dump(info.as_yaml(), f, sort_keys=False)
-    os.replace(tmp, os.path.join(path, METADATA))
+    try:
+        with open(tmp, "w") as f:
+            yaml.safe_dump(info.as_yaml(), f, sort_keys=False)
+        os.replace(tmp, os.path.join(path, METADATA))
+    except BaseException:
+        try:
+            os.remove(tmp)
+        except OSError:
+            pass
+        raise
 
 
 def read_metadata(path: str) -> BagInfo:
@@ -380,31 +389,43 @@ def reindex(path: str) -> BagInfo:
             except DAMAGED:
                 pass  # the cut end of a killed writer's file: keep what came before
         tmp = file_path + ".reindex"
-        with open(tmp, "wb") as out:
-            writer = Writer(out, compression=CompressionType.ZSTD)
-            writer.start(profile="ros2", library="cdp_core.bag")
-            ids: dict[int, int] = {}
-            entry = FileInfo(name)
-            for message in messages:
-                channel = channels[message.channel_id]
-                if message.channel_id not in ids:
-                    schema = schemas[channel.schema_id]
-                    sid = writer.register_schema(schema.name, schema.encoding, schema.data)
-                    ids[message.channel_id] = writer.register_channel(
-                        channel.topic, channel.message_encoding, sid, metadata=channel.metadata)
-                    info.topics.setdefault(channel.topic, TopicCount(
-                        channel.topic, schema.name,
-                        qos=(channel.metadata or {}).get("offered_qos_profiles", "")))
-                writer.add_message(ids[message.channel_id], log_time=message.log_time,
-                                   data=message.data, publish_time=message.publish_time,
-                                   sequence=message.sequence)
-                entry.start_ns = message.log_time if not entry.count else min(
-                    entry.start_ns, message.log_time)
-                entry.end_ns = max(entry.end_ns, message.log_time)
-                entry.count += 1
-                info.topics[channel.topic].count += 1
-            writer.finish()
+        try:
+            _rewrite(tmp, messages, schemas, channels, info, name)
+        except BaseException:  # a full disk: the file stays as it was, no temporary left
+            try:
+                os.remove(tmp)
+            except OSError:
+                pass
+            raise
         os.replace(tmp, file_path)
-        info.files.append(entry)
     write_metadata(path, info)
     return info
+
+
+def _rewrite(tmp: str, messages, schemas, channels, info: BagInfo, name: str) -> None:
+    """One file of reindex: its messages into a new MCAP file at tmp, counted into info."""
+    with open(tmp, "wb") as out:
+        writer = Writer(out, compression=CompressionType.ZSTD)
+        writer.start(profile="ros2", library="cdp_core.bag")
+        ids: dict[int, int] = {}
+        entry = FileInfo(name)
+        for message in messages:
+            channel = channels[message.channel_id]
+            if message.channel_id not in ids:
+                schema = schemas[channel.schema_id]
+                sid = writer.register_schema(schema.name, schema.encoding, schema.data)
+                ids[message.channel_id] = writer.register_channel(
+                    channel.topic, channel.message_encoding, sid, metadata=channel.metadata)
+                info.topics.setdefault(channel.topic, TopicCount(
+                    channel.topic, schema.name,
+                    qos=(channel.metadata or {}).get("offered_qos_profiles", "")))
+            writer.add_message(ids[message.channel_id], log_time=message.log_time,
+                               data=message.data, publish_time=message.publish_time,
+                               sequence=message.sequence)
+            entry.start_ns = message.log_time if not entry.count else min(
+                entry.start_ns, message.log_time)
+            entry.end_ns = max(entry.end_ns, message.log_time)
+            entry.count += 1
+            info.topics[channel.topic].count += 1
+        writer.finish()
+    info.files.append(entry)

@@ -451,10 +451,13 @@ class LearnerNodeConfig:
     /diagnostics) that it holds the newest policy and waits for a newer one, the episodes
     still missing for the cycle were lost in transit: they are written off (logged, counted
     in the learner's diagnostics) and training goes on. 0: wait for ever."""
+    final_write_wait_s: float = 300.0
+    """At the run's end, how long the learner keeps trying to write what a full disk held
+    back (its checkpoints, CSV rows) before it stops with the reason (exit status 74)."""
 
     def __post_init__(self) -> None:
         require(self, test_timeout_s=0.0, test_ask_again_s=0.0, service_timeout_s=0.1,
-                lost_episode_wait_s=0.0)
+                lost_episode_wait_s=0.0, final_write_wait_s=0.0)
 
 
 

@@ -49,11 +49,18 @@ def next_incarnation(path: str, now_ns: int | None = None) -> int:
     incarnation = max(now, last + 1)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        f.write(f"{incarnation}\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as f:
+            f.write(f"{incarnation}\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:  # a full disk: no partial file left
+        try:
+            os.remove(tmp)
+        except OSError:
+            pass
+        raise
     return incarnation
 
 

@@ -127,6 +127,15 @@ def env_seed(seed: int, index: int, restarts: int = 0) -> int:
 # stop of its supervisor, `timeout`, a service manager).
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
+# A node's exit statuses for a full disk, which the supervisor tells from a crash:
+# EXIT_DISK_FULL, it could not go on (a write it cannot do without, at its start): started
+# again once the run folder has room, never counted as a failure; EXIT_UNSAVED, the learner
+# trained to the end but could not write its results in time: the run ends, named.
+EXIT_DISK_FULL = 75  # EX_TEMPFAIL
+EXIT_UNSAVED = 74  # EX_IOERR
+# The /diagnostics key under which a node names the writes that fail now ("" when none).
+WRITE_FAULT_KEY = "write_fault"
+
 ENV_NODE_PREFIX = "env_node_"
 
 

@@ -41,6 +41,8 @@ class EpisodeInbox:
         # The episodes this learner took in, kept across its restarts: a recorded episode
         # sent again to a restarted learner is a duplicate, as it is to the replay node.
         self.admission_path = admission_path
+        self.admission_fault: str | None = None  # why the file is behind (None: written)
+        self.admission_unsaved: list | None = None
 
     def counters(self) -> dict:
         return {"episodes_received": self.received, "episodes_ignored": self.ignored,
@@ -134,7 +136,9 @@ class EpisodeInbox:
     # ---- across restarts ------------------------------------------------------------------
 
     def save_admission(self, state: list) -> None:
-        """The admitted episodes' keys (compact ranges), replaced atomically each cycle."""
+        """The admitted episodes' keys (compact ranges), replaced atomically each cycle. A
+        failed write (a full disk) leaves no partial file, is said once, and the next cycle
+        writes the newer state."""
         tmp = self.admission_path + ".tmp"
         try:
             os.makedirs(os.path.dirname(self.admission_path), exist_ok=True)
@@ -142,8 +146,28 @@ class EpisodeInbox:
                 json.dump(state, f)
             os.replace(tmp, self.admission_path)
         except OSError as err:  # a full disk must not stop training
-            self.w.log.error(f"could not save {self.admission_path}: {err}",
-                             throttle_duration_sec=60.0)
+            try:
+                os.remove(tmp)
+            except OSError:
+                pass
+            if self.admission_fault is None:
+                self.w.log.error(f"could not save {self.admission_path}: {err}; training "
+                                 "goes on, each cycle tries again")
+            self.admission_fault = str(err)
+            self.admission_unsaved = state
+            return
+        if self.admission_fault is not None:
+            self.w.log.info(f"{self.admission_path} written again")
+        self.admission_fault = self.admission_unsaved = None
+
+    def retry_admission(self) -> None:
+        """The last state a full disk kept from its file, written (the run's end)."""
+        if self.admission_unsaved is not None:
+            self.save_admission(self.admission_unsaved)
+
+    def write_faults(self) -> list[str]:
+        return ([] if self.admission_fault is None
+                else [f"{ADMISSION_FILE}: not written ({self.admission_fault})"])
 
     def restore_admission(self) -> None:
         try:

@@ -31,6 +31,7 @@ from cdp_core.config import (AgentConfig, LearnerNodeConfig, RunIdentityConfig, 
 from cdp_core.episode import EpisodeArrays
 from cdp_core.freshness import next_incarnation
 from cdp_core.her import HerSettings
+from cdp_core.stack import EXIT_UNSAVED, WRITE_FAULT_KEY
 from cdp_core.trainer import Trainer
 from cdp_msgs.msg import Episode
 from diagnostic_msgs.msg import DiagnosticArray
@@ -53,6 +54,13 @@ PRELOAD_NORMALIZER_CHUNK = 256
 
 class Stopped(Exception):
     """rclpy was shut down (Ctrl-C, SIGTERM) while the training thread waited."""
+
+
+class ResultsUnsaved(Exception):
+    """Training finished, but a full disk kept its checkpoint or CSV from being written
+    within final_write_wait_s: the node ends with EXIT_UNSAVED and this text."""
+
+    exit_status = EXIT_UNSAVED
 
 
 @dataclass
@@ -110,9 +118,11 @@ class LearnerNode(Node):
         # A checkpoint behind the training (its writes fail: a full disk) is a warning: a
         # resume now would roll the run back to the epoch latest.pt holds.
         behind = t.checkpoint_behind is not None
-        return ("warn" if behind else "ok",
+        faults = t.write_faults() + self.inbox.write_faults()
+        return ("warn" if faults else "ok",
                 f"{self.doing}; checkpoint behind" if behind else self.doing,
                 {"epoch": t.epoch, "checkpoint": t.checkpoint_report(),
+                 WRITE_FAULT_KEY: "; ".join(faults),
                  "policy_version": t.version, **self.inbox.counters(),
                  "updates": t.totals["updates"],
                  "refused_not_this_run": w.refusals.count,
@@ -182,6 +192,14 @@ class LearnerNode(Node):
         self.spin = BackgroundSpin(self)
         self.replay.wait_for_service()
         self.trainer.run()
+        self.doing = "training finished; writing its results"
+        if not self.trainer.finish_writes(self.node_config.final_write_wait_s,
+                                          self.wiring.health.beat):
+            raise ResultsUnsaved(
+                f"training finished, but its results are not all written after "
+                f"{self.node_config.final_write_wait_s:.0f} s: "
+                f"{'; '.join(self.trainer.write_faults())}")
+        self.inbox.retry_admission()
 
     def close(self) -> None:
         if self.spin is not None:

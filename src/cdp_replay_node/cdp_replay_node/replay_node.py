@@ -25,6 +25,7 @@ from cdp_core.freshness import RequestWindow
 from cdp_core.config import (METHOD_SETTINGS_PREFIX, ReplayConfig, ReplayNodeConfig,
                              RunIdentityConfig, SharedConfig, bag_paths)
 from cdp_core.samplers import sampler_class
+from cdp_core.stack import WRITE_FAULT_KEY
 from cdp_core.replay import CheckpointMismatch, NothingStoredYet, RequestRefused
 from cdp_msgs.msg import DensityStats, Episode, ReplayStats
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
@@ -212,7 +213,9 @@ class ReplayNode(Node):
         if self.store is None:
             return ("ok", f"waiting for a TaskSpec of {self.tasks.task_id}",
                     {"refused_not_this_run": self.refusals.count})
-        return ("ok", self.store.doing(), {**self.store.counts(),
+        faults = self.store.write_faults()
+        return ("warn" if faults else "ok", self.store.doing(), {**self.store.counts(),
+                              WRITE_FAULT_KEY: "; ".join(faults),
                               "refused_not_this_run": self.refusals.count,
                               **self.store.admission.health.report(),
                               "last_rejection": self.last_rejection,

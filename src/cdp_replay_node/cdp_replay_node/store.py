@@ -3,6 +3,7 @@ its episode log and epoch snapshots, recorded to a bag when asked, and counted a
 node's restarts (the snapshot keeps the counts, the episode log what came after it)."""
 from __future__ import annotations
 
+import os
 import threading
 import time
 
@@ -11,10 +12,16 @@ from cdp_core.episode import EpisodeAdmission
 from cdp_core.episode_log import EpisodeLog
 from cdp_core.replay import ReplayMemory, RequestRefused, recover_with_filter
 from cdp_core.source_health import SourceHealth
+from cdp_core.bag import BagError, reindex
+from cdp_core.training import has_room
 from cdp_msgs.msg import Episode
 from cdp_bridge.bag import (PRELOAD_SOURCE_PREFIX, EpisodeRecorder, preload_episodes,
                             recorded_keys, run_bags)
 from cdp_bridge.convert import fill_episode_msg
+
+
+class RecordingBehind(Exception):
+    """The recording is stopped (a full disk): the episode log must keep its segments."""
 
 
 class EpisodeStore:
@@ -37,10 +44,18 @@ class EpisodeStore:
         self.admission = EpisodeAdmission(
             self.spec, senders, SourceHealth(self.spec, shared.outlier_threshold, log.warn))
         self.recorder = None
+        self.record_path = node_config.record_path
+        self.record_args = (node_config.record_split_mb << 20, topics[0], task, topics[1])
+        # Why the recording is stopped (None while it records), the bag it was cut in, and
+        # when to look for room again: it resumes into a new bag (RECORD_RETRY_S).
+        self.recording_fault: str | None = None
+        self.cut_bag: str | None = None
+        self.next_record_try = 0.0
+        # Why the episode log or the snapshot is behind (None while written).
+        self.log_fault: str | None = None
+        self.snapshot_fault: str | None = None
         if node_config.record_path:
-            self.recorder = EpisodeRecorder(node_config.record_path,
-                                            node_config.record_split_mb << 20, topics[0], task,
-                                            topics[1])
+            self.recorder = EpisodeRecorder(node_config.record_path, *self.record_args)
             log.info(f"recording accepted episodes to {self.recorder.path}")
         # Counted over the whole run, across restarts: accepted + preloaded = every episode
         # ever stored.
@@ -58,11 +73,31 @@ class EpisodeStore:
         try:
             self.memory.add_episode(episode, (msg.source, msg.incarnation, msg.sequence),
                                     on_stored=lambda: self.record(msg))
-        except OSError as err:  # stored and served; only its log record is missing
-            self.log.error(f"episode {msg.sequence} from {msg.source!r} stored, but its "
-                           f"episode-log record could not be written: {err}",
-                           throttle_duration_sec=30.0)
+        except OSError as err:  # stored and served; its log record is kept in memory
+            if self.log_fault is None:
+                self.log.error(f"episode {msg.sequence} from {msg.source!r} stored, but the "
+                               f"episode log could not be written: {err}; its records are "
+                               "kept and written, in order, once there is room")
+            self.log_fault = str(err)
+        else:
+            if self.log_fault is not None:
+                self.log.info("the episode log is written again: every record it held back "
+                              "is on disk")
+            self.log_fault = None
         self.accepted += 1
+
+    def write_faults(self) -> list[str]:
+        """Each write that fails now, as "what: why" (the health report's write_fault)."""
+        faults = []
+        log = self.memory.log
+        if self.log_fault is not None and log is not None and log.pending:
+            faults.append(f"episode log: {len(log.pending)} records held in memory "
+                          f"({self.log_fault})")
+        if self.recording_fault is not None:
+            faults.append(f"recording: stopped ({self.recording_fault})")
+        if self.snapshot_fault is not None:
+            faults.append(f"replay snapshot: not written ({self.snapshot_fault})")
+        return faults
 
     def counts(self) -> dict:
         """The store's figures, named as ReplayStats' fields (and the health report's)."""
@@ -97,8 +132,27 @@ class EpisodeStore:
             self.refitting_since = None
 
     def close(self) -> None:
+        """The node's stop: what the episode log holds back written, a stopped recording
+        resumed (its last chance to record what it missed), the bag closed."""
+        log = self.memory.log
+        with self.memory.lock:
+            if log is not None and log.pending:
+                try:
+                    log.write_pending()
+                except OSError as err:
+                    self.log.error(f"stopping with {len(log.pending)} episodes the episode log "
+                                   f"could not write ({err}): a restart will not hold them")
+            if self.recorder is None and self.recording_fault is not None:
+                self.next_record_try = 0.0
+                self.resume_recording()
+            if log is not None:
+                log.close()
         if self.recorder is not None:
-            self.recorder.close()
+            try:
+                self.recorder.close()
+            except OSError as err:
+                self.log.error(f"the recording {self.recorder.path} could not be closed: "
+                               f"{err}; `ros2 bag reindex` mends it")
 
     def restore(self) -> None:
         """Resume (a resumed run, or a restart after a crash): the last epoch snapshot and
@@ -136,7 +190,7 @@ class EpisodeStore:
             epoch = int(meta["epoch"]) if meta is not None else 0
             threading.Thread(target=self.refit_restored, args=(epoch,), daemon=True).start()
 
-    def record_restored(self, record_path: str) -> None:
+    def record_restored(self, record_path: str) -> set:
         """Record what this node holds and its earlier recordings lack: the episodes it
         accepted in the seconds before a crash, in its episode log but after the killed
         bag's last write. An episode leaves the log only once a bag holding it is written
@@ -163,6 +217,7 @@ class EpisodeStore:
             f"recording: {len(in_bags) - missing} episodes in the earlier bags "
             f"({', '.join(earlier) or 'none'}); {missing} held episodes they lacked recorded "
             f"into {self.recorder.path}")
+        return in_bags
 
     def preload(self, paths: list[str]) -> None:
         """The bags' episodes into the buffer (and its episode log, so a restart recovers
@@ -196,9 +251,17 @@ class EpisodeStore:
 
     def flush_recording(self) -> None:
         """Write the recording's chunk in progress and its metadata out; OSError when the
-        disk refuses (the episode log then keeps what the bag lacks)."""
+        disk refuses or the recording is stopped (the episode log then keeps what the bags
+        lack: its segments are dropped only once a bag holds their episodes)."""
+        if self.recording_fault is not None:
+            raise RecordingBehind(self.recording_fault)
         if self.recorder is not None:
-            self.recorder.flush()
+            try:
+                self.recorder.flush()
+            except OSError as err:
+                with self.memory.lock:
+                    self.stop_recording(err)
+                raise
 
     def save_checkpoint(self, epoch: int) -> None:
         if not self.checkpoint_path:
@@ -216,17 +279,85 @@ class EpisodeStore:
                                           "counters": self.counters()},
                                  before_drop=self.flush_recording)
             self.log.info(f"epoch {epoch}: saved {n} episodes to {self.checkpoint_path}")
+            self.snapshot_fault = None
+        except RecordingBehind:  # the snapshot is in place; the log keeps what bags lack
+            self.log.info(f"epoch {epoch}: saved the replay snapshot; the episode log keeps "
+                          "its segments while the recording is stopped")
+            self.snapshot_fault = None
         except OSError as err:  # a full disk must not stop training
-            self.log.error(f"could not save the replay checkpoint or write the "
-                                    f"recording out: {err}")
+            if self.snapshot_fault is None:
+                self.log.error(f"could not save the replay checkpoint or write the "
+                               f"recording out: {err}; each epoch tries again")
+            self.snapshot_fault = str(err)
 
     def record(self, msg: Episode) -> None:
         """Into the recording, under the memory's lock (ReplayMemory.add_episode): no
-        snapshot holds an episode the recording has not been given."""
-        if self.recorder is not None:
+        snapshot holds an episode the recording has not been given. A stopped recording
+        (a full disk) is resumed here once there is room."""
+        if self.recorder is None:
+            if self.recording_fault is None:
+                return
+            recorded = self.resume_recording()
+            if self.recorder is None or (msg.source, int(msg.incarnation),
+                                         int(msg.sequence)) in recorded:
+                return
+        try:
+            self.recorder.write(msg)
+        except OSError as err:  # a full disk stops the recording, not the training
+            self.stop_recording(err)
+
+    def stop_recording(self, err: OSError) -> None:
+        """Under the memory's lock: the bag in progress is left (mended when there is room),
+        the recording resumes into a new one once the disk has room."""
+        recorder, self.recorder = self.recorder, None
+        if recorder is None:
+            return
+        recorder.abandon()
+        self.cut_bag = recorder.path
+        self.recording_fault = str(err)
+        self.next_record_try = time.monotonic() + RECORD_RETRY_S
+        self.log.error(f"recording stopped: {err}; it resumes into a new bag once there is "
+                       f"room, the episodes {recorder.path} missed first")
+
+    def resume_recording(self) -> set:
+        """Under the memory's lock, once the episode log is whole again and the bags'
+        folder has room: the cut bag mended (reindex: its intact messages, with its index),
+        then a new bag that records first every held episode the earlier bags lack (from
+        the episode log, as after a kill). Returns the keys the bags now hold (empty when
+        it did not resume)."""
+        now = time.monotonic()
+        log = self.memory.log
+        if now < self.next_record_try or (log is not None and log.pending):
+            return set()
+        self.next_record_try = now + RECORD_RETRY_S
+        folder = os.path.dirname(os.path.abspath(self.record_path))
+        if not has_room(folder, ROOM_TO_RECORD_BYTES):
+            return set()
+        if self.cut_bag is not None:
             try:
-                self.recorder.write(msg)
-            except OSError as err:  # a full disk stops the recording, not the training
-                self.log.error(f"recording stopped: {err}")
+                reindex(self.cut_bag)
+                self.log.info(f"recording: {self.cut_bag}, cut by the full disk, closed with "
+                              "its index")
+            except (OSError, BagError) as err:
+                self.log.warn(f"recording: {self.cut_bag} left cut ({err}); its intact "
+                              "messages are read all the same")
+            self.cut_bag = None
+        try:
+            self.recorder = EpisodeRecorder(self.record_path, *self.record_args)
+            recorded = self.record_restored(self.record_path) if log is not None else set()
+        except OSError as err:
+            if self.recorder is not None:
+                self.recorder.abandon()
+                self.cut_bag = self.recorder.path
                 self.recorder = None
+            self.recording_fault = str(err)
+            return set()
+        self.log.info(f"recording resumed into {self.recorder.path}")
+        self.recording_fault = None
+        return recorded
+
+
+# How often a stopped recording looks for room, and how much it wants.
+RECORD_RETRY_S = 5.0
+ROOM_TO_RECORD_BYTES = 4 << 20
 

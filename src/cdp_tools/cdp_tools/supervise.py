@@ -17,6 +17,13 @@ reason is printed), as do Ctrl-C / SIGTERM (every node is stopped) and the learn
 (exit 0). Exit status: 0 when training finished, 1 when a node kept failing, 130 when
 interrupted. RUN_DIR/pids lists every process started, a line per start (the newest wins).
 
+A full disk is no crash: a node that stops for one (exit status 75) is started again once
+the run folder has room, without counting as a failure, and the learner that trained to the
+end but could not write its results (74) ends the run with the reason. The writes a node
+reports failing on /diagnostics (its write_fault: a checkpoint behind, an episode log or a
+recording held back) are printed here once each, and again once they succeed: the node's
+own log may be on the full disk.
+
 Hangs: every node reports on /diagnostics once a second (cdp_bridge.health). A node that has
 sent nothing for --hang-timeout-s (--startup-timeout-s after a start), or whose report says
 its main loop has not stepped for that long, is hung (a stopped process, a deadlock): it is
@@ -32,7 +39,9 @@ import subprocess
 import sys
 import time
 
-from cdp_core.stack import STOP_SIGNALS, is_env_node, restarted_seed
+from cdp_core.stack import (EXIT_DISK_FULL, EXIT_UNSAVED, STOP_SIGNALS, WRITE_FAULT_KEY,
+                            is_env_node, restarted_seed)
+from cdp_core.training import free_space, has_room
 from cdp_tools.ros2cli.common import CliError
 from cdp_tools.ros2cli.run import find_executable
 
@@ -130,15 +139,45 @@ class HangDetector:
         return out
 
 
-class DiagnosticsWatch:
-    """Feeds /diagnostics into a HangDetector from a background thread (its own rclpy context)."""
+# Free space a node stopped by a full disk waits for before it is started again.
+ROOM_TO_RESTART_BYTES = 8 << 20
 
-    def __init__(self, detector: HangDetector, lock, namespace: str):
+
+class WriteFaults:
+    """Prints each node's failing writes (its /diagnostics write_fault: "what: why; ...") on
+    the console once when they start and once when they are over."""
+
+    def __init__(self):
+        self.kinds: dict[str, tuple[str, ...]] = {}
+        self.last: dict[str, str] = {}  # node -> its newest write_fault text
+
+    def report(self, node: str, text: str | None) -> None:
+        if text is None:
+            return
+        items = [item for item in text.split("; ") if item]
+        kinds = tuple(item.split(":")[0] for item in items)
+        before = self.kinds.get(node, ())
+        self.kinds[node] = kinds
+        self.last[node] = text
+        new = [item for item, kind in zip(items, kinds) if kind not in before]
+        if new:
+            say(f"{node}: write failing: {'; '.join(new)}", err=True)
+        over = [kind for kind in before if kind not in kinds]
+        if over:
+            say(f"{node}: written again: {', '.join(over)}")
+
+
+class DiagnosticsWatch:
+    """Feeds /diagnostics into a HangDetector and WriteFaults from a background thread (its
+    own rclpy context)."""
+
+    def __init__(self, detector: HangDetector, lock, namespace: str,
+                 faults: WriteFaults | None = None):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.signals import SignalHandlerOptions
 
-        from cdp_bridge.health import DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, loop_age_of
+        from cdp_bridge.health import DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, loop_age_of, value_of
         from cdp_bridge.nodeutil import BackgroundSpin
 
         self.detector, self.lock = detector, lock
@@ -157,6 +196,8 @@ class DiagnosticsWatch:
                     home, _, name = status.name.rpartition("/")
                     if home == namespace:
                         self.detector.report(name, now, loop_age_of(status))
+                        if faults is not None and name in detector.progress:
+                            faults.report(name, value_of(status, WRITE_FAULT_KEY))
 
         self.node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics,
                                       DIAGNOSTICS_QOS)
@@ -196,10 +237,14 @@ class Supervisor:
         self.lock = threading.Lock()
         self.hangs = HangDetector(hang_timeout_s, startup_timeout_s) if hang_timeout_s > 0 else None
         self.hung_reason: dict[str, str] = {}
+        self.waiting_for_room: set[str] = set()  # stopped by a full disk: started on room
+        self.log_start: dict[str, int] = {}  # its log's size at the node's start
+        self.faults = WriteFaults()
         self.watch = None
         if self.hangs is not None:
             try:
-                self.watch = DiagnosticsWatch(self.hangs, self.lock, self.namespace)
+                self.watch = DiagnosticsWatch(self.hangs, self.lock, self.namespace,
+                                              self.faults)
             except Exception as err:  # no ROS here: crashes are still seen, hangs are not
                 say(f"cannot watch /diagnostics ({err!r}); hung nodes will not be detected",
                     err=True)
@@ -227,6 +272,10 @@ class Supervisor:
                "--params-file", os.path.join(self.run_dir, "params", f"{node}.yaml"),
                *self.extra_params(node)]
         log_path = os.path.join(self.run_dir, "logs", f"{node}.log")
+        try:
+            self.log_start[node] = os.path.getsize(log_path)
+        except OSError:
+            self.log_start[node] = 0
         if self.count[node]:
             append_line(log_path, f"[run] restart {self.count[node]} of {node}: "
                                   f"{' '.join(cmd[1:])}\n")
@@ -293,6 +342,19 @@ class Supervisor:
         if node == "learner_node" and code == 0:
             say("training finished")
             return 0
+        named = self.faults.last.get(node) or "its last report named no write"
+        if node == "learner_node" and code == EXIT_UNSAVED:
+            say(f"learner_node: training finished, but a full disk kept its results from "
+                f"being written ({named}; {free_space(self.run_dir)} free in "
+                f"{self.run_dir}); stopping the run", err=True)
+            return EXIT_UNSAVED
+        if code == EXIT_DISK_FULL:
+            say(f"{node} stopped: the disk is full ({free_space(self.run_dir)} free in "
+                f"{self.run_dir}; {named}); it starts again once there is room, which is "
+                "not counted as a failure", err=True)
+            self.waiting_for_room.add(node)
+            self.due[node] = time.monotonic() + 1.0
+            return None
         now = time.monotonic()
         recent = self.restarts[node]
         while recent and now - recent[0] > self.window_s:
@@ -303,23 +365,29 @@ class Supervisor:
         if len(recent) >= self.max_restarts:
             say(f"{node} {how} and has failed {len(recent) + 1} times in "
                 f"{self.window_s:.0f} s; giving up. See {self.run_dir}/logs/{node}.log", err=True)
-            say(tail, err=True, prefix="")
+            if tail:
+                say(tail, err=True, prefix="")
             return 1
         recent.append(now)
         self.count[node] += 1
         delay = min(30.0, 2.0 ** (len(recent) - 1))
         say(f"{node} {how}; restarting it in {delay:.0f} s "
             f"(restart {self.count[node]}); the other nodes go on", err=True)
-        say(tail, err=True, prefix="")
+        if tail:
+            say(tail, err=True, prefix="")
         self.due[node] = now + delay
         return None
 
     def log_tail(self, node: str, lines: int = 8) -> str:
+        """The last lines its log got since the node's start ('' when none: a log on a full
+        disk, whose old tail would say nothing of this exit)."""
         try:
-            with open(os.path.join(self.run_dir, "logs", f"{node}.log")) as f:
-                return "".join(f.readlines()[-lines:]).rstrip()
+            with open(os.path.join(self.run_dir, "logs", f"{node}.log"), "rb") as f:
+                f.seek(self.log_start.get(node, 0))
+                text = f.read().decode(errors="replace")
         except OSError:
             return ""
+        return "".join(text.splitlines(keepends=True)[-lines:]).rstrip()
 
     def run(self) -> int:
         try:
@@ -345,6 +413,13 @@ class Supervisor:
             now = time.monotonic()
             for node, when in list(self.due.items()):
                 if now >= when:
+                    if node in self.waiting_for_room:
+                        if not has_room(self.run_dir, ROOM_TO_RESTART_BYTES):
+                            continue
+                        self.waiting_for_room.discard(node)
+                        self.count[node] += 1  # a restart (resume), though no failure
+                        say(f"{self.run_dir} has room again ({free_space(self.run_dir)} "
+                            f"free): starting {node}")
                     del self.due[node]
                     self.start(node)
             wait_for_stop_signal(0.2)
