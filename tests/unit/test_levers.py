@@ -2,6 +2,7 @@
 every N updates (td3: every N of its delayed actor updates, as TD3 does), and the learner's
 actor loss averaged over the updates that moved the actor."""
 import logging
+import os
 
 import numpy as np
 import pytest
@@ -88,3 +89,24 @@ def test_targets_move_every_interval_and_td3_with_its_actor(tmp_path, monkeypatc
     actor_losses = [i.actor_loss for i in infos if i.actor_updated]
     assert sums["actor_n"] == len(actor_losses)
     assert sums["actor"] / sums["actor_n"] == pytest.approx(np.mean(actor_losses))
+
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+@pytest.mark.parametrize("candidate", ["relabel", "explore", "targets", "recipe"])
+def test_the_recipe_candidates_load_on_push_within_the_searchs_compute(candidate, tmp_path):
+    from cdp_core.stack import StackConfig
+
+    push = os.path.join(ROOT, "config", "FetchPush-v4.yaml")
+    layer = os.path.join(ROOT, "config", "learners", f"{candidate}.yaml")
+    for extra in ([], ["learner_node.n_batches=78"]):
+        config = StackConfig.load([push, layer], extra, run_dir=str(tmp_path))
+        t = config.trainer
+        per_step = t.n_batches * t.batch_size / config.env_steps_per_epoch() * t.n_cycles
+        assert per_step <= 200
+    recipe = StackConfig.load([push, os.path.join(ROOT, "config", "learners", "recipe.yaml")],
+                              run_dir=str(tmp_path))
+    assert recipe.shared.replay_strategy == "future=0.4,actual=0.4,warmup=25000"
+    assert (recipe.env.random_eps, recipe.env.initial_random_steps) == (0.2, 5000)
+    assert (recipe.trainer.target_update_interval, recipe.agent.polyak) == (10, 0.95)

@@ -5,6 +5,7 @@ import dataclasses
 import faulthandler
 import os
 import signal
+import sys
 import threading
 import time
 
@@ -25,10 +26,44 @@ def limit_blas_threads(threads: int = 1) -> None:
     threadpool_limits(limits=threads, user_api="blas")
 
 
+class ParameterError(ValueError):
+    """A parameter value a node cannot start with; its text is one line naming the parameter,
+    the value given and what is allowed. A node's main reports it as that line and exits 2."""
+
+
+def kind_of_value(value) -> str:
+    """What a parameter value is, in a parameter error's words."""
+    if isinstance(value, bool):
+        return "a boolean (true or false)"
+    if isinstance(value, int):
+        return "an integer"
+    if isinstance(value, float):
+        return "a floating-point number"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, (list, tuple)) or hasattr(value, "tolist"):
+        items = list(value)
+        if not items:
+            return "an empty list"
+        return f"a list of {kind_of_value(items[0]).split(' (')[0].replace('a ', '', 1)}s"
+    return type(value).__name__
+
+
 def declare(node, name: str, default, description: str, read_only: bool = True):
-    """Declare a parameter with a description and return its value."""
-    node.declare_parameter(name, default,
-                           ParameterDescriptor(description=description, read_only=read_only))
+    """Declare a parameter with a description and return its value; ParameterError when the
+    value given is of another type than the default's."""
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+
+    try:
+        node.declare_parameter(name, default,
+                               ParameterDescriptor(description=description, read_only=read_only))
+    except (InvalidParameterTypeException, InvalidParameterValueException) as err:
+        given = getattr(node, "_parameter_overrides", {}).get(name)
+        value = given.value if given is not None else "?"
+        hint = " (write 2.0, not 2)" if isinstance(default, float) and isinstance(
+            value, int) else ""
+        raise ParameterError(f"parameter {name}: {value!r} is {kind_of_value(value)}; it must "
+                             f"be {kind_of_value(default)}{hint}") from err
     return node.get_parameter(name).value
 
 
@@ -79,7 +114,12 @@ def declare_config(node, cls, prefix: str = "", skip: tuple[str, ...] = ()):
             values[f.name] = declare_config(node, type(default), f"{prefix}{f.name}.")
         else:
             values[f.name] = declare(node, prefix + f.name, default, docs[f.name])
-    return cls(**values)
+    try:
+        return cls(**values)
+    except ParameterError:
+        raise
+    except (TypeError, ValueError) as err:  # the dataclass's own checks (config.require)
+        raise ParameterError(f"parameter {prefix}{err}") from err
 
 
 def wait_future(future, timeout_s: float | None, tick=None, tick_s: float = 1.0) -> bool:
@@ -241,6 +281,9 @@ def run_node(args, build, run, close, stop_quietly: tuple[type, ...] = (),
         run(node)
     except (KeyboardInterrupt, ExternalShutdownException, *stop_quietly):
         pass
+    except ParameterError as err:  # a start refused for its parameters: one line, exit 2
+        print(f"[FATAL] {err}", file=sys.stderr, flush=True)
+        return 2
     except Exception as err:
         status = exit_status_of(err)
         if status is not None:  # a full disk: named, and told from a crash by its status

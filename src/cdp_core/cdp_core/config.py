@@ -10,6 +10,7 @@ the SharedConfig as an argument.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from .bag import SPLIT_BYTES
@@ -624,10 +625,26 @@ class PolicyNodeConfig:
     onnx_threads: int = 1
     """onnxruntime's threads for one forward pass (one: a control step's pass is
     microseconds, more threads only add jitter)."""
+    observation_queue_depth: int = 4
+    """Observations the subscription keeps while the node is busy (KEEP_LAST). Small: after
+    a stall the newest observations are the ones worth acting on, and a deep queue would act
+    on old ones; those pushed out are counted (dropped_observations on /diagnostics, from the
+    gaps in the robot's sequence numbers)."""
+    goal_timeout_s: float = 0.0
+    """A ReachGoal running longer than this ends ("time limit"), whatever the robot sends;
+    0: no time limit (max_steps, counting held steps, and the watchdog bound it)."""
 
     def __post_init__(self) -> None:
         require(self, control_rate_hz=0.0, max_observation_age_s=0.0, watchdog_s=0.0,
-                onnx_threads=1)
+                onnx_threads=1, observation_queue_depth=1, goal_timeout_s=0.0)
+        for name in ("control_rate_hz", "max_observation_age_s", "watchdog_s",
+                     "goal_timeout_s"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be a finite number >= 0, not "
+                                 f"{getattr(self, name)}")
+        if not all(math.isfinite(v) for v in self.hold_action) or not self.hold_action:
+            raise ValueError(f"hold_action must be one or action_dim finite numbers, not "
+                             f"{list(self.hold_action)}")
 
     def hold_for(self, action_dim: int) -> list[float]:
         """hold_action at the task's action size."""

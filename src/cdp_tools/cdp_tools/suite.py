@@ -37,7 +37,9 @@ from cdp_tools import runcmd
 DEFAULT_ROOT = os.environ.get("CDP_ROOT") or os.getcwd()
 
 REPLAY_LABELS = {"her": "+HER", "cdp": "+HER+CDP", "per": "+HER+PER", "ddpg": ""}
-LEARNER_LABELS = {"": "DDPG", "td3": "TD3", "sac": "SAC", "mher": "DDPG-MHER(λ)"}
+LEARNER_LABELS = {"": "DDPG", "td3": "TD3", "sac": "SAC", "mher": "DDPG-MHER(λ)",
+                  "relabel": "DDPG-future+actual", "explore": "DDPG-explore",
+                  "targets": "DDPG-targets", "recipe": "DDPG-recipe"}
 
 
 def split_method(method: str) -> tuple[str, str]:
@@ -157,6 +159,18 @@ SUITES = {
     "push-mher": Suite("push-mher", ("FetchPush-v4",), ("her", "mher-her", "mher-cdp"), (0, 1, 2),
                        600_000, borrowed=(("her", "push-5seeds"),),
                        comparisons=(("her", "mher-her"), ("mher-her", "mher-cdp"))),
+    # The recipe search of issue 47: the cheap levers of mrl's FetchPush recipe, one at a
+    # time (config/learners/relabel, explore, targets) and together (recipe), one seed to
+    # 0.32M env steps (8 epochs) at today's compute (102 sample-gradients per env step), beside
+    # push-5seeds' DDPG+HER seed 0; the first figure is where each leaves the 0.05-0.15
+    # plateau. About 30 minutes a run here; push-recipe-2x runs the recipe at 199.7.
+    "push-recipe": Suite("push-recipe", ("FetchPush-v4",),
+                         ("her", "relabel-her", "explore-her", "targets-her", "recipe-her"),
+                         (0,), 320_000, borrowed=(("her", "push-5seeds"),),
+                         comparisons=(("her", "recipe-her"),)),
+    "push-recipe-2x": Suite("push-recipe-2x", ("FetchPush-v4",), ("recipe-her",), (0,), 320_000,
+                            run_args=("--set", "learner_node.n_batches=78"),
+                            comparisons=()),
     # The paper's scale (19 workers, 200 epochs, six tasks): for bigger machines / several hosts.
     "paper": Suite("paper", ("FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4",
                              "HandManipulateEgg-v1", "HandManipulateBlock-v1",
