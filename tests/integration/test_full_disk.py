@@ -1,7 +1,10 @@
-"""A full disk under a live learner node: its checkpoints/ on a small tmpfs, filled up once
-latest.pt of the first epoch is written. The learner logs the cause (disk full) and the
+"""A full disk under a live run. The learner's checkpoints/ on a small tmpfs, filled up once
+latest.pt of the first epoch is written: the learner logs the cause (disk full) and the
 epoch a resume would start from, its /diagnostics report says the checkpoint is behind (at
-level WARN) while the disk is full, and current again (OK) once a write succeeds."""
+level WARN) while the disk is full, and current again (OK) once a write succeeds. The whole
+run folder of a recorded run on a small tmpfs, filled mid-run: nothing restarts, the console
+names the fault, and once there is room again every result is written and the bags hold
+every stored episode once; a disk that stays full ends the run with the reason."""
 import errno
 import os
 import re
@@ -104,3 +107,97 @@ def test_the_learner_names_a_full_disk_and_reports_its_checkpoint_behind(
     assert "inline_container" not in log and "Traceback" not in log
     assert not [p for p in os.listdir(checkpoint_disk) if p.endswith(".tmp")]
     assert [r["epoch"] for r in read_csv(run_dir / "progress.csv")] == list(range(8))
+
+
+@pytest.fixture
+def run_disk(tmp_path):
+    """A 12 MB tmpfs for a whole run folder (FetchReach's checkpoints are 1.2 MB each)."""
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=12m", "tmpfs", str(mount)],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs: {done.stderr.strip()}")
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], capture_output=True)
+
+
+def start_recorded_run(processes, run_dir, out_path, *settings):
+    return processes.popen([RUN, REACH, "--run-dir", str(run_dir), "--record",
+                            "--set", "learner_node.n_cycles=4", *settings],
+                           stdout=open(out_path, "w"), stderr=subprocess.STDOUT)
+
+
+def leftovers(folder) -> list[str]:
+    """Partial files: temporaries, empty files (an episode-log segment, an event file)."""
+    return [os.path.join(root, name) for root, _, names in os.walk(folder) for name in names
+            if name.endswith(".tmp") or name.endswith(".reindex")
+            or os.path.getsize(os.path.join(root, name)) == 0]
+
+
+def test_a_full_disk_mid_run_restarts_nothing_and_loses_nothing(processes, run_disk, tmp_path):
+    from test_recording import decoded
+
+    from cdp_bridge.bag import run_bags
+    from cdp_core.replay import read_held
+
+    run_dir, out_path = run_disk / "run", tmp_path / "run.out"
+    run = start_recorded_run(processes, run_dir, out_path, "--set", "learner_node.n_epochs=10")
+    wait_until(lambda: (run_dir / "checkpoints" / "latest.pt").exists(), 300,
+               what="the first epoch's latest.pt")
+    fill(run_disk)
+    # The console names each fault, from the nodes' /diagnostics (their logs are on the
+    # full disk): the learner's checkpoint and the replay node's recording.
+    wait_until(lambda: "learner_node: write failing: checkpoint behind" in out_path.read_text()
+               and "replay_node: write failing:" in out_path.read_text()
+               and "recording: stopped" in out_path.read_text(), 180,
+               what="the console naming the learner's and the recording's faults")
+    (run_disk / "filler").unlink()
+    run.wait(timeout=400)
+    out = out_path.read_text()
+    assert run.returncode == 0, out[-4000:]
+    assert "restarting" not in out and "stopped: the disk is full" not in out, out[-4000:]
+    named = [line for line in out.splitlines() if "write failing: checkpoint behind" in line]
+    assert "(disk full: [Errno 28] No space left on device (the checkpoint needs" in named[0]
+    assert "learner_node: written again:" in out and "replay_node: written again:" in out
+    rows = read_csv(run_dir / "progress.csv")
+    assert [r["epoch"] for r in rows] == list(range(10))
+    import torch
+
+    assert torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=True)["epoch"] == 9
+    # The bags (the cut one mended, then the one the recording resumed into), read by
+    # rosbags, hold every episode the replay node stored, each once.
+    bags = run_bags(str(run_dir / "bag"))
+    assert len(bags) == 2, bags
+    keys = [(m.source, int(m.incarnation), int(m.sequence)) for b in bags for m in decoded(b)]
+    held, admission = read_held(str(run_dir / "checkpoints" / "replay.npz"), "FetchReach-v4")
+    assert len(keys) == len(set(keys)) == held.buffer.stored_total > 0
+    assert all(admission.holds(*key) for key in keys)
+    assert not leftovers(run_dir), leftovers(run_dir)
+
+
+def test_a_disk_that_stays_full_ends_the_run_with_the_reason(processes, run_disk, tmp_path):
+    run_dir, out_path = run_disk / "run", tmp_path / "run.out"
+    run = start_recorded_run(processes, run_dir, out_path, "--set", "learner_node.n_epochs=4",
+                             "--set", "learner_node.final_write_wait_s=5.0")
+    wait_until(lambda: (run_dir / "checkpoints" / "latest.pt").exists(), 300,
+               what="the first epoch's latest.pt")
+    fill(run_disk)
+    run.wait(timeout=400)
+    out = out_path.read_text()
+    assert run.returncode == 74, out[-4000:]  # EXIT_UNSAVED: not a crash, not a success
+    assert "restarting" not in out, out[-4000:]
+    ended = [line for line in out.splitlines() if "training finished, but a full disk" in line]
+    assert ended and "checkpoint behind: latest.pt holds epoch" in ended[0], out[-4000:]
+    assert "disk full: [Errno 28]" in ended[0], ended
+    import torch
+
+    held = torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=True)["epoch"]
+    assert 0 <= held < 3  # intact, whatever epoch the disk filled after
+    assert [r["epoch"] for r in read_csv(run_dir / "progress.csv")] == list(
+        range(len(read_csv(run_dir / "progress.csv"))))  # whole rows, in order
+    assert not [p for p in leftovers(run_dir) if p.endswith(".tmp")], leftovers(run_dir)
