@@ -225,3 +225,43 @@ def test_a_learner_with_other_shares_or_warm_up_is_refused_batches_with_both_val
         assert kind == "settings differ"
         assert ("replay_strategy: 'future=0.4,actual=0.4,warmup=100' here, "
                 f"{HerSettings(other, 4).replay_strategy!r} the learner's") in reason
+
+
+@pytest.mark.parametrize("method", ["cdp", "per"])
+def test_a_mix_with_mher_trains_in_process_with_each_prioritized_method(tmp_path, method):
+    """The whole loop (cdp_core.trainer, as the learner node runs it) on FetchReach with a
+    mix, MHER's 2-step returns and CDP's refit or PER's priorities: the epochs finish with
+    finite losses, and the batches' goals came in the mix's exact shares."""
+    import logging
+
+    from cdp_core.local import LocalStack
+    from cdp_core.stack import StackConfig
+    from cdp_core.training import read_csv
+
+    config = StackConfig.from_sections(
+        {"/**": {"env_id": "FetchReach-v4", "replay_strategy": "future=0.4,achieved=0.4"},
+         "env_node": {"n_envs": 2}, "replay_node": {"replay_method": method},
+         "learner_node": {"n_epochs": 2, "n_cycles": 3, "n_batches": 4, "batch_size": 50,
+                          "test_episodes": 2, "tensorboard": False, "hidden_size": 32,
+                          "n_step": 2}},
+        run_dir=str(tmp_path))
+    stack = LocalStack(config)
+    served = []
+    sample = stack.memory.sample
+    stack.memory.sample = lambda *a: served.append(sample(*a)) or served[-1]
+    try:
+        trainer = stack.trainer(logging.getLogger("test_relabelling"))
+        try:
+            trainer.run()
+        finally:
+            trainer.close()
+    finally:
+        stack.close()
+    rows = read_csv(tmp_path / "progress.csv")
+    assert len(rows) == 2
+    assert all(np.isfinite([r["critic_loss"], r["actor_loss"]]).all() for r in rows)
+    assert len(served) == 2 * 3 * 4 and all(b.later_o is not None for b in served)
+    for b in served:
+        counts = np.bincount(b.goal_source, minlength=len(GOAL_SOURCES))
+        assert (counts[SOURCE["future"]], counts[SOURCE["achieved"]], counts[SOURCE["real"]]) == (
+            20, 20, 10)
