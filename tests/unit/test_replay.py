@@ -378,3 +378,64 @@ def test_the_refit_runs_on_a_thread_of_its_own_at_the_configured_niceness():
     assert worker.run(lambda x: x + 1, 1) == 2  # still serving after an error
     with pytest.raises(ValueError, match="refit_niceness"):
         ReplayConfig(refit_niceness=20)
+
+
+def test_episode_log_records_a_full_disk_refused_are_written_in_order_once_there_is_room(
+        tmp_path):
+    """The log on a 1 MB tmpfs, filled: each append raises, the memory stores the episode and
+    the log keeps its record; once there is room the next append writes them all, in order,
+    keys too, and a restarted memory recovers every episode (the old log lost them)."""
+    import errno
+    import os
+    import subprocess
+
+    from cdp_core.episode_log import EpisodeLog
+
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(disk)],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs: {done.stderr.strip()}")
+    try:
+        path = str(disk / "replay.npz")
+        memory = ReplayMemory(SPEC, reward_fn, ReplayConfig())
+        memory.attach_log(EpisodeLog(path + ".episodes", SPEC))
+        rng = np.random.default_rng(7)
+        memory.add_episode(trajectory(rng, False), ("env_node_0", 1, 0))
+        fd = os.open(disk / "filler", os.O_WRONLY | os.O_CREAT)
+        try:  # every block, the log segment's partly used last one included
+            for chunk in (1 << 16, 1 << 12, 1 << 9, 1):
+                try:
+                    while True:
+                        os.write(fd, bytes(chunk))
+                except OSError as err:
+                    assert err.errno == errno.ENOSPC
+        finally:
+            os.close(fd)
+        refused = 0
+        for sequence in range(1, 40):  # records of about 500 bytes: the last page fills
+            try:
+                memory.add_episode(trajectory(rng, True), ("env_node_0", 1, sequence))
+            except OSError as err:
+                assert err.errno == errno.ENOSPC
+                refused += 1
+        assert refused and len(memory.log.pending) == refused
+        assert memory.buffer.stored_total == 40  # stored and served all the same
+        os.remove(disk / "filler")
+        memory.add_episode(trajectory(rng, False), ("env_node_0", 1, 40))
+        assert memory.log.pending == []
+        restarted = ReplayMemory(SPEC, reward_fn, ReplayConfig())
+        restarted.attach_log(EpisodeLog(path + ".episodes", SPEC))
+        assert restarted.recover(path) == (None, 41)
+        for key in ("o", "ag", "g", "u", "success"):
+            np.testing.assert_array_equal(getattr(restarted.buffer, key)[:41],
+                                          getattr(memory.buffer, key)[:41])
+        assert [k[3] for k in restarted.log.keys()][:41] == list(range(41))
+        memory.log.close()
+        restarted.log.close()
+        assert not [p.name for p in disk.iterdir() if p.stat().st_size == 0]
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], capture_output=True)
