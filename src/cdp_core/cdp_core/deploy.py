@@ -65,6 +65,9 @@ class Decision:
     hold: bool
     reason: str = ""
     """Why the policy did not act ("" when it did)."""
+    kind: str = ""
+    """The reason's kind without its measured numbers ("late", "observation size", ...): what
+    logs are throttled and counts kept by. The reason itself when it holds no number."""
 
 
 class PolicyGuard:
@@ -88,45 +91,51 @@ class PolicyGuard:
         self.hold_action = hold
         self.max_age_s = float(max_age_s)
 
-    def hold(self, reason: str) -> Decision:
-        return Decision(self.hold_action.copy(), True, reason)
+    def hold(self, reason: str, kind: str = "") -> Decision:
+        return Decision(self.hold_action.copy(), True, reason, kind or reason)
 
     def check_observation(self, observation, achieved_goal, desired_goal,
                           age_s: float = 0.0) -> str:
         """Why this observation cannot be acted on ("" when it can)."""
+        return self.problem(observation, achieved_goal, desired_goal, age_s)[1]
+
+    def problem(self, observation, achieved_goal, desired_goal,
+                age_s: float = 0.0) -> tuple[str, str]:
+        """(kind, reason) this observation cannot be acted on; ("", "") when it can."""
         e = self.task.episode
         if self.act is None:
-            return "no policy"
+            return "no policy", "no policy"
         if self.max_age_s and not -self.max_age_s <= age_s <= self.max_age_s:
-            return (f"observation {age_s:.3f} s old (more than {self.max_age_s:g} s)" if
-                    age_s > 0 else f"observation stamped {-age_s:.3f} s in the future")
+            return (("late", f"observation {age_s:.3f} s old (more than {self.max_age_s:g} s)")
+                    if age_s > 0 else
+                    ("future", f"observation stamped {-age_s:.3f} s in the future"))
         for name, values, size, bound in (
                 ("observation", observation, e.obs_dim, e.max_abs_observation),
                 ("achieved_goal", achieved_goal, e.goal_dim, e.max_abs_goal),
                 ("desired_goal", desired_goal, e.goal_dim, e.max_abs_goal)):
             if len(values) != size:
-                return f"{name} has {len(values)} values, the task {size}"
+                return f"{name} size", f"{name} has {len(values)} values, the task {size}"
             if not np.isfinite(values).all():
-                return f"{name} is not finite"
+                return f"{name} not finite", f"{name} is not finite"
             if math.isfinite(bound) and np.abs(values).max(initial=0) > bound:
-                return f"{name} outside the task's bound +-{bound:g}"
-        return ""
+                return f"{name} bound", f"{name} outside the task's bound +-{bound:g}"
+        return "", ""
 
     def decide(self, observation, achieved_goal, desired_goal, age_s: float = 0.0) -> Decision:
         o = np.asarray(observation, np.float32).reshape(-1)
         ag = np.asarray(achieved_goal, np.float32).reshape(-1)
         g = np.asarray(desired_goal, np.float32).reshape(-1)
-        reason = self.check_observation(o, ag, g, age_s)
+        kind, reason = self.problem(o, ag, g, age_s)
         if reason:
-            return self.hold(reason)
+            return self.hold(reason, kind)
         try:
             action = np.asarray(self.act(o[None], g[None]), np.float32).reshape(-1)
         except Exception as err:  # noqa: BLE001 - a policy's failure is a hold, not a crash
-            return self.hold(f"the policy failed: {err!r}")
+            return self.hold(f"the policy failed: {err!r}", "policy failed")
         e = self.task.episode
         if action.shape != (e.action_dim,):
             return self.hold(f"the policy gave {action.size} values, the task needs "
-                             f"{e.action_dim}")
+                             f"{e.action_dim}", "policy action size")
         if not np.isfinite(action).all():
             return self.hold("the policy gave a non-finite action")
         if np.abs(action).max(initial=0) > e.max_abs_action:
@@ -147,7 +156,10 @@ class PolicyGuard:
 
 
 class GoalRun:
-    """One ReachGoal run: the goal, its step limit, and how it ended."""
+    """One ReachGoal run: the goal, its step budget, and how it ended. Every observation
+    answered counts toward max_steps, held or not, so a robot whose observations are all
+    refused ends the goal as "observations refused: <reason>" instead of holding forever;
+    `steps` counts the commands the policy itself gave."""
 
     def __init__(self, guard: PolicyGuard, goal, max_steps: int, stop_on_success: bool):
         e = guard.task.episode
@@ -165,6 +177,9 @@ class GoalRun:
         self.max_steps = int(max_steps) or e.horizon
         self.stop_on_success = bool(stop_on_success)
         self.steps = 0
+        self.commands = 0  # steps acted on plus steps held: what max_steps bounds
+        self.last_hold = ""
+        self.started = 0.0  # monotonic time the node started acting on it
         self.distance = math.nan
         self.success = False
         self.outcome = ""
@@ -180,10 +195,14 @@ class GoalRun:
             self.success = self.guard.reached(ag, self.goal)
         if self.success and self.stop_on_success:
             return self.finish("reached")
-        if self.steps >= self.max_steps:
-            return self.finish("reached" if self.success else "step limit")
+        if self.commands >= self.max_steps:
+            return self.finish("reached" if self.success else "step limit" if self.steps
+                               else f"observations refused: {self.last_hold}")
         decision = self.guard.decide(observation, ag, self.goal, age_s)
-        if not decision.hold:
+        self.commands += 1
+        if decision.hold:
+            self.last_hold = decision.reason
+        else:
             self.steps += 1
         return decision
 

@@ -27,7 +27,8 @@ from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from cdp_bridge.control import COMMAND_TOPIC, CONTROL_QOS, OBSERVATION_TOPIC
-from cdp_bridge.nodeutil import BackgroundSpin, check_params_files, declare_config, run_node
+from cdp_bridge.nodeutil import (BackgroundSpin, ParameterError, check_params_files,
+                                 declare_config, run_node)
 from cdp_core.config import SimRobotConfig
 from cdp_core.envs import make_env
 from cdp_msgs.msg import GoalObservation, PolicyCommand
@@ -38,8 +39,16 @@ class SimRobot(Node):
         super().__init__("sim_robot")
         check_params_files(self)
         c = self.config = declare_config(self, SimRobotConfig)
-        self.env = make_env(c.env_id, indexed_lookups=True, env_kwargs=c.task.kwargs)
-        self.task = c.task.task_of(self.env, c.env_id)
+        try:
+            self.env = make_env(c.env_id, indexed_lookups=True, env_kwargs=c.task.kwargs)
+        except (ValueError, TypeError) as err:  # gymnasium's refusal, as a parameter's
+            raise ParameterError(f"parameter env_id: {err}; it must name a registered goal "
+                                 "env (FetchReach-v4, HandReach-v3, ...)") from err
+        try:
+            self.task = c.task.task_of(self.env, c.env_id)
+        except ValueError as err:
+            self.env.close()
+            raise ParameterError(f"parameter task.*: {err}") from err
         e = self.task.episode
         self.period = 1.0 / (c.control_rate_hz or 1.0 / self.env.unwrapped.dt)
         self.timeout = c.command_timeout_s or self.period
