@@ -9,8 +9,9 @@ mix. CDP's trajectory probabilities choose the transitions (o, u, o2, the reward
 an actual or achieved goal is drawn from any stored episode uniformly, so only the goal is
 foreign. Printed: the share of goals taken from another episode than the transition's; the
 mean replay probability, times the number of stored episodes (1 = uniform), of the
-transitions' trajectories and of the foreign goals' episodes; and the share of each that
-moved the object (the rare trajectories CDP favours: |ag_T - ag_0| > the task's 0.05).
+transitions' trajectories and of the foreign goals' episodes; the share of each that
+moved the object (the rare trajectories CDP favours: |ag_T - ag_0| > the task's 0.05); and
+for each goal source the share of its transitions rewarded 0 (the goal reached at t+1).
 """
 from __future__ import annotations
 
@@ -63,10 +64,12 @@ def main(argv=None) -> int:
 
     foreign, own_p, goal_p, own_moved, goal_moved = [], [], [], [], []
     by_source = {name: 0 for name in GOAL_SOURCES}
+    reached = {name: 0 for name in GOAL_SOURCES}
     for _ in range(args.batches):
         b = memory.sample(args.batch_size)
         for code, name in enumerate(GOAL_SOURCES):
             by_source[name] += int((b.goal_source == code).sum())
+            reached[name] += int((b.r[b.goal_source == code] == 0).sum())
         from_buffer = np.isin(b.goal_source, [GOAL_SOURCES.index(s) for s in BUFFER_SOURCES])
         other = b.goal_slot != b.slots
         foreign.append(other.mean())
@@ -81,6 +84,7 @@ def main(argv=None) -> int:
         "refit": report.message, "max_probability_x_n": float(probs.max()),
         "episodes_moved_object": float(moved.mean()),
         "goal_sources": {k: v / (args.batches * args.batch_size) for k, v in by_source.items()},
+        "reward_0_share_by_source": {k: reached[k] / v for k, v in by_source.items() if v},
         "foreign_goal_share": float(np.mean(foreign)),
         "transition_probability_x_n": float(np.mean(own_p)),
         "buffer_goal_probability_x_n": float(np.mean(goal_p)) if goal_p else None,
