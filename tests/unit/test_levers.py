@@ -110,3 +110,17 @@ def test_the_recipe_candidates_load_on_push_within_the_searchs_compute(candidate
     assert recipe.shared.replay_strategy == "future=0.4,actual=0.4,warmup=25000"
     assert (recipe.env.random_eps, recipe.env.initial_random_steps) == (0.2, 5000)
     assert (recipe.trainer.target_update_interval, recipe.agent.polyak) == (10, 0.95)
+
+
+def test_a_restarted_env_node_takes_no_second_random_start(tmp_path):
+    from types import SimpleNamespace
+
+    from cdp_tools.run_params import main
+    from cdp_tools.supervise import Supervisor
+
+    push = os.path.join(ROOT, "config", "FetchPush-v4.yaml")
+    assert main([push, str(tmp_path), "--set", "env_node.initial_random_steps=5000"]) == 0
+    supervisor = SimpleNamespace(count={"env_node_0": 1, "env_node_1": 0}, run_dir=str(tmp_path))
+    assert Supervisor.extra_params(supervisor, "env_node_1") == []
+    restart = Supervisor.extra_params(supervisor, "env_node_0")
+    assert restart[-2:] == ["-p", "initial_random_steps:=0"] and restart[1].startswith("seed:=")
