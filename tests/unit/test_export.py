@@ -146,7 +146,7 @@ def test_what_cannot_be_exported_is_refused_with_the_reason(tmp_path):
 
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
-    with pytest.raises(ExportError, match="is no readable checkpoint"):
+    with pytest.raises(ExportError, match="is no learner checkpoint: not a torch archive"):
         load_checkpoint(str(junk))
     with pytest.raises(ExportError, match="no checkpoint at"):
         load_checkpoint(str(tmp_path / "absent.pt"))

@@ -8,6 +8,11 @@ deterministic mean action. The graph, for raw inputs as the task gives them:
     o_n = clip((observation - obs_mean) / obs_std, -clip_obs, clip_obs)
     g_n = clip((desired_goal - goal_mean) / goal_std, -clip_obs, clip_obs)
     action = clip(max_action * tanh(MLP([o_n, g_n])), -max_action, max_action)
+    action = hold_action where an input row is not finite (NaN or +-inf), unless exported
+             without the guard (metadata policy.nonfinite_input: "hold" or "unguarded")
+
+Without the guard a NaN input gives NaN actions (a NaN passes clip and tanh), and an infinite
+one a finite, clipped action: a file's user checks the inputs itself then.
 
 ONNX: inputs ``observation`` float32 [N, obs_dim] and ``desired_goal`` float32 [N, goal_dim],
 output ``action`` float32 [N, action_dim]; metadata_props (strings) as METADATA_KEYS says.
@@ -54,6 +59,9 @@ METADATA_KEYS = {
     "policy.clip_obs": "normalized inputs are clipped to +-clip_obs",
     "policy.max_action": "actions lie within +-max_action",
     "policy.test_success": "the checkpoint's best test success rate (nan: none measured)",
+    "policy.nonfinite_input": "'hold': a row of inputs with a NaN or inf gives hold_action "
+                              "(the guard in the graph); 'unguarded': no guard, NaN in, NaN out",
+    "policy.hold_action": "the guard's action, comma separated (action_dim values)",
 }
 """What an exported file's metadata holds (docs/deploy.md shows it)."""
 
@@ -71,6 +79,25 @@ class PolicyInfo:
     epoch: int
     algorithm: str
     test_success: float = math.nan
+    nonfinite_guard: bool = True
+    """The graph maps a non-finite input row to hold_action (a NaN would else come out)."""
+    hold_action: tuple[float, ...] = ()
+    """The guard's action: action_dim values within the bound; () zeros (a Fetch arm holds
+    still)."""
+
+    def hold(self) -> np.ndarray:
+        """The guard's action, checked against the task (ExportError when it does not fit)."""
+        e = self.task.episode
+        values = np.asarray(self.hold_action or [0.0], np.float32).reshape(-1)
+        if values.size == 1:
+            values = np.repeat(values, e.action_dim)
+        if values.shape != (e.action_dim,):
+            raise ExportError(f"the hold action has {values.size} values; the task's actions "
+                              f"have {e.action_dim}")
+        if not (np.isfinite(values).all() and np.abs(values).max() <= e.max_abs_action):
+            raise ExportError(f"the hold action must be finite and within "
+                              f"+-{e.max_abs_action:g}, not {values.tolist()}")
+        return values
 
 
 def metadata(snapshot: PolicySnapshot, info: PolicyInfo) -> dict[str, str]:
@@ -88,6 +115,8 @@ def metadata(snapshot: PolicySnapshot, info: PolicyInfo) -> dict[str, str]:
         "policy.clip_obs": repr(float(snapshot.clip_obs)),
         "policy.max_action": repr(float(snapshot.max_action)),
         "policy.test_success": repr(float(info.test_success)),
+        "policy.nonfinite_input": "hold" if info.nonfinite_guard else "unguarded",
+        "policy.hold_action": ",".join(repr(float(v)) for v in info.hold()),
     }
 
 
@@ -145,10 +174,11 @@ def _parse(text: str, kind) -> object:
 
 # ---- the model ---------------------------------------------------------------------------
 
-def policy_module(snapshot: PolicySnapshot):
+def policy_module(snapshot: PolicySnapshot, hold_action=None):
     """The snapshot as a torch module forward(observation, desired_goal) -> action, float32,
     the normalizers and bound inside (cdp_core.agent's own Actor carries the weights, so the
-    network is the one the learner trained)."""
+    network is the one the learner trained). hold_action (action_dim values): a row whose
+    inputs are not all finite gives it instead; None: no such guard."""
     import torch
     from torch import nn
 
@@ -177,6 +207,9 @@ def policy_module(snapshot: PolicySnapshot):
                     np.asarray(getattr(snapshot, name), np.float32).copy()))
             self.clip_obs = float(snapshot.clip_obs)
             self.max_action = float(snapshot.max_action)
+            self.guarded = hold_action is not None
+            self.register_buffer("hold_action", torch.from_numpy(np.asarray(
+                hold_action if self.guarded else np.zeros(sizes[-1]), np.float32).copy()))
 
         def forward(self, observation: torch.Tensor, desired_goal: torch.Tensor) -> torch.Tensor:
             o = torch.clamp((observation - self.obs_mean) / self.obs_std,
@@ -184,7 +217,12 @@ def policy_module(snapshot: PolicySnapshot):
             g = torch.clamp((desired_goal - self.goal_mean) / self.goal_std,
                             -self.clip_obs, self.clip_obs)
             action = self.actor(torch.cat([o, g], dim=1))
-            return torch.clamp(action, -self.max_action, self.max_action)
+            action = torch.clamp(action, -self.max_action, self.max_action)
+            if self.guarded:
+                finite = (torch.isfinite(observation).all(dim=1, keepdim=True)
+                          & torch.isfinite(desired_goal).all(dim=1, keepdim=True))
+                action = torch.where(finite, action, self.hold_action)
+            return action
 
     return ExportedPolicy().eval()
 
@@ -201,7 +239,7 @@ def export_onnx(snapshot: PolicySnapshot, info: PolicyInfo, path: str) -> None:
     import torch
 
     _check_task(snapshot, info.task)
-    module = policy_module(snapshot)
+    module = policy_module(snapshot, info.hold() if info.nonfinite_guard else None)
     batch = torch.export.Dim("N", min=1)
     # The exporter warns of its own internals (the shared batch axis, pytree deprecations,
     # torchvision's operators it skips): nothing a user of this file acts on.
@@ -237,7 +275,7 @@ def export_torchscript(snapshot: PolicySnapshot, info: PolicyInfo, path: str) ->
     import torch
 
     _check_task(snapshot, info.task)
-    module = policy_module(snapshot)
+    module = policy_module(snapshot, info.hold() if info.nonfinite_guard else None)
     buffer = io.BytesIO()
     # PyTorch deprecates TorchScript for torch.export, yet libtorch's C++ loader reads only
     # TorchScript: the format is offered for that, ONNX being the main one.
@@ -326,20 +364,50 @@ def max_difference(reference: np.ndarray, exported: np.ndarray) -> float:
 # ---- from a checkpoint -------------------------------------------------------------------
 
 def load_checkpoint(path: str) -> dict:
-    """A learner checkpoint (torch.load, weights_only), or ExportError saying why not."""
+    """A learner checkpoint (torch.load, weights_only), or ExportError saying why not, in one
+    line (torch's own messages run over many)."""
+    import zipfile
+
     import torch
 
+    if os.path.isdir(path):
+        raise ExportError(f"{path} is a directory, not a checkpoint file")
     try:
-        state = torch.load(path, weights_only=True, map_location="cpu")
+        size = os.path.getsize(path)
     except FileNotFoundError as err:
         raise ExportError(f"no checkpoint at {path}") from err
+    except OSError as err:
+        raise ExportError(f"{path} cannot be read: {err.strerror}") from err
+    if size == 0:
+        raise ExportError(f"{path} is empty (0 bytes): no checkpoint")
+    try:
+        is_zip = zipfile.is_zipfile(path)
+    except OSError as err:
+        raise ExportError(f"{path} cannot be read: {err.strerror}") from err
+    if not is_zip:  # torch.save writes a zip archive; an ONNX, CSV or torn file is none
+        raise ExportError(f"{path} is no learner checkpoint: not a torch archive "
+                          f"({_what_file(path)})")
+    try:
+        state = torch.load(path, weights_only=True, map_location="cpu")
     except Exception as err:  # noqa: BLE001 - torch reports a torn or foreign file many ways
-        raise ExportError(f"{path} is no readable checkpoint: {err}") from err
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise ExportError(f"{path} is no readable checkpoint: {first}") from err
     missing = [key for key in ("agent", "env_id", "epoch", "version")
                if not isinstance(state, dict) or key not in state]
     if missing:
         raise ExportError(f"{path} is no learner checkpoint: it lacks {', '.join(missing)}")
     return state
+
+
+def _what_file(path: str) -> str:
+    """A guess at what a file that is no checkpoint is, for the refusal."""
+    with open(path, "rb") as f:
+        head = f.read(512)
+    if path.endswith(".onnx") or b"pytorch" in head[:64] and b"\x12" in head[:8]:
+        return "an ONNX file? export reads the learner's .pt checkpoints"
+    if head.isascii() and b"," in head:
+        return "a text file, e.g. progress.csv; the checkpoints are RUN_DIR/checkpoints/*.pt"
+    return f"it starts with {head[:8]!r}"
 
 
 def checkpoint_policy(state: dict) -> tuple[PolicySnapshot, str]:

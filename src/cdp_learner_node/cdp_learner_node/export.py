@@ -9,7 +9,10 @@ with the stack's own numpy actor, the one the env nodes act with; a file that di
 than --tolerance (1e-4: float32 rounding) is removed and the command fails. Every learner exports (ddpg, td3, sac: a
 stochastic actor as its deterministic mean action). A checkpoint written before the task was
 kept in it takes the task from the run's env node params (as evaluate does), which needs the
-env installed. Exit status: 0 written and checked, 1 refused (the reason on stderr), 2 usage.
+env installed. The graph maps an input row that is not finite to the hold action (zeros, or
+--hold-action) unless --no-nonfinite-guard. Exit status: 0 written and checked, 1 refused,
+2 usage; either way the reason is one line on stderr and no file is left half written: every
+file is written and checked under a temporary name first, and only then renamed into place.
 Format and metadata: cdp_core.export, docs/deploy.md.
 """
 from __future__ import annotations
@@ -19,8 +22,19 @@ import os
 import sys
 
 
+class UsageError(Exception):
+    """A command line that names no valid export (exit 2)."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse whose usage errors are one line, as the command's other errors."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: {message} (export --help for the usage)\n")
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(
+    ap = OneLineParser(
         prog="export", description="export a CDP learner checkpoint's actor (ONNX, TorchScript)")
     ap.add_argument("checkpoint", help="a learner checkpoint (RUN_DIR/checkpoints/best.pt)")
     ap.add_argument("--onnx", default=None, metavar="FILE", help="write the ONNX file here")
@@ -29,50 +43,132 @@ def main(argv=None) -> int:
     ap.add_argument("--params", default=None,
                     help="an env node's params file, for the task of a checkpoint that keeps "
                          "none (default: the checkpoint's run's RUN_DIR/params/env_node_0.yaml)")
-    ap.add_argument("--tolerance", type=float, default=None,
-                    help="largest action difference from the stack's actor a file may have "
-                         "(default: cdp_core.export.TOLERANCE, 1e-4)")
+    ap.add_argument("--tolerance", type=str, default=None,
+                    help="largest action difference from the stack's actor a file may have, a "
+                         "finite number >= 0 (default: cdp_core.export.TOLERANCE, 1e-4)")
+    ap.add_argument("--hold-action", default=None, metavar="V[,V...]",
+                    help="the action the graph gives for an input that is not finite: one "
+                         "value for every component or action_dim values (default: zeros)")
+    ap.add_argument("--no-nonfinite-guard", action="store_true",
+                    help="leave the guard out: a NaN input then gives NaN actions")
     args = ap.parse_args(argv)
-    if not (args.onnx or args.torchscript):
-        ap.print_usage(sys.stderr)
-        print("export: name at least one of --onnx FILE, --torchscript FILE", file=sys.stderr)
-        return 2
-
-    from cdp_core.export import (TOLERANCE, ExportError, check_inputs, checkpoint_info,
-                                 checkpoint_policy, load_checkpoint)
-
-    tolerance = TOLERANCE if args.tolerance is None else args.tolerance
-
     try:
-        state = load_checkpoint(args.checkpoint)
-        snapshot, algorithm = checkpoint_policy(state)
-        task = None if "task" in state else task_from_run(state["env_id"], args.params,
-                                                          args.checkpoint)
-        info = checkpoint_info(state, algorithm, task)
-    except ExportError as err:
-        print(f"export: refused: {err}", file=sys.stderr)
+        outputs, tolerance, hold = check_arguments(args)
+    except UsageError as err:
+        print(f"export: {err} (export --help for the usage)", file=sys.stderr)
+        return 2
+    try:
+        return export(args, outputs, tolerance, hold)
+    except Exception as err:  # noqa: BLE001 - whatever failed, one line and no partial file
+        from cdp_core.export import ExportError
+
+        text = str(err) if isinstance(err, ExportError) else one_line(err)
+        print(f"export: refused: {text}", file=sys.stderr)
         return 1
+
+
+def one_line(err: BaseException) -> str:
+    if isinstance(err, OSError) and err.strerror:
+        return f"{err.strerror}: {err.filename}" if err.filename else err.strerror
+    return (str(err).strip().splitlines() or [type(err).__name__])[0]
+
+
+def check_arguments(args):
+    """([(kind, path)], tolerance, hold action values or None): the outputs checked before
+    anything is loaded or written; UsageError with the reason."""
+    import math
+
+    from cdp_core.export import TOLERANCE
+
+    outputs = [(kind, path) for kind, path in (("onnx", args.onnx),
+                                               ("torchscript", args.torchscript)) if path]
+    if not outputs:
+        raise UsageError("name at least one of --onnx FILE, --torchscript FILE")
+    if len(outputs) == 2 and os.path.realpath(outputs[0][1]) == os.path.realpath(outputs[1][1]):
+        raise UsageError(f"--onnx and --torchscript name the same file ({args.onnx}): one would "
+                         "overwrite the other")
+    for kind, path in outputs:
+        if os.path.realpath(path) == os.path.realpath(args.checkpoint):
+            raise UsageError(f"--{kind} {path} is the checkpoint itself")
+        if os.path.isdir(path):
+            raise UsageError(f"--{kind} {path} is a directory; name the file to write")
+        folder = os.path.dirname(os.path.abspath(path))
+        existing = folder
+        while not os.path.exists(existing):
+            existing = os.path.dirname(existing)
+        if not os.path.isdir(existing):
+            raise UsageError(f"--{kind} {path}: {existing} is a file, not a directory")
+        if not os.access(existing, os.W_OK | os.X_OK):
+            raise UsageError(f"--{kind} {path}: no permission to write in {existing}")
+    tolerance = TOLERANCE
+    if args.tolerance is not None:
+        try:
+            tolerance = float(args.tolerance)
+        except ValueError:
+            tolerance = math.nan
+        if not (math.isfinite(tolerance) and tolerance >= 0):
+            raise UsageError(f"--tolerance must be a finite number >= 0, not {args.tolerance}")
+    hold = None
+    if args.hold_action is not None:
+        try:
+            hold = tuple(float(v) for v in args.hold_action.split(","))
+        except ValueError:
+            raise UsageError(f"--hold-action must be numbers separated by commas, not "
+                             f"{args.hold_action!r}") from None
+        if not all(math.isfinite(v) for v in hold):
+            raise UsageError(f"--hold-action must be finite, not {args.hold_action}")
+        if args.no_nonfinite_guard:
+            raise UsageError("--hold-action is the guard's action; --no-nonfinite-guard has none")
+    return outputs, tolerance, hold
+
+
+def export(args, outputs, tolerance: float, hold) -> int:
+    """Every file written to a temporary name and checked, then all renamed into place; on
+    any failure the temporary files (and those already renamed) are removed."""
+    import dataclasses
+
+    from cdp_core.export import (ExportError, check_inputs, checkpoint_info, checkpoint_policy,
+                                 load_checkpoint)
+
+    state = load_checkpoint(args.checkpoint)
+    snapshot, algorithm = checkpoint_policy(state)
+    task = None if "task" in state else task_from_run(state["env_id"], args.params,
+                                                      args.checkpoint)
+    info = dataclasses.replace(checkpoint_info(state, algorithm, task),
+                               nonfinite_guard=not args.no_nonfinite_guard,
+                               hold_action=hold or ())
+    info.hold()  # the hold action fits the task, before anything is written
     o, g = check_inputs(snapshot)
     sizes = "x".join(str(s) for s in snapshot.layer_sizes)
-    for kind, path in (("onnx", args.onnx), ("torchscript", args.torchscript)):
-        if path is None:
-            continue
-        try:
-            difference = write_and_check(kind, snapshot, info, path, o, g)
-        except ExportError as err:
-            print(f"export: refused: {err}", file=sys.stderr)
-            return 1
-        if difference > tolerance:
-            os.remove(path)
-            print(f"export: refused: {path} differs from the stack's actor by {difference:.3g} "
-                  f"(more than the tolerance {tolerance:g}); the file is removed",
-                  file=sys.stderr)
-            return 1
-        print(f"wrote {path} ({os.path.getsize(path) / 1e3:.1f} kB, {kind}): {info.task.task_id} "
-              f"{algorithm} actor {sizes} {snapshot.activation}"
-              f"{' LayerNorm' if snapshot.layer_norm else ''}, policy version {info.version}, "
-              f"epoch {info.epoch}; its actions match the stack's actor to {difference:.2g} on "
-              f"{len(o)} inputs")
+    nonfinite = (f"the hold action {info.hold().tolist()}" if info.nonfinite_guard
+                 else "unguarded (NaN in, NaN out)")
+    written, placed, lines = [], [], []
+    try:
+        for kind, path in outputs:
+            os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+            staged = f"{path}.partial-{os.getpid()}"
+            written.append(staged)
+            difference = write_and_check(kind, snapshot, info, staged, o, g)
+            if difference > tolerance:
+                raise ExportError(f"{path} would differ from the stack's actor by "
+                                  f"{difference:.3g} (more than the tolerance {tolerance:g}); "
+                                  "nothing is written")
+            lines.append(
+                f"wrote {path} ({os.path.getsize(staged) / 1e3:.1f} kB, {kind}): "
+                f"{info.task.task_id} {algorithm} actor {sizes} {snapshot.activation}"
+                f"{' LayerNorm' if snapshot.layer_norm else ''}, policy version {info.version}, "
+                f"epoch {info.epoch}; its actions match the stack's actor to {difference:.2g} "
+                f"on {len(o)} inputs; a non-finite input gives {nonfinite}")
+        for (kind, path), staged in zip(outputs, written):
+            os.replace(staged, path)
+            placed.append(path)
+    except BaseException:
+        for path in written + placed:
+            if os.path.exists(path):
+                os.remove(path)
+        raise
+    for line in lines:
+        print(line)
     return 0
 
 
