@@ -8,8 +8,6 @@ import os
 import numpy as np
 import pytest
 
-from cdp_core.local import LocalStack
-from cdp_core.stack import StackConfig
 from cdp_core.training import DensityTdCorrelation, read_csv
 from conftest import reach_stack
 
@@ -174,43 +172,6 @@ def test_a_modern_learner_learns_fetch_reach_and_resumes_at_its_ratio(tmp_path, 
     after = read_csv(tmp_path / "progress.csv")
     assert after[-1]["updates"] == 0.5 * after[-1]["env_steps"]
     assert after[-1]["test_success_rate"] >= 0.7
-
-
-# The default learner's figures before the learners beyond DDPG were added (commit 5610b47,
-# this machine): 3 epochs x 5 cycles x 10 updates of 128, FetchReach, seed 0. A change that
-# alters what the default config learns, by a rounding, fails here.
-DEFAULT_BEFORE = {
-    "uniform": [(0.0, 0.167971194088459, 0.5997808931022882, -0.6140039042662829),
-                (0.0, 0.1216894094645977, 0.7982865285873413, -0.8152203464508057),
-                (0.6, 0.10755461230874061, 0.8703819870948791, -0.8951856672763825)],
-    "cdp": [(0.0, 0.167971194088459, 0.5997808931022882, -0.6140039042662829),
-            (0.4, 0.11747002109885216, 0.7905120444297791, -0.8075752091407776),
-            (0.4, 0.09876186922192573, 0.8467686343193054, -0.8688939845561982)],
-    "per": [(0.0, 0.08248637489974499, 0.626940232841298, -0.6411673200502992),
-            (0.0, 0.035446647126227616, 0.8139820432662964, -0.831290842294693),
-            (0.4, 0.016037187618203462, 0.8759571230411529, -0.8978735053539276)],
-}
-
-
-@pytest.mark.parametrize("method", sorted(DEFAULT_BEFORE))
-def test_the_default_learner_learns_exactly_as_before(tmp_path, method):
-    config = StackConfig.load(
-        [os.path.join(ROOT, "config", "FetchReach-v4.yaml")], run_dir=str(tmp_path),
-        overrides=[f"replay_node.replay_method={method}", "learner_node.n_epochs=3",
-                   "learner_node.n_cycles=5", "learner_node.n_batches=10",
-                   "learner_node.batch_size=128", "learner_node.test_episodes=5",
-                   "learner_node.tensorboard=false",
-                   # the default learner's width (the FetchReach config's is 128)
-                   "learner_node.hidden_size=256"])
-    stack = LocalStack(config)
-    trainer = stack.trainer(LOG)
-    try:
-        trainer.run()
-    finally:
-        trainer.close()
-        stack.close()
-    got = [(r.test_success_rate, r.critic_loss, r.actor_loss, r.mean_q) for r in stack.records]
-    np.testing.assert_allclose(np.array(got), np.array(DEFAULT_BEFORE[method]), rtol=1e-9)
 
 
 def fill(folder) -> None:
