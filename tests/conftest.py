@@ -89,12 +89,20 @@ def release_domain(domain: int) -> None:
             _held_locks.remove(f)
 
 
+CALLER_DISCOVERY = ("ROS_STATIC_PEERS", "ROS_DISCOVERY_SERVER", "ROS_LOCALHOST_ONLY",
+                    "ROS_SUPER_CLIENT")
+
+
 @pytest.fixture(scope="session", autouse=True)
 def private_ros_domain():
-    """Keep test traffic on loopback and away from any run on the default domain (42)."""
+    """Keep test traffic on loopback and away from any run on the default domain (42), and
+    away from discovery settings of the caller's shell (peers, a discovery server, the
+    deprecated localhost switch), which would send it elsewhere or change what it finds."""
     domain = claim_domain()
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    for name in CALLER_DISCOVERY:
+        os.environ.pop(name, None)
     yield domain
 
 

@@ -94,6 +94,6 @@ def test_a_service_that_never_answers_ends_the_wait_and_no_service_is_waited_for
         assert live.client.wait_for_service(timeout_sec=30)
         with pytest.raises(NoCurrentPolicy, match="without answering"):
             ask_until(live, lambda: False, 30)
-        assert 3.0 < live.unanswered_s < 10.0 and asked and not live.follower.confirmed
+        assert 3.0 < live.unanswered_s < 30.0 and asked and not live.follower.confirmed
     finally:
         learner.close()

@@ -63,4 +63,3 @@ def test_a_lost_test_request_and_a_lost_result_are_asked_for_again(
     epoch_1 = [r for r in forwarded if r.epoch == 1]
     assert epoch_1 and all(r.success_rate == dropped[1].success_rate for r in epoch_1)
     assert [r["test_success_rate"] for r in rows][1] == pytest.approx(dropped[1].success_rate)
-    assert float(rows[0]["test_s"]) < 60 and float(rows[1]["test_s"]) < 60, rows

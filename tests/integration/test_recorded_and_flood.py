@@ -199,11 +199,14 @@ def test_recorded_messages_sent_again_change_nothing_collected_tested_or_counted
     memory, _ = read_held(str(run_dir / "checkpoints" / "replay.npz"), "FetchReach-v4")
     o = memory.buffer.o[:memory.buffer.size].reshape(memory.buffer.size, -1)
     assert len({row.tobytes() for row in o}) == memory.buffer.size
-    # Bounded log volume: the refusals of thousands of messages take a few lines.
+    # Bounded log volume: the refusals of thousands of messages take a few lines, the
+    # first of each kind and then a summary per 10 s of each counter (as the flood's), so
+    # the bound grows with the run's wall time, which load stretches.
+    wall = float(rows[-1]["wall_time_s"]) + 120  # the start, and the kills' restarts
     for name, text in logs.items():
         lines = sum(1 for line in text.splitlines() if "refused" in line)
-        measured(f"{name}: {lines} log lines about refusals")
-        assert lines <= 100, (name, lines)
+        measured(f"{name}: {lines} log lines about refusals over {wall:.0f} s")
+        assert lines <= 40 + 2 * wall / 10, (name, lines)
 
 
 def test_a_flood_of_every_kind_loses_no_episode_and_logs_a_few_lines_once(processes, tmp_path,

@@ -275,7 +275,8 @@ def test_a_restarted_replay_node_still_refuses_what_it_had_accepted(processes, r
             time.sleep(0.05)
         return future.result().episodes_stored if future.done() else None
     wait_until(lambda: stored_now() is not None, 60, what="an answer of the restarted node")
-    assert stored_now() == 2
+    # An answer can still be lost under load (None): asked until one says 2.
+    wait_until(lambda: stored_now() == 2, 30, what="the 2 episodes recovered")
 
     def stored_after_publishing(msg, want):
         pub.publish(msg)  # again until the restarted node's subscription has matched
@@ -290,4 +291,7 @@ def test_a_restarted_replay_node_still_refuses_what_it_had_accepted(processes, r
     wait_until(lambda: "last: episode 1: duplicate: episode 1 of 'env_node_0'"
                in log.read_text(), 30, what="the resend of episode 1 refused")
     assert "from 'env_node_0': duplicate: episode" in log.read_text()
-    assert stored_now() == 3
+    answers = []
+    wait_until(lambda: answers.append(stored_now()) or answers[-1] is not None, 30,
+               what="an answer after the resends")
+    assert answers[-1] == 3, answers

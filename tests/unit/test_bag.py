@@ -152,7 +152,8 @@ def test_a_close_while_threads_still_write_leaves_a_bag_that_opens_and_drops_not
         recorder.close()
         for t in threads:
             t.join()
-        with open(os.path.join(recorder.path, os.listdir(recorder.path)[0]), "rb") as f:
+        mcap = min(name for name in os.listdir(recorder.path) if name.endswith(".mcap"))
+        with open(os.path.join(recorder.path, mcap), "rb") as f:
             assert f.read()[-8:] == bag.MCAP_MAGIC
         assert len(list(bag.read_messages(recorder.path))) == sum(written)
         assert not recorder.write(msgs[0])

@@ -115,6 +115,8 @@ def test_sampling_during_refits_never_sees_a_torn_distribution():
     stop = threading.Event()
 
     draws = []
+    refitting = threading.Event()
+    during = []  # the draws made while a refit ran
 
     def sampler():
         rng = np.random.default_rng(5)
@@ -128,19 +130,27 @@ def test_sampling_during_refits_never_sees_a_torn_distribution():
                     errors.append(f"probabilities sum to {probs.sum()}")
                 memory.add_episode(trajectory(rng, bool(rng.random() < 0.2)))
                 draws.append(len(batch.slots))
+                if refitting.is_set():
+                    during.append(len(batch.slots))
         except Exception as err:  # an exception in the thread must fail the test
             errors.append(repr(err))
 
     thread = threading.Thread(target=sampler)
     thread.start()
     try:
-        for epoch in range(3):
+        # Refits until the sampler has drawn beside them a few times (on a loaded machine
+        # the thread may get no turn during one refit), at most 12.
+        for epoch in range(12):
+            refitting.set()
             memory.refit(epoch + 1)
+            refitting.clear()
+            if epoch >= 2 and len(during) > 3:
+                break
     finally:
         stop.set()
         thread.join()
     assert not errors, errors[:3]
-    assert len(draws) > 3  # the sampler ran beside the refits
+    assert len(during) > 3, (len(draws), len(during))  # the sampler ran beside the refits
 
 
 def test_only_one_refit_at_a_time():

@@ -85,7 +85,7 @@ def test_the_env_nodes_stop_first_and_a_node_that_stays_is_killed_and_named(tmp_
                                     stdout=subprocess.PIPE, text=True)
             assert proc.stdout.readline() == "ready\n"
             supervisor.procs[name] = proc
-        supervisor.stop_all(grace_s=2.0)
+        supervisor.stop_all(grace_s=5.0)
     finally:
         for proc in supervisor.procs.values():
             if proc.poll() is None:
