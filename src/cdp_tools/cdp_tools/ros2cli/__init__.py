@@ -9,10 +9,12 @@ and, as far as practical, the same output for::
     ros2 param list | get | set | dump | describe
     ros2 node list | info
     ros2 interface show
+    ros2 lifecycle nodes | get | set | list
+    ros2 action list | info | send_goal
 
 Run it as ``python -m cdp_tools.ros2cli ...`` (the venv's ``ros2`` wrapper does that). One
-module per verb (run, topic, service, param, node, interface) on shared helpers (messages,
-values, graph); cli builds the parser.
+module per verb (run, topic, service, param, node, interface, lifecycle, action) on shared
+helpers (messages, values, graph); cli builds the parser.
 
 There is no daemon: every command starts its own hidden node (``_ros2cli_<pid>``) and waits
 for discovery by polling the ROS graph, a short while (``--spin-time``) for the commands that

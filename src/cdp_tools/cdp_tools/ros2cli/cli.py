@@ -13,6 +13,8 @@ from .param import cmd_param_describe, cmd_param_dump, cmd_param_get, cmd_param_
 from .node import cmd_node_info, cmd_node_list
 from .interface import cmd_interface_show
 from .bag import cmd_bag_info, cmd_bag_play, cmd_bag_record, cmd_bag_reindex
+from .lifecycle import cmd_lifecycle_get, cmd_lifecycle_list, cmd_lifecycle_nodes, cmd_lifecycle_set
+from .action import cmd_action_info, cmd_action_list, cmd_action_send_goal
 
 
 def _add_spin_time(parser):
@@ -189,6 +191,61 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-comments", action="store_true")
     p.set_defaults(func=cmd_interface_show)
 
+    lifecycle = verbs.add_parser("lifecycle", help="Various lifecycle related sub-commands")
+    lifecycle_cmds = lifecycle.add_subparsers(title="Commands", metavar="<command>")
+    p = lifecycle_cmds.add_parser("nodes", help="Output a list of nodes with lifecycle")
+    p.add_argument("-a", "--include-hidden-nodes", action="store_true",
+                   help="also hidden nodes")
+    p.add_argument("-c", "--count-nodes", action="store_true", help="only print the count")
+    _add_spin_time(p)
+    p.set_defaults(func=cmd_lifecycle_nodes)
+
+    p = lifecycle_cmds.add_parser("get", help="Get lifecycle state for one or more nodes")
+    p.add_argument("node_name", nargs="?", help="the node (default: every lifecycle node)")
+    p.add_argument("--include-hidden-nodes", action="store_true")
+    _add_spin_time(p)
+    _add_timeout(p)
+    p.set_defaults(func=cmd_lifecycle_get)
+
+    p = lifecycle_cmds.add_parser("set", help="Trigger lifecycle state transition")
+    p.add_argument("node_name")
+    p.add_argument("transition", help="label or id, e.g. configure or 1")
+    _add_timeout(p)
+    p.set_defaults(func=cmd_lifecycle_set)
+
+    p = lifecycle_cmds.add_parser("list", help="Output a list of available transitions")
+    p.add_argument("node_name")
+    p.add_argument("-a", "--all", action="store_true",
+                   help="every transition of the state machine, not only those from the "
+                        "current state")
+    _add_timeout(p)
+    p.set_defaults(func=cmd_lifecycle_list)
+
+    action = verbs.add_parser("action", help="Various action related sub-commands")
+    action_cmds = action.add_subparsers(title="Commands", metavar="<command>")
+    p = action_cmds.add_parser("list", help="Output a list of action names")
+    p.add_argument("-t", "--show-types", action="store_true", help="also show the types")
+    p.add_argument("-c", "--count-actions", action="store_true", help="only print the count")
+    _add_spin_time(p)
+    p.set_defaults(func=cmd_action_list)
+
+    p = action_cmds.add_parser("info", help="Print information about an action")
+    p.add_argument("action_name", help="e.g. /reach_goal")
+    p.add_argument("-t", "--show-types", action="store_true", help="also show the types")
+    p.add_argument("-c", "--count", action="store_true",
+                   help="only the numbers of clients and servers")
+    _add_spin_time(p)
+    _add_timeout(p, what="the action")
+    p.set_defaults(func=cmd_action_info)
+
+    p = action_cmds.add_parser("send_goal", help="Send an action goal")
+    p.add_argument("action_name", help="e.g. /reach_goal")
+    p.add_argument("action_type", help="e.g. cdp_msgs/action/ReachGoal")
+    p.add_argument("goal", help="YAML goal, e.g. \"{desired_goal: [1.3, 0.75, 0.55]}\"")
+    p.add_argument("-f", "--feedback", action="store_true", help="print the feedback")
+    _add_timeout(p, what="the action server (and, after Ctrl-C, the cancel)")
+    p.set_defaults(func=cmd_action_send_goal)
+
     bag = verbs.add_parser("bag", help="Various rosbag related sub-commands")
     bag_cmds = bag.add_subparsers(title="Commands", metavar="<command>")
     p = bag_cmds.add_parser("record", help="Record ROS data to a bag (MCAP storage)")
@@ -234,7 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("bag", help="Bag to reindex")
     p.set_defaults(func=cmd_bag_reindex)
 
-    for sub in (topic, service, param, node, interface, bag):
+    for sub in (topic, service, param, node, interface, lifecycle, action, bag):
         sub.set_defaults(func=None, _help=sub.print_help)
     parser.set_defaults(func=None, _help=parser.print_help)
     return parser

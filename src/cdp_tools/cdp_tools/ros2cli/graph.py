@@ -22,11 +22,15 @@ def _node_fqn(name: str, namespace: str) -> str:
 
 
 @contextlib.contextmanager
-def ros_node():
-    """rclpy initialised and one hidden node for the command; shut down on the way out."""
+def ros_node(signal_handlers: bool = True):
+    """rclpy initialised and one hidden node for the command; shut down on the way out.
+    signal_handlers false: Ctrl-C is Python's KeyboardInterrupt and the context stays valid,
+    so the command can still talk (cancel a goal) before it ends."""
     import rclpy
+    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=["ros2cli"])
+    rclpy.init(args=["ros2cli"], signal_handler_options=SignalHandlerOptions.ALL
+               if signal_handlers else SignalHandlerOptions.NO)
     node = None
     try:
         node = rclpy.create_node(f"_ros2cli_{os.getpid()}", start_parameter_services=False,

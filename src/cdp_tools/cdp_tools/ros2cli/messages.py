@@ -11,7 +11,7 @@ from .common import CliError, FLOAT_TYPES, FieldError, INTEGER_RANGES, STRING_TY
 
 
 def import_interface(type_name: str, kind: str = "msg"):
-    """Return the class for ``pkg/msg/Name`` (or ``pkg/Name``); kind is msg or srv."""
+    """Return the class for ``pkg/msg/Name`` (or ``pkg/Name``); kind is msg, srv or action."""
     parts = type_name.strip("/").split("/")
     if len(parts) == 2:
         parts.insert(1, kind)
@@ -24,7 +24,8 @@ def import_interface(type_name: str, kind: str = "msg"):
         raise CliError(f"The passed {kind} type '{type_name}' is invalid: no package '{package}' "
                        f"with {kind} interfaces") from None
     cls = getattr(module, name, None)
-    if cls is None or (kind == "srv" and not hasattr(cls, "Request")):
+    if cls is None or (kind == "srv" and not hasattr(cls, "Request")) or (
+            kind == "action" and not hasattr(cls, "Goal")):
         raise CliError(f"The passed {kind} type '{type_name}' is invalid: '{package}' has no "
                        f"{kind} '{name}'")
     return cls
