@@ -288,7 +288,7 @@ def run_node(args, build, run, close, stop_quietly: tuple[type, ...] = (),
         status = exit_status_of(err)
         if status is not None:  # a full disk: named, and told from a crash by its status
             if node is not None:
-                node.get_logger().fatal(f"{failure or 'stopped'}: {err}")
+                node.get_logger().error(f"stopped: {err}")
             return status
         if failure:
             if node is not None:
