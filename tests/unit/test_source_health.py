@@ -132,3 +132,31 @@ def test_the_simulators_own_episodes_are_never_outliers(task):
         for worker in workers:
             worker.close()
     assert len(verdicts) == 240 and [v for v in verdicts if v] == []
+
+
+def test_a_restarted_screen_takes_its_state_up_and_refuses_what_it_refused():
+    """A node restarted with an empty reference screened nothing for its first
+    MIN_REFERENCE episodes, while the node beside it, not restarted, refused them: a
+    faulty source's first episode after a learner's restart reached its normalizers. The
+    state (reference and sources' records, through JSON) makes the restarted screen judge
+    as the running one."""
+    import json
+
+    rng = np.random.default_rng(3)
+    running = SourceHealth(SPEC, threshold=6.0)
+    for k in range(REFERENCE_EPISODES + 37):  # the reference ring wraps
+        running.judge(f"env_node_{k % 2}", episode(rng))
+    for _ in range(HOLD_OUTLIERS):
+        assert running.judge("faulty", at_the_bounds())
+    restarted = SourceHealth(SPEC, threshold=6.0)
+    restarted.restore(json.loads(json.dumps(running.state())))
+    fresh = SourceHealth(SPEC, threshold=6.0)
+    assert fresh.judge("faulty", at_the_bounds()) == ""  # what a bare restart did
+    assert restarted.held_sources() == running.held_sources() == ["faulty"]
+    assert restarted.filled == running.filled == REFERENCE_EPISODES
+    probe = episode(rng, shift=3.0)
+    assert restarted.score(SourceHealth.features(probe)) == running.score(
+        SourceHealth.features(probe))
+    assert restarted.judge("faulty", at_the_bounds()) == running.judge("faulty",
+                                                                      at_the_bounds())
+    assert restarted.state() == running.state()

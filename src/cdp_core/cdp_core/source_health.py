@@ -29,7 +29,9 @@ limit: a single-source run (or faulty sources with more than half the data) cann
 from a new regime: after about REFERENCE_EPISODES / 2 such episodes they are the reference,
 and the source is readmitted READMIT_AFTER episodes later. Dimensions without a plausible
 bound (an unbounded task) are not screened. Screening starts once MIN_REFERENCE episodes are
-in the reference (also after a restart of the node that screens).
+in the reference; a restarted node takes its reference and its sources' records up from its
+saved state (the replay node's snapshot, the learner's admission file), so that both screen
+alike.
 """
 from __future__ import annotations
 
@@ -148,6 +150,31 @@ class SourceHealth:
         if state.held and why:
             state.held_episodes += 1
         return why
+
+    def state(self) -> dict:
+        """JSON-able: the reference (oldest first) and each source's record, so that a
+        restarted node screens as it did (a learner with an empty reference would take in
+        what the replay node, screening, refuses)."""
+        order = [(self.next - self.filled + i) % REFERENCE_EPISODES for i in range(self.filled)]
+        return {"reference": self.reference[order].tolist(),
+                "sources": {name: [list(map(bool, st.recent)), st.episodes, st.outliers,
+                                   st.held, st.inliers_in_a_row, st.held_episodes]
+                            for name, st in self.sources.items()}}
+
+    def restore(self, state: dict) -> None:
+        """Take up a `state()` (one of another spec's width is ignored)."""
+        rows = np.asarray(state.get("reference", []), np.float64)
+        if rows.ndim != 2 or rows.shape[1] != self.reference.shape[1]:
+            return
+        rows = rows[-REFERENCE_EPISODES:]
+        self.reference[:len(rows)] = rows
+        self.filled, self.next = len(rows), len(rows) % REFERENCE_EPISODES
+        for name, (recent, episodes, outliers, held, in_a_row, held_episodes) in state.get(
+                "sources", {}).items():
+            st = self.sources[str(name)] = SourceState()
+            st.recent.extend(bool(x) for x in recent)
+            st.episodes, st.outliers, st.held = int(episodes), int(outliers), bool(held)
+            st.inliers_in_a_row, st.held_episodes = int(in_a_row), int(held_episodes)
 
     def held_sources(self) -> list[str]:
         return sorted(s for s, state in self.sources.items() if state.held)

@@ -129,14 +129,16 @@ class EpisodeInbox:
                     waited_since = time.monotonic()
             episodes = list(self.new_episodes)
             self.new_episodes.clear()
-            admitted = self.admission.state()
+            admitted = {"seen": self.admission.state(),
+                        "health": self.admission.health.state()}
         self.save_admission(admitted)
         return episodes
 
     # ---- across restarts ------------------------------------------------------------------
 
-    def save_admission(self, state: list) -> None:
-        """The admitted episodes' keys (compact ranges), replaced atomically each cycle. A
+    def save_admission(self, state: dict) -> None:
+        """The admitted episodes' keys (compact ranges) and the screening's reference,
+        replaced atomically each cycle. A
         failed write (a full disk) leaves no partial file, is said once, and the next cycle
         writes the newer state."""
         tmp = self.admission_path + ".tmp"
@@ -172,10 +174,15 @@ class EpisodeInbox:
     def restore_admission(self) -> None:
         try:
             with open(self.admission_path) as f:
-                self.admission.restore(json.load(f))
+                state = json.load(f)
+            if isinstance(state, list):  # written before the screening's state was kept
+                state = {"seen": state}
+            self.admission.restore(state["seen"])
+            if "health" in state:
+                self.admission.health.restore(state["health"])
         except FileNotFoundError:
             return
-        except (OSError, ValueError, TypeError) as err:
+        except (OSError, ValueError, TypeError, KeyError) as err:
             self.w.log.error(f"resume: {self.admission_path} unreadable ({err}); recorded "
                              "episodes of earlier incarnations are not known")
             return

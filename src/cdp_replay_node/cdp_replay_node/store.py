@@ -165,6 +165,9 @@ class EpisodeStore:
             return
         # A mismatch (CheckpointMismatch) stops the node.
         meta, logged = recover_with_filter(self.memory, self.admission, path)
+        health = (meta or {}).get("extra", {}).get("health")
+        if health:  # the screening as it was: the learner's restores the same way
+            self.admission.health.restore(health)
         counters = (meta or {}).get("extra", {}).get("counters", {})
         self.accepted = int(counters.get("accepted", 0))
         self.preloaded = int(counters.get("preloaded", 0))
@@ -276,6 +279,7 @@ class EpisodeStore:
             # disk or in the log (record_restored after a crash).
             n = self.memory.save(self.checkpoint_path, epoch,
                                  lambda: {"admission": self.admission.state(),
+                                          "health": self.admission.health.state(),
                                           "counters": self.counters()},
                                  before_drop=self.flush_recording)
             self.log.info(f"epoch {epoch}: saved {n} episodes to {self.checkpoint_path}")
