@@ -201,3 +201,38 @@ def test_a_disk_that_stays_full_ends_the_run_with_the_reason(processes, run_disk
     assert [r["epoch"] for r in read_csv(run_dir / "progress.csv")] == list(
         range(len(read_csv(run_dir / "progress.csv"))))  # whole rows, in order
     assert not [p for p in leftovers(run_dir) if p.endswith(".tmp")], leftovers(run_dir)
+
+
+def test_a_node_that_cannot_start_on_a_full_disk_waits_for_room_uncounted(processes,
+                                                                          run_disk, tmp_path):
+    """The learner killed (-9) while the disk is full: its restart cannot write its
+    incarnation, exits 75, and is started again only once there is room, not counted as a
+    failure (with --max-restarts 1 a second counted failure would end the run)."""
+    import signal
+
+    from test_stack import pids_of
+
+    run_dir, out_path = run_disk / "run", tmp_path / "run.out"
+    run = start_recorded_run(processes, run_dir, out_path, "--set", "learner_node.n_epochs=6",
+                             "--max-restarts", "1")
+    wait_until(lambda: (run_dir / "checkpoints" / "latest.pt").exists(), 300,
+               what="the first epoch's latest.pt")
+    fill(run_disk)
+    os.kill(pids_of(run_dir)["learner_node"], signal.SIGKILL)
+    wait_until(lambda: "learner_node stopped: the disk is full" in out_path.read_text(), 120,
+               what="the restarted learner stopping for the full disk")
+    import time
+
+    time.sleep(8)  # 40 of the supervisor's looks for room: none restarts it, the run waits
+    out = out_path.read_text()
+    assert run.poll() is None, out[-3000:]
+    assert out.count("learner_node stopped: the disk is full") == 1, out[-3000:]
+    (run_disk / "filler").unlink()
+    run.wait(timeout=400)
+    out = out_path.read_text()
+    assert run.returncode == 0, out[-4000:]
+    assert "has room again" in out and "starting learner_node" in out, out[-3000:]
+    assert [r["epoch"] for r in read_csv(run_dir / "progress.csv")] == list(range(6))
+    import torch
+
+    assert torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=True)["epoch"] == 5
