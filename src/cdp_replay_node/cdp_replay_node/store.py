@@ -293,6 +293,10 @@ class EpisodeStore:
                 self.log.error(f"could not save the replay checkpoint or write the "
                                f"recording out: {err}; each epoch tries again")
             self.snapshot_fault = str(err)
+            try:  # the recording is written out all the same (or stops, and says so)
+                self.flush_recording()
+            except (OSError, RecordingBehind):
+                pass
 
     def record(self, msg: Episode) -> None:
         """Into the recording, under the memory's lock (ReplayMemory.add_episode): no
