@@ -105,3 +105,28 @@ def test_the_env_nodes_stop_first_and_a_node_that_stays_is_killed_and_named(tmp_
     assert f"env_node_1 (pid {supervisor.procs['env_node_1'].pid}) ended its stop with " \
            f"signal 11 (SIGSEGV); see {tmp_path}/logs/env_node_1.log" in err, err
     assert err.count("ended its stop") == 1, err
+
+
+def test_write_faults_are_said_once_then_their_staleness_at_most_a_minute_apart(capsys):
+    """The console lines of a node's /diagnostics write_fault: a new fault at once, the same
+    fault growing staler at most every 60 s, its end once; an unchanged report says nothing."""
+    from cdp_tools.supervise import WriteFaults
+
+    faults = WriteFaults(every_s=60.0)
+    behind = "checkpoint behind: latest.pt holds epoch 0, training is at epoch {} (disk full)"
+    faults.report("learner_node", "", now=0.0)
+    faults.report("learner_node", behind.format(1), now=1.0)
+    faults.report("learner_node", behind.format(1), now=2.0)
+    faults.report("learner_node", behind.format(2), now=30.0)  # staler, but 29 s later
+    faults.report("learner_node", behind.format(3), now=62.0)
+    faults.report("learner_node", behind.format(3) + "; tensorboard: 2 epochs not written",
+                  now=63.0)
+    faults.report("learner_node", None, now=64.0)  # a report without the key: no change
+    faults.report("learner_node", "", now=70.0)
+    out = capsys.readouterr()
+    assert out.err.splitlines() == [
+        "[run] learner_node: write failing: " + behind.format(1),
+        "[run] learner_node: still failing: " + behind.format(3),
+        "[run] learner_node: write failing: tensorboard: 2 epochs not written"]
+    assert out.out.splitlines() == [
+        "[run] learner_node: written again: checkpoint behind, tensorboard"]

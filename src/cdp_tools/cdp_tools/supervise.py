@@ -145,23 +145,32 @@ ROOM_TO_RESTART_BYTES = 8 << 20
 
 class WriteFaults:
     """Prints each node's failing writes (its /diagnostics write_fault: "what: why; ...") on
-    the console once when they start and once when they are over."""
+    the console when they start, then at most every `every_s` while their text changes (how
+    far behind a checkpoint is), and once when they are over."""
 
-    def __init__(self):
+    def __init__(self, every_s: float = 60.0):
+        self.every_s = every_s
         self.kinds: dict[str, tuple[str, ...]] = {}
         self.last: dict[str, str] = {}  # node -> its newest write_fault text
+        self.said: dict[str, tuple[str, float]] = {}  # node -> (text, when) last printed
 
-    def report(self, node: str, text: str | None) -> None:
+    def report(self, node: str, text: str | None, now: float | None = None) -> None:
         if text is None:
             return
+        now = time.monotonic() if now is None else now
         items = [item for item in text.split("; ") if item]
         kinds = tuple(item.split(":")[0] for item in items)
         before = self.kinds.get(node, ())
         self.kinds[node] = kinds
         self.last[node] = text
         new = [item for item, kind in zip(items, kinds) if kind not in before]
+        said, when = self.said.get(node, ("", -float("inf")))
         if new:
             say(f"{node}: write failing: {'; '.join(new)}", err=True)
+            self.said[node] = (text, now)
+        elif items and text != said and now - when >= self.every_s:
+            say(f"{node}: still failing: {text}", err=True)
+            self.said[node] = (text, now)
         over = [kind for kind in before if kind not in kinds]
         if over:
             say(f"{node}: written again: {', '.join(over)}")
