@@ -4,6 +4,7 @@ node's restarts (the snapshot keeps the counts, the episode log what came after 
 from __future__ import annotations
 
 import os
+import shutil
 import threading
 import time
 
@@ -13,10 +14,10 @@ from cdp_core.episode_log import EpisodeLog
 from cdp_core.replay import ReplayMemory, RequestRefused, recover_with_filter
 from cdp_core.source_health import SourceHealth
 from cdp_core.bag import BagError, reindex
-from cdp_core.training import has_room
+from cdp_core.training import has_room, is_disk_full
 from cdp_msgs.msg import Episode
-from cdp_bridge.bag import (PRELOAD_SOURCE_PREFIX, EpisodeRecorder, preload_episodes,
-                            recorded_keys, run_bags)
+from cdp_bridge.bag import (PRELOAD_SOURCE_PREFIX, EpisodeRecorder, free_bag_path,
+                            preload_episodes, recorded_keys, run_bags)
 from cdp_bridge.convert import fill_episode_msg
 
 
@@ -347,18 +348,22 @@ class EpisodeStore:
                 self.log.info(f"recording: {self.cut_bag}, cut by the full disk, closed with "
                               "its index")
             except (OSError, BagError) as err:
+                if is_disk_full(err):
+                    return set()  # no room for its copy yet: the next look tries again
                 self.log.warn(f"recording: {self.cut_bag} left cut ({err}); its intact "
                               "messages are read all the same")
             self.cut_bag = None
+        target = free_bag_path(self.record_path)
         try:
-            self.recorder = EpisodeRecorder(self.record_path, *self.record_args)
-            recorded = self.record_restored(self.record_path) if log is not None else set()
-        except OSError as err:
-            if self.recorder is not None:
-                self.recorder.abandon()
-                self.cut_bag = self.recorder.path
-                self.recorder = None
+            self.recorder = EpisodeRecorder(target, *self.record_args, new_only=True)
+        except OSError as err:  # nothing of it is kept: a bag without its start is no bag
+            shutil.rmtree(target, ignore_errors=True)
             self.recording_fault = str(err)
+            return set()
+        try:
+            recorded = self.record_restored(self.record_path) if log is not None else set()
+        except OSError as err:  # cut again: mended and taken up at the next look
+            self.stop_recording(err)
             return set()
         self.log.info(f"recording resumed into {self.recorder.path}")
         self.recording_fault = None
