@@ -59,6 +59,10 @@ STALL_S = 2.0
 run ends there and is reported as such (the bench never waits on a silent node)."""
 
 
+MATCH_S = 60.0
+"""How long the bench waits for its policy node's topics to match."""
+
+
 def robot_side(task: TaskSpec, rates: list[float], steps: int, deadline: float) -> dict:
     """Per rate: observations at that rate (never waiting longer than a period for an answer,
     as a robot's control loop), each answer's round trip matched by sequence afterwards."""
@@ -86,10 +90,14 @@ def robot_side(task: TaskSpec, rates: list[float], steps: int, deadline: float) 
     try:
         node.create_subscription(PolicyCommand, COMMAND_TOPIC, on_command, CONTROL_QOS)
         pub = node.create_publisher(GoalObservation, OBSERVATION_TOPIC, CONTROL_QOS)
+        match_by = min(deadline, time.monotonic() + MATCH_S)
         while pub.get_subscription_count() == 0 or node.count_publishers(COMMAND_TOPIC) == 0:
-            if time.monotonic() > deadline:
-                raise TimeoutError("the policy node never matched the bench's topics")
+            if time.monotonic() > match_by:
+                print(f"  the policy node never matched the bench's topics (waited "
+                      f"{MATCH_S:g} s): no figures", flush=True)
+                return {}
             time.sleep(0.05)
+        print(f"  {task.task_id}: matched; warming up", flush=True)
         e = task.episode
         rng = np.random.default_rng(0)
         msg = GoalObservation()
