@@ -88,13 +88,12 @@ def params_file_problem(node_name: str, argv: list[str]) -> str:
 
 
 def check_params_files(node) -> None:
-    """Refuse to start (ValueError with the reason) when the node was given params files
-    and none of them is meant for it."""
-    import sys
+    """Refuse to start (ParameterError with the reason: one line, exit 2) when the node was
+    given params files and none of them is meant for it."""
 
     problem = params_file_problem(node.get_fully_qualified_name(), sys.argv)
     if problem:
-        raise ValueError(problem)
+        raise ParameterError(problem)
 
 
 def declare_config(node, cls, prefix: str = "", skip: tuple[str, ...] = ()):
