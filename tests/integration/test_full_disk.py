@@ -132,6 +132,12 @@ def start_recorded_run(processes, run_dir, out_path, *settings):
                            stdout=open(out_path, "w"), stderr=subprocess.STDOUT)
 
 
+def wait_for_first_checkpoint(run, run_dir, out_path) -> None:
+    wait_until(lambda: (run_dir / "checkpoints" / "latest.pt").exists()
+               or run.poll() is not None, 300, what="the first epoch's latest.pt")
+    assert run.poll() is None, out_path.read_text()[-3000:]
+
+
 def leftovers(folder) -> list[str]:
     """Partial files: temporaries, empty files (an episode-log segment, an event file)."""
     return [os.path.join(root, name) for root, _, names in os.walk(folder) for name in names
@@ -147,8 +153,7 @@ def test_a_full_disk_mid_run_restarts_nothing_and_loses_nothing(processes, run_d
 
     run_dir, out_path = run_disk / "run", tmp_path / "run.out"
     run = start_recorded_run(processes, run_dir, out_path, "--set", "learner_node.n_epochs=10")
-    wait_until(lambda: (run_dir / "checkpoints" / "latest.pt").exists(), 300,
-               what="the first epoch's latest.pt")
+    wait_for_first_checkpoint(run, run_dir, out_path)
     fill(run_disk)
     # The console names each fault, from the nodes' /diagnostics (their logs are on the
     # full disk): the learner's checkpoint and the replay node's recording.
@@ -184,8 +189,7 @@ def test_a_disk_that_stays_full_ends_the_run_with_the_reason(processes, run_disk
     run_dir, out_path = run_disk / "run", tmp_path / "run.out"
     run = start_recorded_run(processes, run_dir, out_path, "--set", "learner_node.n_epochs=4",
                              "--set", "learner_node.final_write_wait_s=5.0")
-    wait_until(lambda: (run_dir / "checkpoints" / "latest.pt").exists(), 300,
-               what="the first epoch's latest.pt")
+    wait_for_first_checkpoint(run, run_dir, out_path)
     fill(run_disk)
     run.wait(timeout=400)
     out = out_path.read_text()
@@ -215,8 +219,7 @@ def test_a_node_that_cannot_start_on_a_full_disk_waits_for_room_uncounted(proces
     run_dir, out_path = run_disk / "run", tmp_path / "run.out"
     run = start_recorded_run(processes, run_dir, out_path, "--set", "learner_node.n_epochs=6",
                              "--max-restarts", "1")
-    wait_until(lambda: (run_dir / "checkpoints" / "latest.pt").exists(), 300,
-               what="the first epoch's latest.pt")
+    wait_for_first_checkpoint(run, run_dir, out_path)
     fill(run_disk)
     os.kill(pids_of(run_dir)["learner_node"], signal.SIGKILL)
     wait_until(lambda: "learner_node stopped: the disk is full" in out_path.read_text(), 120,
