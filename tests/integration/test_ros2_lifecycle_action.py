@@ -74,8 +74,9 @@ def test_lifecycle_and_action_verbs_against_a_live_policy_node(processes, reach_
         "/reach_goal [cdp_msgs/action/ReachGoal]\n"
     assert ok(ros2(processes, "action", "list", "-c")) == "1\n"
     info = ok(ros2(processes, "action", "info", "/reach_goal", "-t"))
-    assert info.startswith("Action: /reach_goal\nAction clients: 0\nAction servers: 1\n"
-                           "    /policy_node [cdp_msgs/action/ReachGoal]"), info
+    # (Clients: a participant of an earlier test on this domain id may still be remembered.)
+    assert info.startswith("Action: /reach_goal\nAction clients: ") and info.endswith(
+        "Action servers: 1\n    /policy_node [cdp_msgs/action/ReachGoal]\n"), info
 
     robot = Robot(ros_client)
     robot.matched()
