@@ -99,7 +99,7 @@ def test_the_env_nodes_stop_first_and_a_node_that_stays_is_killed_and_named(tmp_
     assert events["replay_node", "SIGINT"] >= last_env_exit, events
     assert supervisor.procs["learner_node"].returncode == -9  # it ignored SIGINT
     err = capsys.readouterr().err
-    assert "learner_node (pid" in err and "did not stop within 2 s of SIGINT; killing it" in err
+    assert "learner_node (pid" in err and "did not stop within 5 s of SIGINT; killing it" in err
     # A node whose clean-up was cut short is named (what it was writing may be cut too);
     # those that exited 0 are not.
     assert f"env_node_1 (pid {supervisor.procs['env_node_1'].pid}) ended its stop with " \
