@@ -120,6 +120,7 @@ class Trainer:
         self.pending_checkpoints: dict[str, tuple[int, bytes]] = {}
         if config.resume:
             self.load_checkpoint(os.path.join(self.checkpoint_dir, "latest.pt"))
+        self.csv_rows_held = 0  # the most rows a full disk held back since the last write
         self.csv = CsvLog(os.path.join(self.run_dir, "progress.csv"),
                           self.start_epoch if config.resume else None)
         self.tensorboard = None
@@ -305,8 +306,10 @@ class Trainer:
         try:
             self.csv.append(record)
         except OSError as err:
-            self.log.error(f"epoch {record.epoch}: could not write {self.csv.path}: {err}; "
-                           f"{len(self.csv.pending)} rows kept for the next epoch's write")
+            if len(self.csv.pending) == 1:  # said once; the later rows wait with it
+                self.log.error(f"epoch {record.epoch}: could not write {self.csv.path}: "
+                               f"{err}; its rows are kept and written once there is room")
+        self.csv_written_again()
         if self.config.tensorboard:
             self.tensorboard_pending.append(record)
             self.write_tensorboard()
@@ -409,6 +412,7 @@ class Trainer:
                     self.csv.flush_pending()
                 except OSError:
                     pass
+                self.csv_written_again()
             if self.config.tensorboard and self.tensorboard_pending:
                 self.write_tensorboard()
             if not self.pending_checkpoints and not self.csv.pending:
@@ -461,6 +465,16 @@ class Trainer:
                 self.csv.flush_pending()
             except OSError:
                 pass  # the epoch's own write says it
+            self.csv_written_again()
+
+    def csv_written_again(self) -> None:
+        """Say once that the CSV's held rows are written, after a failure was said."""
+        if self.csv.pending:
+            self.csv_rows_held = max(self.csv_rows_held, len(self.csv.pending))
+        elif self.csv_rows_held:
+            self.log.info(f"{self.csv.path} written again ({self.csv_rows_held} rows held "
+                          "back)")
+            self.csv_rows_held = 0
 
     def write_checkpoints(self, training_epoch: int, retry: bool = False) -> None:
         """The pending checkpoints, latest.pt first. retry: a write between epoch ends,
