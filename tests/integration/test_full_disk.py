@@ -166,6 +166,7 @@ def test_a_full_disk_mid_run_restarts_nothing_and_loses_nothing(processes, run_d
     out = out_path.read_text()
     assert run.returncode == 0, out[-4000:]
     assert "restarting" not in out and "stopped: the disk is full" not in out, out[-4000:]
+    assert "stopped without writing" not in out, out[-4000:]  # every node's stop wrote all
     named = [line for line in out.splitlines() if "write failing: checkpoint behind" in line]
     assert "(disk full: [Errno 28] No space left on device (the checkpoint needs" in named[0]
     assert "learner_node: written again:" in out and "replay_node: written again:" in out
@@ -198,6 +199,9 @@ def test_a_disk_that_stays_full_ends_the_run_with_the_reason(processes, run_disk
     ended = [line for line in out.splitlines() if "training finished, but a full disk" in line]
     assert ended and "checkpoint behind: latest.pt holds epoch" in ended[0], out[-4000:]
     assert "disk full: [Errno 28]" in ended[0], ended
+    # The replay node's stop could not write what it held either, and the console says so.
+    assert "replay_node (pid" in out and "stopped without writing all it held: the disk is " \
+        "full" in out, out[-3000:]
     import torch
 
     held = torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=True)["epoch"]

@@ -275,6 +275,7 @@ def run_node(args, build, run, close, stop_quietly: tuple[type, ...] = (),
     for sig in STOP_SIGNALS:
         signal.signal(sig, interrupt_once)
     node = None
+    closed = None  # close()'s exit status, when it has one (what it could not write)
     try:
         node = build()
         run(node)
@@ -298,7 +299,7 @@ def run_node(args, build, run, close, stop_quietly: tuple[type, ...] = (),
     finally:
         ignore_further_interrupts()
         if node is not None:
-            close(node)
+            closed = close(node)
         shutdown_quietly()
         # Python's finalization gives a signal with a Python handler its default action
         # back, and a node stopping on the group's Ctrl-C gets the supervisor's SIGINT as
@@ -307,4 +308,4 @@ def run_node(args, build, run, close, stop_quietly: tuple[type, ...] = (),
         # no-op handler, so none is caught between the two.
         for sig in STOP_SIGNALS:
             signal.signal(sig, signal.SIG_IGN)
-    return 0
+    return closed if isinstance(closed, int) else 0

@@ -25,7 +25,7 @@ from cdp_core.freshness import RequestWindow
 from cdp_core.config import (METHOD_SETTINGS_PREFIX, ReplayConfig, ReplayNodeConfig,
                              RunIdentityConfig, SharedConfig, bag_paths)
 from cdp_core.samplers import sampler_class
-from cdp_core.stack import WRITE_FAULT_KEY
+from cdp_core.stack import EXIT_DISK_FULL, WRITE_FAULT_KEY
 from cdp_core.replay import CheckpointMismatch, NothingStoredYet, RequestRefused
 from cdp_msgs.msg import DensityStats, Episode, ReplayStats
 from cdp_msgs.srv import RefitDensity, SampleBatch, UpdatePriorities
@@ -197,14 +197,16 @@ class ReplayNode(Node):
             return self.refuse_request("UpdatePriorities request", str(err), response)
         return response
 
-    def close(self) -> None:
+    def close(self) -> int:
+        """The node's stop; EXIT_DISK_FULL when a full disk kept it from writing all it
+        held (the supervisor says so), else 0."""
         # The recording first: a callback still running (a refit) may take seconds, and a
         # write after the close is refused, its episode kept in the episode log.
-        if self.store is not None:
-            self.store.close()
+        written = self.store.close() if self.store is not None else True
         if self.main_executor is not None:
             finish_callbacks(self.main_executor)
         self.destroy_node()
+        return 0 if written else EXIT_DISK_FULL
 
     def health_report(self):
         self.health.beat()  # the executor runs: this node's loop is its executor

@@ -132,9 +132,10 @@ class EpisodeStore:
         finally:
             self.refitting_since = None
 
-    def close(self) -> None:
+    def close(self) -> bool:
         """The node's stop: what the episode log holds back written, a stopped recording
-        resumed (its last chance to record what it missed), the bag closed."""
+        resumed (its last chance to record what it missed), the bag closed. False when a
+        full disk kept some of it from being written (said in the log)."""
         log = self.memory.log
         with self.memory.lock:
             if log is not None and log.pending:
@@ -148,12 +149,15 @@ class EpisodeStore:
                 self.resume_recording()
             if log is not None:
                 log.close()
+        written = self.recording_fault is None and not (log is not None and log.pending)
         if self.recorder is not None:
             try:
                 self.recorder.close()
             except OSError as err:
                 self.log.error(f"the recording {self.recorder.path} could not be closed: "
                                f"{err}; `ros2 bag reindex` mends it")
+                written = False
+        return written
 
     def restore(self) -> None:
         """Resume (a resumed run, or a restart after a crash): the last epoch snapshot and

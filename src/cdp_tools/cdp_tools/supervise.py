@@ -342,7 +342,11 @@ class Supervisor:
                 proc.kill()
                 proc.wait()
                 continue
-            if code != 0:  # its clean-up was cut short: what it was writing may be cut too
+            if code == EXIT_DISK_FULL:
+                say(f"{node} (pid {proc.pid}) stopped without writing all it held: the disk "
+                    f"is full ({free_space(self.run_dir)} free; "
+                    f"{self.faults.last.get(node) or 'see its log'})", err=True)
+            elif code != 0:  # its clean-up was cut short: what it was writing may be cut too
                 say(f"{node} (pid {proc.pid}) ended its stop with {exit_text(code)}; "
                     f"see {self.run_dir}/logs/{node}.log", err=True)
 
