@@ -69,7 +69,8 @@ def test_export_refuses_what_it_cannot_export_and_takes_an_old_checkpoints_task(
     out = processes.run(["ros2", "run", "cdp_learner_node", "export", str(junk), "--onnx",
                          str(tmp_path / "x.onnx")], timeout=120, cwd=ROOT)
     assert out.returncode == 1 and "export: refused:" in out.stderr
-    assert "is no readable checkpoint" in out.stderr and not (tmp_path / "x.onnx").exists()
+    assert "is no learner checkpoint: not a torch archive" in out.stderr
+    assert not (tmp_path / "x.onnx").exists()
     usage = processes.run(["ros2", "run", "cdp_learner_node", "export", str(junk)], timeout=120,
                           cwd=ROOT)
     assert usage.returncode == 2 and "--onnx FILE" in usage.stderr

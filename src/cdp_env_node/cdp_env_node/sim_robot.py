@@ -124,15 +124,20 @@ class SimRobot(Node):
             time.sleep(0.05)
 
     def wait_for_answer(self, obs: dict) -> None:
-        """Sends the first observation again (its sequence unchanged) until a command answers
-        it. Matching on our side says nothing of the policy node's side or of its lifecycle:
-        an observation it takes before it is active, or before its subscription knows our
-        publisher, gets no answer, and the first step of the first episode would be a hold."""
+        """Sends the first observation again, under a new sequence number each time, until a
+        command answers it. Matching on our side says nothing of the policy node's side or of
+        its lifecycle: an observation it takes before it is active, or before its
+        subscription knows our publisher, gets no answer, and the first step of the first
+        episode would be a hold. A number it has acted on is not sent again: the node answers
+        no sequence number twice (docs/contract.md), so the first step would be missed."""
         while rclpy.ok():
             self.observe(obs)
             with self.lock:
-                if self.lock.wait_for(lambda: self.answer is not None, timeout=0.5):
-                    return
+                answered = self.lock.wait_for(lambda: self.answer is not None, timeout=0.5)
+                self.waiting_for = -1
+            self.sequence += 1
+            if answered:
+                return
 
     def run(self) -> None:
         c = self.config
