@@ -6,8 +6,11 @@ so concurrent test runs on one machine never share one) and starts its processes
 environment, stops whole groups at teardown and fails the test if any marked process
 outlives it.
 """
+import contextlib
+import errno
 import fcntl
 import os
+import pathlib
 import re
 import signal
 import subprocess
@@ -202,6 +205,38 @@ def assert_reach_learned(rows):
     below either bound."""
     success = [r["test_success_rate"] for r in rows]
     assert max(success) >= 0.8 and success[-1] >= 0.6, success
+
+
+@contextlib.contextmanager
+def tmpfs(folder, size_mb: int):
+    """`folder` (made if missing) as a tmpfs of size_mb MB while the block runs, unmounted
+    after; the test is skipped where mounting one is not allowed (it needs root)."""
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    folder = pathlib.Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size_mb}m", "tmpfs",
+                           str(folder)], capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs: {done.stderr.strip()}")
+    try:
+        yield folder
+    finally:
+        subprocess.run(["umount", "-l", str(folder)], capture_output=True)
+
+
+def fill_disk(folder) -> None:
+    """Fill the file system of `folder` to the last block (a file named filler)."""
+    fd = os.open(os.path.join(folder, "filler"), os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+    try:
+        for chunk in (1 << 20, 1 << 16, 1 << 12):
+            try:
+                while True:
+                    os.write(fd, bytes(chunk))
+            except OSError as err:
+                assert err.errno == errno.ENOSPC, err
+    finally:
+        os.close(fd)
 
 
 def wait_until(predicate, timeout: float, interval: float = 0.05, what: str = "condition"):

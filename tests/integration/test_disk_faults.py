@@ -9,7 +9,7 @@ import subprocess
 import pytest
 
 from cdp_core.training import read_csv
-from conftest import ROOT, wait_until
+from conftest import ROOT, tmpfs, wait_until
 
 RUN = os.path.join(ROOT, "scripts", "run.sh")
 REACH = os.path.join(ROOT, "config", "FetchReach-v4.yaml")
@@ -20,14 +20,8 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
 def small_disk(tmp_path):
     """A 3 MB tmpfs: room for the logs, the CSV and the replay snapshot of a short FetchReach
     run, not for the learner's checkpoints (about 3.5 MB each)."""
-    mount = tmp_path / "disk"
-    mount.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mount)],
-                          capture_output=True, text=True)
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs (the test needs root): {done.stderr.strip()}")
-    yield mount
-    subprocess.run(["umount", "-l", str(mount)], capture_output=True)
+    with tmpfs(tmp_path / "disk", 3) as mount:
+        yield mount
 
 
 def test_a_full_disk_is_logged_and_training_goes_on_to_the_end(processes, small_disk):

@@ -5,7 +5,6 @@ level WARN) while the disk is full, and current again (OK) once a write succeeds
 run folder of a recorded run on a small tmpfs, filled mid-run: nothing restarts, the console
 names the fault, and once there is room again every result is written and the bags hold
 every stored episode once; a disk that stays full ends the run with the reason."""
-import errno
 import os
 import re
 import subprocess
@@ -14,7 +13,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
 from cdp_core.training import read_csv
-from conftest import ROOT, RosClient, wait_until
+from conftest import ROOT, RosClient, fill_disk, tmpfs, wait_until
 
 RUN = os.path.join(ROOT, "scripts", "run.sh")
 REACH = os.path.join(ROOT, "config", "FetchReach-v4.yaml")
@@ -26,31 +25,8 @@ BEHIND = re.compile(r"behind: latest\.pt holds epoch (\d+), training is at epoch
 @pytest.fixture
 def checkpoint_disk(tmp_path):
     """RUN_DIR/checkpoints on a 16 MB tmpfs (the rest of the run folder is not on it)."""
-    if os.geteuid() != 0:
-        pytest.skip("mounting a tmpfs needs root")
-    mount = tmp_path / "run" / "checkpoints"
-    mount.mkdir(parents=True)
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=16m", "tmpfs", str(mount)],
-                          capture_output=True, text=True)
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs: {done.stderr.strip()}")
-    try:
+    with tmpfs(tmp_path / "run" / "checkpoints", 16) as mount:
         yield mount
-    finally:
-        subprocess.run(["umount", "-l", str(mount)], capture_output=True)
-
-
-def fill(folder) -> None:
-    fd = os.open(os.path.join(folder, "filler"), os.O_WRONLY | os.O_CREAT | os.O_APPEND)
-    try:
-        for chunk in (1 << 20, 1 << 16, 1 << 12):
-            try:
-                while True:
-                    os.write(fd, bytes(chunk))
-            except OSError as err:
-                assert err.errno == errno.ENOSPC, err
-    finally:
-        os.close(fd)
 
 
 def test_the_learner_names_a_full_disk_and_reports_its_checkpoint_behind(
@@ -76,7 +52,7 @@ def test_the_learner_names_a_full_disk_and_reports_its_checkpoint_behind(
                               stdout=open(out_path, "w"), stderr=subprocess.STDOUT)
         wait_until(lambda: (checkpoint_disk / "latest.pt").exists(), 300,
                    what="the first epoch's latest.pt")
-        fill(checkpoint_disk)
+        fill_disk(checkpoint_disk)
         wait_until(lambda: any(BEHIND.match(v) for _, v in checkpoint_values()), 120,
                    what="the learner's /diagnostics saying the checkpoint is behind")
         behind = [(level, v) for level, v in checkpoint_values() if BEHIND.match(v)]
@@ -112,18 +88,8 @@ def test_the_learner_names_a_full_disk_and_reports_its_checkpoint_behind(
 @pytest.fixture
 def run_disk(tmp_path):
     """A 12 MB tmpfs for a whole run folder (FetchReach's checkpoints are 1.2 MB each)."""
-    if os.geteuid() != 0:
-        pytest.skip("mounting a tmpfs needs root")
-    mount = tmp_path / "disk"
-    mount.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=12m", "tmpfs", str(mount)],
-                          capture_output=True, text=True)
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs: {done.stderr.strip()}")
-    try:
+    with tmpfs(tmp_path / "disk", 12) as mount:
         yield mount
-    finally:
-        subprocess.run(["umount", "-l", str(mount)], capture_output=True)
 
 
 def start_recorded_run(processes, run_dir, out_path, *settings):
@@ -154,7 +120,7 @@ def test_a_full_disk_mid_run_restarts_nothing_and_loses_nothing(processes, run_d
     run_dir, out_path = run_disk / "run", tmp_path / "run.out"
     run = start_recorded_run(processes, run_dir, out_path, "--set", "learner_node.n_epochs=10")
     wait_for_first_checkpoint(run, run_dir, out_path)
-    fill(run_disk)
+    fill_disk(run_disk)
     # The console names each fault, from the nodes' /diagnostics (their logs are on the
     # full disk): the learner's checkpoint and the replay node's recording.
     wait_until(lambda: "learner_node: write failing: checkpoint behind" in out_path.read_text()
@@ -191,7 +157,7 @@ def test_a_disk_that_stays_full_ends_the_run_with_the_reason(processes, run_disk
     run = start_recorded_run(processes, run_dir, out_path, "--set", "learner_node.n_epochs=4",
                              "--set", "learner_node.final_write_wait_s=5.0")
     wait_for_first_checkpoint(run, run_dir, out_path)
-    fill(run_disk)
+    fill_disk(run_disk)
     run.wait(timeout=400)
     out = out_path.read_text()
     assert run.returncode == 74, out[-4000:]  # EXIT_UNSAVED: not a crash, not a success
@@ -224,7 +190,7 @@ def test_a_node_that_cannot_start_on_a_full_disk_waits_for_room_uncounted(proces
     run = start_recorded_run(processes, run_dir, out_path, "--set", "learner_node.n_epochs=6",
                              "--max-restarts", "1")
     wait_for_first_checkpoint(run, run_dir, out_path)
-    fill(run_disk)
+    fill_disk(run_disk)
     os.kill(pids_of(run_dir)["learner_node"], signal.SIGKILL)
     wait_until(lambda: "learner_node stopped: the disk is full" in out_path.read_text(), 120,
                what="the restarted learner stopping for the full disk")

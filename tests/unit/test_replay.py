@@ -8,6 +8,7 @@ from cdp_core.config import SharedConfig
 from cdp_core.episode import EpisodeArrays
 from cdp_core.replay import CheckpointMismatch, ReplayConfig, ReplayMemory, RequestRefused
 from cdp_core.spec import EpisodeSpec
+from conftest import tmpfs
 
 SPEC = EpisodeSpec("FetchPush-v4", horizon=10, obs_dim=4, goal_dim=3, action_dim=2)
 
@@ -397,19 +398,11 @@ def test_episode_log_records_a_full_disk_refused_are_written_in_order_once_there
     keys too, and a restarted memory recovers every episode (the old log lost them)."""
     import errno
     import os
-    import subprocess
 
     from cdp_core.episode_log import EpisodeLog
 
-    if os.geteuid() != 0:
-        pytest.skip("mounting a tmpfs needs root")
     disk = tmp_path / "disk"
-    disk.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(disk)],
-                          capture_output=True, text=True)
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs: {done.stderr.strip()}")
-    try:
+    with tmpfs(disk, 1):
         path = str(disk / "replay.npz")
         memory = ReplayMemory(SPEC, reward_fn, ReplayConfig())
         memory.attach_log(EpisodeLog(path + ".episodes", SPEC))
@@ -447,5 +440,3 @@ def test_episode_log_records_a_full_disk_refused_are_written_in_order_once_there
         memory.log.close()
         restarted.log.close()
         assert not [p.name for p in disk.iterdir() if p.stat().st_size == 0]
-    finally:
-        subprocess.run(["umount", "-l", str(disk)], capture_output=True)

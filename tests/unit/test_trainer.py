@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from cdp_core.training import DensityTdCorrelation, read_csv
-from conftest import reach_stack
+from conftest import fill_disk, reach_stack, tmpfs
 
 TASK = "FetchReach-v4"
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -174,40 +174,15 @@ def test_a_modern_learner_learns_fetch_reach_and_resumes_at_its_ratio(tmp_path, 
     assert after[-1]["test_success_rate"] >= 0.7
 
 
-def fill(folder) -> None:
-    """Fill the file system of `folder` to the last block (a file named filler)."""
-    import errno
-
-    fd = os.open(os.path.join(folder, "filler"), os.O_WRONLY | os.O_CREAT | os.O_APPEND)
-    try:
-        for chunk in (1 << 20, 1 << 16, 1 << 12):
-            try:
-                while True:
-                    os.write(fd, bytes(chunk))
-            except OSError as err:
-                assert err.errno == errno.ENOSPC, err
-    finally:
-        os.close(fd)
-
-
 def test_a_full_disk_is_named_and_the_epoch_a_resume_would_start_from(tmp_path, caplog):
     """checkpoints/ on a 16 MB tmpfs (room for latest.pt, its .tmp and best.pt), filled up
     around the checkpoint writes of epochs 0 and 2 only (the CSV lives elsewhere). The
     checkpoint a full disk held back is written after the first cycle that finds room, not
     an epoch later."""
-    import subprocess
-
     import torch
 
-    if os.geteuid() != 0:
-        pytest.skip("mounting a tmpfs needs root")
     disk = tmp_path / "checkpoints"
-    disk.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=16m", "tmpfs", str(disk)],
-                          capture_output=True, text=True)
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs: {done.stderr.strip()}")
-    try:
+    with tmpfs(disk, 16):
         reports = {}  # epoch -> checkpoint_report() after its write
         before = {}  # epoch -> checkpoint_report() before its write
         with trainer_of(tmp_path, n_epochs=4, n_cycles=2, n_batches=5) as (trainer, _):
@@ -216,7 +191,7 @@ def test_a_full_disk_is_named_and_the_epoch_a_resume_would_start_from(tmp_path, 
             def save_on_a_full_disk(epoch, success):
                 before[epoch] = trainer.checkpoint_report()
                 if epoch in (0, 2):
-                    fill(disk)
+                    fill_disk(disk)
                 try:
                     save(epoch, success)
                 finally:
@@ -253,27 +228,6 @@ def test_a_full_disk_is_named_and_the_epoch_a_resume_would_start_from(tmp_path, 
         assert torch.load(disk / "latest.pt", weights_only=True)["epoch"] == 3
         assert not [p.name for p in disk.iterdir() if p.name.endswith(".tmp")]
         assert [r["epoch"] for r in read_csv(tmp_path / "progress.csv")] == [0, 1, 2, 3]
-    finally:
-        subprocess.run(["umount", "-l", str(disk)], capture_output=True)
-
-
-def mounted_tmpfs(folder, size: str = "16m"):
-    """Mount a tmpfs of `size` at folder (made), or skip the test where that cannot be."""
-    import subprocess
-
-    if os.geteuid() != 0:
-        pytest.skip("mounting a tmpfs needs root")
-    folder.mkdir(parents=True, exist_ok=True)
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(folder)],
-                          capture_output=True, text=True)
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs: {done.stderr.strip()}")
-
-
-def unmount(folder) -> None:
-    import subprocess
-
-    subprocess.run(["umount", "-l", str(folder)], capture_output=True)
 
 
 # torch's event writer thread dies of the full disk (its traceback is the fault, not the test's)
@@ -287,15 +241,14 @@ def test_tensorboard_on_a_full_disk_is_given_up_taken_up_again_and_never_raised(
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     events = tmp_path / "tensorboard"
-    mounted_tmpfs(events)
-    try:
+    with tmpfs(events, 16):
         with trainer_of(tmp_path, n_epochs=9, n_cycles=1, n_batches=2, test_episodes=2,
                         tensorboard=True) as (trainer, _):
             report = trainer.report
 
             def report_on_a_full_disk(record):
                 if record.epoch == 1:
-                    fill(events)
+                    fill_disk(events)
                 if record.epoch == 7:
                     (events / "filler").unlink()
                 report(record)
@@ -317,8 +270,6 @@ def test_tensorboard_on_a_full_disk_is_given_up_taken_up_again_and_never_raised(
                     steps |= {e.step for e in accumulator.Scalars("cdp/test_success_rate")}
         assert sorted(steps) == [100 * (epoch + 1) for epoch in range(9)], steps
         assert not [n for n in os.listdir(events) if os.path.getsize(events / n) == 0]
-    finally:
-        unmount(events)
 
 
 def test_results_a_full_disk_held_back_at_the_end_are_written_once_there_is_room(tmp_path,
@@ -326,14 +277,13 @@ def test_results_a_full_disk_held_back_at_the_end_are_written_once_there_is_room
     """The disk fills before the last epoch's report: finish_writes names what is missing
     and keeps trying; once there is room it is written (latest.pt holds the last epoch, the
     CSV every row); a disk that stays full is reported, not raised."""
-    mounted_tmpfs(tmp_path, "24m")
-    try:
+    with tmpfs(tmp_path, 24):
         with trainer_of(tmp_path, n_epochs=3, n_cycles=2, n_batches=5) as (trainer, _):
             report = trainer.report
 
             def report_on_a_full_disk(record):
                 if record.epoch == 2:
-                    fill(tmp_path)
+                    fill_disk(tmp_path)
                 report(record)
 
             trainer.report = report_on_a_full_disk
@@ -354,5 +304,3 @@ def test_results_a_full_disk_held_back_at_the_end_are_written_once_there_is_room
         assert [r["epoch"] for r in read_csv(tmp_path / "progress.csv")] == [0, 1, 2]
         left = [n for _, _, names in os.walk(tmp_path) for n in names if n.endswith(".tmp")]
         assert not left, left
-    finally:
-        unmount(tmp_path)

@@ -3,6 +3,7 @@ import math
 import pytest
 
 from cdp_core.training import CsvLog, CycleGate, EpochRecord, read_csv
+from conftest import tmpfs
 
 
 def test_cycle_gate_keeps_the_update_to_data_ratio():
@@ -122,21 +123,8 @@ def test_lost_episode_stall_needs_silence_and_every_recent_env_node_waiting():
 @pytest.fixture
 def small_disk(tmp_path):
     """A 2 MB tmpfs (mounting one needs root: skipped otherwise)."""
-    import os
-    import subprocess
-
-    if os.geteuid() != 0:
-        pytest.skip("mounting a tmpfs needs root")
-    mount = tmp_path / "disk"
-    mount.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mount)],
-                          capture_output=True, text=True)
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs: {done.stderr.strip()}")
-    try:
+    with tmpfs(tmp_path / "disk", 2) as mount:
         yield mount
-    finally:
-        subprocess.run(["umount", "-l", str(mount)], capture_output=True)
 
 
 def test_a_checkpoint_write_on_a_full_disk_raises_enospc_and_keeps_the_last_one(small_disk):
