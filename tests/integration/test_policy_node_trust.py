@@ -57,7 +57,9 @@ class Robot:
         self.client = ros_client
         node = ros_client.node
         self.pub = node.create_publisher(GoalObservation, OBSERVATION_TOPIC, CONTROL_QOS)
-        self.commands = ros_client.subscribe(PolicyCommand, COMMAND_TOPIC, CONTROL_QOS)
+        # A deep queue of its own (reliable, as the node publishes): the test counts every
+        # command the node sent, and a queue of 4 lost one in a burst on a loaded machine.
+        self.commands = ros_client.subscribe(PolicyCommand, COMMAND_TOPIC)
         self.diagnostics = ros_client.subscribe(DiagnosticArray, "/diagnostics")
         self.change = node.create_client(ChangeState, "/policy_node/change_state")
         self.state = node.create_client(GetState, "/policy_node/get_state")
