@@ -14,6 +14,8 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
+from .episode_log import write_whole
+
 
 
 class CycleGate:
@@ -246,17 +248,7 @@ class CsvLog:
             return
         data = "".join(self.pending).encode()
         with open(self.path, "ab", buffering=0) as f:
-            start = os.fstat(f.fileno()).st_size
-            try:
-                view = memoryview(data)
-                while view:
-                    view = view[f.write(view):]
-            except OSError:
-                try:
-                    os.ftruncate(f.fileno(), start)
-                except OSError:
-                    pass
-                raise
+            write_whole(f, data)
         self.pending.clear()
 
 
